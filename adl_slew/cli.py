@@ -1,0 +1,369 @@
+"""``adl-slew``: the offline command line (modes, feasibility, simulate, sweep, table2).
+
+Works without ROS: only numpy, scipy, PyYAML and (for plots) matplotlib.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .core import dl
+from .core.estimators import ESTIMATORS
+from .core.frequency_equation import free_hub_frequencies
+from .core.params import CONTROLLERS, TestbedConfig, load_config
+from .core.plant import modal_model
+from .core.simulate import SimulationResult, simulate
+
+#: The paper's Table 2 (volts at 1 V = allowable), for the side-by-side comparison.
+PAPER_TABLE2 = {'bang_bang': (2.9, 1.5), 'dl': (1.8, 0.6), 'adl_paper': (1.4, 0.4)}
+EI_SCALES = tuple(round(0.6 + 0.1 * i, 1) for i in range(9))
+
+
+def _config(args) -> TestbedConfig:
+    return load_config(args.config)
+
+
+def _plant(cfg: TestbedConfig, args):
+    return cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
+                                  tip_mass_kg=args.plant_tip_mass_kg)
+
+
+def paper_variant(cfg: TestbedConfig) -> TestbedConfig:
+    """The paper's ADL as printed: eq (11) for DL, no second-mode split, no margin."""
+    return dataclasses.replace(cfg, controller=dataclasses.replace(
+        cfg.controller, adl_dl_rule='eq11', adl_mode2_shaping=False, limit_margin_ratio=0.0))
+
+
+def cmd_modes(args) -> int:
+    cfg = _config(args)
+    model = modal_model(cfg.plant)
+    omega = model.flexible_omega_rad_s
+    exact = free_hub_frequencies(cfg.plant, min(4, omega.size))
+    out = {'omega_rad_s': omega.tolist(), 'ratio_2_1': float(omega[1] / omega[0]),
+           'exact_omega_rad_s': exact.tolist(),
+           'clamped_omega_rad_s': model.clamped_omega_rad_s.tolist(),
+           'rigid_inertia_kg_m2': model.rigid_inertia_kg_m2,
+           'static_moment_gain_n_m_per_n_m': float(model.static_moment_gain_n_m_per_n_m.sum())}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print('flexible modes of the free hub + beam (assumed modes; exact frequency equation)')
+    for i, (w, e) in enumerate(zip(omega, exact), start=1):
+        print(f'  omega_{i} = {w:10.4f} rad/s   exact {e:10.4f} rad/s   '
+              f'({w / 2 / math.pi:.4f} Hz)')
+    print(f'  omega_2 / omega_1 = {out["ratio_2_1"]:.4f}  (paper: 6.75, 39.4 rad/s, ratio 5.84)')
+    print(f'  total inertia {model.rigid_inertia_kg_m2:.5f} kg m^2, static root moment '
+          f'{out["static_moment_gain_n_m_per_n_m"]:.5f} N m per N m of torque')
+    return 0
+
+
+def cmd_feasibility(args) -> int:
+    low, high = dl.feasible_dl_band(args.ratio, args.trigger_fraction)
+    out = {'ratio_2_1': args.ratio, 'dl_min_ratio': low, 'dl_max_ratio': high,
+           'feasible': low < high}
+    if args.plot:
+        _plot_feasibility(args.plot, args.trigger_fraction, args.ratio)
+        out['plot'] = args.plot
+    if args.json:
+        print(json.dumps(out))
+    else:
+        state = 'feasible' if low < high else 'EMPTY'
+        print(f'omega_2/omega_1 = {args.ratio:g}: ADL needs {low:.4f} < DL <= {high:.4f} '
+              f'({state}; eq 18 with the torque cap A3 = 2 DL <= 1)')
+    return 0
+
+
+def _plot_feasibility(path: str, trigger_fraction: float, mark_ratio: float) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    ratios = np.linspace(1.5, 12.0, 400)
+    lows = np.array([dl.feasible_dl_band(r, trigger_fraction)[0] for r in ratios])
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.fill_between(ratios, lows, dl.DL_TORQUE_CAP, where=lows < dl.DL_TORQUE_CAP,
+                    color='tab:green', alpha=0.3, label='feasible')
+    ax.plot(ratios, 1.25 * (1 - np.cos(np.pi / ratios)) * 0.4 / trigger_fraction,
+            'k--', lw=1, label='ETFE bound (eq 18)')
+    ax.axhline(trigger_fraction, color='tab:blue', lw=1, label='t* before t2 (DL > 0.4)')
+    ax.axhline(dl.DL_TORQUE_CAP, color='tab:red', lw=1, label='torque cap (A3 = 2 DL = 1)')
+    ax.axvline(mark_ratio, color='grey', lw=1, ls=':', label=f'ratio {mark_ratio:g}')
+    ax.set_xlabel('frequency ratio omega_2 / omega_1 [-]')
+    ax.set_ylabel('deflection limit DL [-]')
+    ax.set_ylim(0, 1.0)
+    ax.set_title('Where ADL can work (Fig. 5 with the torque cap)')
+    ax.legend(loc='upper right', fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cmd_simulate(args) -> int:
+    cfg = _config(args)
+    if args.paper:
+        cfg = paper_variant(cfg)
+    t0 = time.perf_counter()
+    result = simulate(cfg, args.controller, args.estimator, plant=_plant(cfg, args),
+                      seed=args.seed)
+    elapsed = time.perf_counter() - t0
+    summary = result.summary()
+    summary['wall_time_s'] = elapsed
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_runs([result], cfg)
+    return 0
+
+
+def _row(result: SimulationResult, bb: SimulationResult | None) -> dict:
+    m = result.metrics
+    row = result.summary()
+    allow = m.allowable_root_moment_n_m
+    row['max_pct_of_bang_bang'] = (100 * m.max_root_moment_n_m / bb.metrics.max_root_moment_n_m
+                                   if bb else None)
+    row['residual_pct_of_bang_bang'] = (100 * m.residual_root_moment_n_m
+                                        / bb.metrics.residual_root_moment_n_m if bb else None)
+    row['max_pct_of_allowable'] = 100 * m.max_root_moment_n_m / allow
+    row['residual_pct_of_allowable'] = 100 * m.residual_root_moment_n_m / allow
+    return row
+
+
+def _print_runs(results, cfg, labels=None, bb=None) -> list[dict]:
+    gain = cfg.sensors.gauge_gain_v_per_n_m
+    head = (f'{"run":14s} {"max [N m]":>10s} {"[V]":>6s} {"%BB":>6s} {"%allow":>7s} '
+            f'{"resid [N m]":>11s} {"[V]":>6s} {"%BB":>6s} {"%allow":>7s} {"time [s]":>8s} '
+            f'{"err [mrad]":>10s} {"w1 est":>7s}')
+    print(head)
+    rows = []
+    for i, r in enumerate(results):
+        row = _row(r, bb)
+        rows.append(row)
+        m = r.metrics
+        label = labels[i] if labels else r.controller
+        est = r.estimate.omega_1_rad_s if r.estimate is not None else float('nan')
+
+        def pct(value):
+            return f'{value:6.1f}' if value is not None else '     -'
+        print(f'{label:14s} {m.max_root_moment_n_m:10.5f} {m.max_root_moment_n_m * gain:6.2f} '
+              f'{pct(row["max_pct_of_bang_bang"])} {row["max_pct_of_allowable"]:7.1f} '
+              f'{m.residual_root_moment_n_m:11.5f} {m.residual_root_moment_n_m * gain:6.2f} '
+              f'{pct(row["residual_pct_of_bang_bang"])} {row["residual_pct_of_allowable"]:7.1f} '
+              f'{m.maneuver_time_s:8.3f} {1e3 * m.final_angle_error_rad:10.2f} {est:7.3f}')
+    return rows
+
+
+def cmd_table2(args) -> int:
+    """Bang-bang, DL, the paper's ADL (ETFE) and our ADL on one plant: Table 2 and plots."""
+    cfg = _config(args)
+    plant = _plant(cfg, args)
+    runs = [('bang_bang', cfg, 'bang_bang', None), ('dl', cfg, 'dl', None),
+            ('adl_paper', paper_variant(cfg), 'adl', 'etfe'),
+            ('adl', cfg, 'adl', cfg.estimator.name)]
+    results = [simulate(c, name, est, plant=plant, seed=args.seed) for _, c, name, est in runs]
+    labels = [label for label, *_ in runs]
+    print(f'Table 2 (simulated, plant EI x {args.plant_ei_scale:g}, seed {args.seed}; '
+          f'allowable {cfg.controller.allowable_root_moment_n_m:.5f} N m = '
+          f'{cfg.controller.allowable_root_moment_n_m * cfg.sensors.gauge_gain_v_per_n_m:.2f} V)')
+    rows = _print_runs(results, cfg, labels, bb=results[0])
+    print('\nThe paper (experiment):  max [V] (%BB)   residual [V] (%BB)')
+    for label, (vmax, vres) in PAPER_TABLE2.items():
+        print(f'  {label:12s} {vmax:4.1f} ({100 * vmax / 2.9:5.1f} %)   '
+              f'{vres:4.1f} ({100 * vres / 1.5:5.1f} %)')
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        for row, label in zip(rows, labels):
+            row['run'] = label
+        (out / 'table2.json').write_text(json.dumps(rows, indent=1))
+        _plot_runs(out / 'runs.png', results, labels, cfg)
+        print(f'\nwrote {out / "table2.json"} and {out / "runs.png"}')
+    return 0
+
+
+def _plot_runs(path: Path, results, labels, cfg) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True)
+    allow = cfg.controller.allowable_root_moment_n_m
+    for r, label in zip(results, labels):
+        axes[0].plot(r.t_s, r.torque_n_m, label=label, lw=1.2)
+        axes[1].plot(r.t_s, r.root_moment_n_m, label=label, lw=1.0)
+        axes[2].plot(r.t_s, np.degrees(r.hub_angle_rad), label=label, lw=1.2)
+    for sign in (1, -1):
+        axes[1].axhline(sign * allow, color='k', ls='--', lw=1)
+    axes[1].text(0.01, allow * 1.05, 'allowable', fontsize=8)
+    axes[2].axhline(cfg.maneuver.slew_angle_deg, color='k', ls=':', lw=1)
+    axes[0].set_ylabel('torque [N m]')
+    axes[1].set_ylabel('root bending moment [N m]')
+    axes[2].set_ylabel('hub angle [deg]')
+    axes[2].set_xlabel('time [s]')
+    axes[0].legend(loc='upper right', fontsize=8, ncol=2)
+    axes[0].set_title('Slew of 60 deg: torque, root moment and angle (cf. Figs 10-18)')
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def sweep(cfg: TestbedConfig, controllers, seeds, scales=EI_SCALES, progress=None):
+    """Run every controller over plant EI scales and seeds; return a list of summary rows."""
+    rows = []
+    total = len(controllers) * len(scales) * len(seeds)
+    done = 0
+    bb_cache = {}
+    for scale in scales:
+        plant = cfg.plant.with_changes(ei_scale=scale)
+        for seed in seeds:
+            bb = bb_cache.setdefault((scale, seed), simulate(cfg, 'bang_bang', plant=plant,
+                                                             seed=seed))
+            for label, c, name, est in controllers:
+                r = bb if name == 'bang_bang' else simulate(c, name, est, plant=plant,
+                                                            seed=seed)
+                row = _row(r, bb)
+                row.update({'run': label, 'ei_scale': scale})
+                rows.append(row)
+                done += 1
+                if progress:
+                    progress(done, total)
+    return rows
+
+
+def default_runs(cfg: TestbedConfig):
+    """(label, config, controller, estimator) of the comparison set."""
+    runs = [(name, cfg, name, None) for name in ('bang_bang', 'zv', 'zvd', 'ei', 'dl')]
+    runs.append(('adl_paper', paper_variant(cfg), 'adl', 'etfe'))
+    runs.append(('adl', cfg, 'adl', cfg.estimator.name))
+    return runs
+
+
+def cmd_sweep(args) -> int:
+    cfg = _config(args)
+    seeds = list(range(args.seeds))
+
+    def progress(done, total):
+        if sys.stderr.isatty() or args.progress:
+            sys.stderr.write(f'\rsweep {done}/{total} runs')
+            sys.stderr.flush()
+    rows = sweep(cfg, default_runs(cfg), seeds, progress=progress)
+    sys.stderr.write('\n')
+    print_sweep(rows)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'sweep.json').write_text(json.dumps(rows))
+        plot_sweep(out / 'sweep.png', rows)
+        print(f'wrote {out / "sweep.json"} and {out / "sweep.png"}')
+    return 0
+
+
+def print_sweep(rows) -> None:
+    """Worst case over seeds per run and EI scale."""
+    labels = list(dict.fromkeys(r['run'] for r in rows))
+    scales = sorted({r['ei_scale'] for r in rows})
+    for key, title in (('max_root_moment_ratio', 'max root moment / allowable (worst seed)'),
+                       ('residual_ratio', 'residual / allowable (worst seed)'),
+                       ('maneuver_time_s', 'maneuver time [s] (worst seed)')):
+        print(f'\n{title}')
+        print(f'{"run":10s}' + ''.join(f'{s:>7.1f}' for s in scales))
+        for label in labels:
+            vals = [max(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
+                    for s in scales]
+            print(f'{label:10s}' + ''.join(f'{v:7.3f}' for v in vals))
+
+
+def plot_sweep(path: Path, rows) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    labels = list(dict.fromkeys(r['run'] for r in rows))
+    scales = sorted({r['ei_scale'] for r in rows})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for label in labels:
+        for ax, key in zip(axes, ('max_root_moment_ratio', 'residual_ratio')):
+            worst = [max(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
+                     for s in scales]
+            ax.plot(scales, worst, marker='o', label=label)
+    axes[0].axhline(1.0, color='k', ls='--', lw=1)
+    axes[0].set_ylabel('max root moment / allowable [-]')
+    axes[1].axhline(0.05, color='k', ls='--', lw=1)
+    axes[1].set_ylabel('residual root moment / allowable [-]')
+    axes[1].set_yscale('log')
+    for ax in axes:
+        ax.set_xlabel('plant EI / model EI [-]')
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle('Robustness to stiffness error (worst over seeds)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='adl-slew', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    def common(p, plant=True):
+        p.add_argument('--config', help='parameter YAML (default: config/table1.yaml)')
+        if plant:
+            p.add_argument('--plant-ei-scale', type=float, default=1.0,
+                           help='scale the simulated plant EI (not the model) [-]')
+            p.add_argument('--plant-tip-mass-kg', type=float, default=None,
+                           help='tip mass of the simulated plant (not the model) [kg]')
+            p.add_argument('--seed', type=int, default=0, help='sensor noise seed')
+
+    p = sub.add_parser('modes', help='modal frequencies and their ratio')
+    common(p, plant=False)
+    p.add_argument('--json', action='store_true')
+    p.set_defaults(func=cmd_modes)
+
+    p = sub.add_parser('feasibility', help='feasible DL band for a frequency ratio (eq 18)')
+    p.add_argument('--ratio', type=float, required=True, help='omega_2 / omega_1 [-]')
+    p.add_argument('--trigger-fraction', type=float, default=0.4)
+    p.add_argument('--json', action='store_true')
+    p.add_argument('--plot', help='write a Fig. 5-like PNG here')
+    p.set_defaults(func=cmd_feasibility)
+
+    p = sub.add_parser('simulate', help='simulate one maneuver offline')
+    common(p)
+    p.add_argument('--controller', choices=CONTROLLERS, default='adl')
+    p.add_argument('--estimator', choices=sorted(ESTIMATORS), default=None)
+    p.add_argument('--paper', action='store_true',
+                   help="the paper's ADL as printed (eq 11, no mode-2 split)")
+    p.add_argument('--json', action='store_true')
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('table2', help="bang-bang, DL, the paper's ADL and ours: Table 2")
+    common(p)
+    p.add_argument('--out', help='directory for table2.json and runs.png')
+    p.set_defaults(func=cmd_table2)
+
+    p = sub.add_parser('sweep', help='every controller over plant EI 0.6..1.4 and seeds')
+    common(p, plant=False)
+    p.add_argument('--seeds', type=int, default=5)
+    p.add_argument('--out', help='directory for sweep.json and sweep.png')
+    p.add_argument('--progress', action='store_true', help='show progress even if not a tty')
+    p.set_defaults(func=cmd_sweep)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of ``adl-slew``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f'adl-slew: error: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

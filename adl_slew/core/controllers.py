@@ -1,0 +1,530 @@
+"""Command generators: bang-bang, ZV/ZVD/EI-shaped bang-bang, traditional DL and ADL.
+
+Every generator has the same sample-synchronous interface, used by the offline simulation (in
+chunks) and by the controller node (one sample at a time), with the same results:
+
+- ``command_run(max_samples) -> (torque_n_m, n)``: the torque for the next sample and for how
+  many samples it stays so, given the measurements observed so far;
+- ``observe(measurement) -> consumed``: feed measurements of the following samples; the
+  generator stops after the first sample that changes its plan (a trigger) and says how many
+  it consumed. The command for sample k depends on measurements up to k - 1 (one sample of
+  computation delay, as on the real testbed).
+
+Grid rounding rule: switch times computed from frequencies (t2, t3, the half period of
+eq 15) are rounded to the nearest sample; A3 and t3 are then recomputed from the rounded t2
+(:func:`~adl_slew.core.dl.first_half_from_t2`) so that the vibration cancellation is exact
+for the switch that really happens. Durations copied by symmetry (eqs 12-13, 15) are copied
+in samples, so the torque integral of a rest-to-rest command is exactly zero. Bang-bang
+rounds its switch time up to the grid and lowers the torque so the rigid slew is exact.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import dl
+from .estimators import FrequencyEstimate
+from .params import CONTROLLERS, TestbedConfig, check_choice
+from .plant import ModalModel
+from .sensors import Measurement
+from .shapers import SHAPERS, convolve_on_grid
+
+#: ADL phases in order; torque level of each in units of T_max (A3 for the hold phases).
+ADL_PHASES = ('accel', 'coast_1', 'hold', 'coast_mid', 'decel_hold', 'coast_2', 'decel',
+              'done')
+NO_TRIGGER_DECEL = 'no_trigger_decel'
+
+
+@dataclass(frozen=True)
+class ControllerStatus:
+    """What a command generator has decided so far (published as the controller status).
+
+    Attributes
+    ----------
+    controller : str
+        Generator name.
+    phase : str
+        Current phase (ADL phases, or ``running``/``done`` for open-loop commands).
+    sample : int
+        Index of the next sample to command.
+    switch_times_s : tuple of float
+        Switch times known so far, t1 = 0 first [s].
+    dl_ratio, a3_ratio : float or None
+        Deflection limit and third-impulse amplitude in use [-].
+    omega_1_rad_s : float or None
+        First-mode frequency the shaper uses [rad/s].
+    t_star_s : float or None
+        Time the moment reached the trigger level [s].
+    flags : tuple of str
+        Exceptional events: ``estimate_late``, ``estimate_rejected``, ``fallback_model``,
+        ``no_trigger``, ``dl_capped``, ``a3_capped``, ``estimate_after_commit``, ``timeout``.
+    finished : bool
+        True once the command is zero for good.
+    end_time_s : float or None
+        Time from which the command is zero for good [s].
+    """
+
+    controller: str
+    phase: str
+    sample: int
+    switch_times_s: tuple
+    dl_ratio: float | None
+    a3_ratio: float | None
+    omega_1_rad_s: float | None
+    t_star_s: float | None
+    flags: tuple
+    finished: bool
+    end_time_s: float | None
+
+
+class TStarDetector:
+    """Finds t*: the first sample at which |root moment| reaches the trigger level (step 1)."""
+
+    def __init__(self, level_n_m: float):
+        self.level_n_m = float(level_n_m)
+        self.sample = 0
+        self.k_star: int | None = None
+
+    def observe(self, root_moment_n_m: np.ndarray) -> int:
+        """Consume samples up to and including the trigger sample; return how many."""
+        moment = np.asarray(root_moment_n_m)
+        if self.k_star is not None:
+            self.sample += moment.size
+            return moment.size
+        hits = np.flatnonzero(np.abs(moment) >= self.level_n_m)
+        if hits.size == 0:
+            self.sample += moment.size
+            return moment.size
+        self.k_star = self.sample + int(hits[0])
+        self.sample += int(hits[0]) + 1
+        return int(hits[0]) + 1
+
+
+def _run_length(values: np.ndarray) -> int:
+    """Number of leading samples equal to the first."""
+    change = np.flatnonzero(values != values[0])
+    return int(change[0]) if change.size else int(values.size)
+
+
+class SampledCommand:
+    """An open-loop command given as one torque per sample, zero afterwards."""
+
+    def __init__(self, name: str, torque_n_m: np.ndarray, dt_s: float):
+        self.name = name
+        self.torque_n_m = np.asarray(torque_n_m, dtype=float)
+        self.dt_s = dt_s
+        self.sample = 0
+        change = np.flatnonzero(np.diff(np.concatenate([[0.0], self.torque_n_m, [0.0]])))
+        self._switch_samples = change
+
+    def command_run(self, max_samples: int) -> tuple[float, int]:
+        """Torque for the next sample and how long it lasts (see module docstring)."""
+        k = self.sample
+        if k >= self.torque_n_m.size:
+            return 0.0, max_samples
+        ahead = self.torque_n_m[k:k + max_samples]
+        return float(ahead[0]), _run_length(ahead)
+
+    def observe(self, measurement: Measurement) -> int:
+        """Open loop: every measurement is consumed and changes nothing."""
+        n = int(np.asarray(measurement.root_moment_n_m).size)
+        self.sample += n
+        return n
+
+    @property
+    def finished(self) -> bool:
+        """True once the command is zero for good."""
+        return self.sample >= self.torque_n_m.size
+
+    def status(self) -> ControllerStatus:
+        """Current status; the switch times are those of the whole command."""
+        return ControllerStatus(
+            controller=self.name, phase='done' if self.finished else 'running',
+            sample=self.sample,
+            switch_times_s=tuple(float(k) * self.dt_s for k in self._switch_samples),
+            dl_ratio=None, a3_ratio=None, omega_1_rad_s=None, t_star_s=None, flags=(),
+            finished=self.finished, end_time_s=self.torque_n_m.size * self.dt_s)
+
+
+def bang_bang_torque(cfg: TestbedConfig, model: ModalModel) -> np.ndarray:
+    """Rigid-body time-optimal bang-bang torque on the sample grid [N m per sample].
+
+    The switch time sqrt(theta_f J / T) is rounded up to N samples and the torque lowered to
+    theta_f J / (N dt)^2 <= T_max, so the rigid slew is exactly theta_f.
+    """
+    dt = cfg.maneuver.dt_s
+    inertia = model.rigid_inertia_kg_m2
+    t_switch = dl.bang_bang_switch_time_s(cfg.maneuver.slew_angle_rad, inertia,
+                                          cfg.plant.max_torque_n_m)
+    n = int(math.ceil(t_switch / dt - 1e-9))
+    torque = cfg.maneuver.slew_angle_rad * inertia / (n * dt) ** 2
+    return np.concatenate([np.full(n, torque), np.full(n, -torque)])
+
+
+def _shaper_for(name: str, cfg: TestbedConfig, omega_rad_s: float):
+    zeta = cfg.plant.damping_ratio
+    if name == 'ei':
+        return SHAPERS[name](omega_rad_s, zeta, vtol_ratio=cfg.controller.ei_vtol_ratio)
+    return SHAPERS[name](omega_rad_s, zeta)
+
+
+def dl_torque(cfg: TestbedConfig, model: ModalModel) -> np.ndarray:
+    """Traditional (non-adaptive) DL command from the model's omega_1 and a given DL.
+
+    Eqs (7)-(8) give t2 and t3 (rounded, see module docstring); t4 solves eq (14) for the
+    rigid model in closed form (no measurement); eqs (12)-(15) give the rest.
+    """
+    dt = cfg.maneuver.dt_s
+    omega = float(model.flexible_omega_rad_s[0])
+    torque = cfg.plant.max_torque_n_m
+    accel = torque / model.rigid_inertia_kg_m2
+    first = dl.dl_first_half(omega, cfg.controller.dl_ratio)
+    k2 = max(1, int(round(first.t2_s / dt)))
+    first = dl.first_half_from_t2(omega, k2 * dt)
+    k3 = max(k2, int(round(first.t3_s / dt)))
+    t2, t3 = k2 * dt, k3 * dt
+    a3 = first.a3_ratio
+    # Rigid motion after t3: v = a (t2 + A3 (t - t3)); theta = a (t2^2/2 + t2 (t - t2)
+    # + A3 (t - t3)^2 / 2). Eq (14): theta + v pi / (2 w) = theta_f / 2, a quadratic in
+    # s = t - t3.
+    lead = math.pi / (2.0 * omega)
+    c2 = 0.5 * a3
+    c1 = t2 + a3 * lead
+    c0 = 0.5 * t2 ** 2 + t2 * (t3 - t2) + t2 * lead - cfg.maneuver.slew_angle_rad / (2 * accel)
+    s = (-c1 + math.sqrt(c1 ** 2 - 4.0 * c2 * c0)) / (2.0 * c2) if c0 < 0 else 0.0
+    k4 = k3 + int(round(s / dt))
+    return _dl_profile(k2, k3, k4, int(round(math.pi / (omega * dt))), a3) * torque
+
+
+def _dl_profile(k2: int, k3: int, k4: int, half_period_samples: int, a3: float
+                ) -> np.ndarray:
+    """Eq (5) on the grid: levels 1, 0, A3, 0, -A3, 0, -1 between the switch samples."""
+    k5 = k4 + half_period_samples
+    k6 = k5 + (k4 - k3)
+    k7 = k6 + (k3 - k2)
+    k8 = k7 + k2
+    levels = (1.0, 0.0, a3, 0.0, -a3, 0.0, -1.0)
+    bounds = (0, k2, k3, k4, k5, k6, k7, k8)
+    out = np.zeros(k8)
+    for level, start, stop in zip(levels, bounds[:-1], bounds[1:]):
+        out[start:stop] = level
+    return out
+
+
+class AdlController:
+    """Adaptive deflection-limiting shaper (Sec. II.C), as an online state machine.
+
+    Steps 1-3 (t*, omega_2, omega_1) come from an estimator through :meth:`apply_estimate`;
+    the controller also detects t* itself so that it can fall back on the model when no
+    usable estimate arrives before t2 is due. Steps 4-6 (DL, A3, t2, t3, the online t4 of
+    eq 14 and t5..t8 of eq 15) are here.
+
+    Beyond the paper (each switchable in ``ControllerParams``):
+
+    - ``adl_dl_rule: estimator``: A3 from the static moment gain the estimator identified,
+      so that the hold moment equals the allowable one, instead of eq (11)'s single-mode
+      reading of t*, which noise on the moment makes very uncertain;
+    - ``adl_mode2_shaping``: the switches t4 and t5, half a first-mode period apart, excite
+      the second mode in phase when omega_2/omega_1 is near an even number (5.88 for Table
+      1); each is split into two half steps centred on it, half a period of the *estimated*
+      omega_2 apart (a centred ZV shaper). Centred splits leave the first-mode cancellation
+      of the (t4, t5) pair, the antisymmetry and the zero net impulse exact; the switches of
+      the two triples (t1-t3, t6-t8) stay sharp because splitting one of them would break the
+      first-mode design (and a shaped onset would delay t* past t2). The t4 rule accounts
+      for the split;
+    - the t4 rule uses the rigid-body angle: the hub angle minus the quasi-static flexible
+      offset the model predicts for the hold torque (scaled by the estimated stiffness).
+    """
+
+    name = 'adl'
+
+    def __init__(self, cfg: TestbedConfig, model: ModalModel):
+        self.cfg = cfg
+        self.model = model
+        ctl = cfg.controller
+        self.dt_s = cfg.maneuver.dt_s
+        self.torque_n_m = cfg.plant.max_torque_n_m
+        self.omega_model = float(model.flexible_omega_rad_s[0])
+        self.ratio_2_1 = float(model.flexible_omega_rad_s[1] / self.omega_model) \
+            if model.flexible_omega_rad_s.size > 1 else math.inf
+        self.accel_rad_s2 = self.torque_n_m / model.rigid_inertia_kg_m2
+        flex = slice(1, None)
+        # Hub angle per unit constant torque due to the quasi-static beam deflection.
+        self.hub_offset_rad_per_n_m = float(np.sum(
+            model.angle_gain[flex] * model.input_gain[flex] / model.omega_rad_s[flex] ** 2))
+        self.detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
+        self.sample = 0
+        self.schedule: list[tuple[int, str]] = [(0, 'accel')]
+        # Output torque steps (sample, amplitude [N m]); the output is their running sum.
+        self.edges: list[tuple[int, float]] = [(0, self.torque_n_m)]
+        self.half_split_samples = 0
+        self.flags: list[str] = []
+        self.a3 = None
+        self.dl_ratio = None
+        self.omega = None
+        self.omega_second = None
+        self.t_star_s = None
+        self.k2_deadline = None
+        self.pending: FrequencyEstimate | None = None
+        self.end_sample = None
+
+    # ----------------------------------------------------------------- schedule helpers
+    def _phase_at(self, k: int) -> str:
+        phase = self.schedule[0][1]
+        for start, name in self.schedule:
+            if start <= k:
+                phase = name
+        return phase
+
+    def _start_of(self, phase: str) -> int | None:
+        for start, name in self.schedule:
+            if name == phase:
+                return start
+        return None
+
+    def _level(self, phase: str) -> float:
+        a3 = self.a3 if self.a3 is not None else 0.0
+        return {'accel': 1.0, 'coast_1': 0.0, 'hold': a3, 'coast_mid': 0.0,
+                'decel_hold': -a3, 'coast_2': 0.0, 'decel': -1.0, 'done': 0.0,
+                NO_TRIGGER_DECEL: -1.0}[phase] * self.torque_n_m
+
+    def _add(self, k: int, phase: str, how: str) -> None:
+        """Append a switch of the command to ``phase`` at sample k.
+
+        ``how`` places its output step: ``sharp`` at k, or ``split`` as two half steps at
+        k - h and k + h (h = half the mode-2 split).
+        """
+        step = self._level(phase) - self._level(self.schedule[-1][1])
+        self.schedule.append((k, phase))
+        h = self.half_split_samples
+        if how == 'split' and h > 0:
+            self.edges += [(k - h, 0.5 * step), (k + h, 0.5 * step)]
+        else:
+            self.edges.append((k, step))
+        self.end_sample = max(s for s, _ in self.edges) if phase == 'done' else None
+
+    def _flag(self, flag: str) -> None:
+        if flag not in self.flags:
+            self.flags.append(flag)
+
+    # ----------------------------------------------------------------- estimate handling
+    def apply_estimate(self, estimate: FrequencyEstimate) -> None:
+        """Hand over an estimate; it takes effect before the next command."""
+        self.pending = estimate
+
+    def _plausible(self, omega: float) -> bool:
+        ctl = self.cfg.controller
+        return (math.isfinite(omega) and ctl.plausible_omega_min_ratio * self.omega_model
+                <= omega <= ctl.plausible_omega_max_ratio * self.omega_model)
+
+    def _dl_for(self, omega: float, estimate: FrequencyEstimate | None) -> float:
+        ctl = self.cfg.controller
+        gain = estimate.static_gain_n_m_per_n_m if estimate is not None else None
+        if ctl.adl_dl_rule == 'estimator' and gain is not None and gain > 0.0:
+            # The hold moment is A3 T g; A3 = 2 DL.
+            target = (1.0 - ctl.limit_margin_ratio) * ctl.allowable_root_moment_n_m
+            return target / (2.0 * gain * self.torque_n_m)
+        return dl.dl_from_t_star(omega, self.t_star_s, ctl.trigger_fraction)
+
+    def _update(self) -> None:
+        """Apply a pending estimate or the fallback deadline before commanding a sample."""
+        if self.pending is not None and 'no_trigger' in self.flags:
+            self.pending = None  # the maneuver no longer needs one
+        if self.pending is not None:
+            estimate, self.pending = self.pending, None
+            omega = float(estimate.omega_1_rad_s)
+            if not self._plausible(omega):
+                self._flag('estimate_rejected')
+                if self.omega is None and self.t_star_s is not None:
+                    self._commit_fallback()
+            elif self.omega is None:
+                self._commit(omega, self._dl_for(omega, estimate))
+            else:
+                self._flag('estimate_after_commit')
+                if self._start_of('coast_mid') is None:
+                    self.omega_second = omega  # still in time for t4 and t5
+        if (self.omega is None and self.k2_deadline is not None
+                and self.sample >= self.k2_deadline):
+            self._flag('fallback_model')
+            self._commit_fallback()
+
+    def _fallback_omega(self) -> float:
+        return self.omega_model * self.cfg.controller.fallback_margin_ratio
+
+    def _commit_fallback(self) -> None:
+        omega = self._fallback_omega()
+        self._commit(omega, dl.dl_from_t_star(omega, self.t_star_s,
+                                              self.cfg.controller.trigger_fraction))
+
+    def _commit(self, omega: float, dl_ratio: float) -> None:
+        """Fix omega_1, DL, A3, t2, t3 (steps 4-5) and the mode-2 split."""
+        dt = self.dt_s
+        if dl_ratio > dl.DL_TORQUE_CAP:
+            self._flag('dl_capped')
+            dl_ratio = dl.DL_TORQUE_CAP
+        dl_ratio = max(dl_ratio, 1e-6)
+        t2 = math.acos(1.0 - 2.0 * dl_ratio ** 2) / omega
+        k2 = max(1, int(round(t2 / dt)))
+        if k2 < self.sample:
+            self._flag('estimate_late')
+            k2 = self.sample
+        if omega * k2 * dt < math.pi:
+            first = dl.first_half_from_t2(omega, k2 * dt)
+            if 2.0 * math.sin(0.5 * omega * k2 * dt) > 1.0:
+                self._flag('a3_capped')
+            a3, t3 = first.a3_ratio, first.t3_s
+        else:
+            self._flag('a3_capped')
+            a3, t3 = 1.0, k2 * dt
+        k3 = max(k2, int(round(t3 / dt)))
+        self.omega = self.omega_second = omega
+        self.dl_ratio = 0.5 * a3
+        self.a3 = a3
+        self._set_split(omega * self.ratio_2_1)
+        self._add(k2, 'coast_1', 'sharp')
+        self._add(k3, 'hold', 'sharp')
+
+    def _set_split(self, omega_2: float) -> None:
+        if self.cfg.controller.adl_mode2_shaping and math.isfinite(omega_2):
+            # Half of the ZV spacing pi / omega_2, on the grid (the split must be centred).
+            self.half_split_samples = int(round(0.5 * math.pi / (omega_2 * self.dt_s)))
+
+    # ----------------------------------------------------------------- interface
+    def _next_change(self, k: int) -> int | None:
+        later = [start for start, _ in self.edges if start > k]
+        if self.omega is None and self.k2_deadline is not None:
+            later.append(self.k2_deadline)
+        return min(later) if later else None
+
+    def _output(self, k: int) -> float:
+        return float(sum(step for start, step in self.edges if start <= k))
+
+    def command_run(self, max_samples: int) -> tuple[float, int]:
+        """Torque for the next sample and how long it lasts (see module docstring)."""
+        self._update()
+        k = self.sample
+        change = self._next_change(k)
+        n = max_samples if change is None else max(1, min(max_samples, change - k))
+        return self._output(k), n
+
+    def observe(self, measurement: Measurement) -> int:
+        """Consume measurements up to the first trigger (t*, half slew or t4)."""
+        moment = np.asarray(measurement.root_moment_n_m)
+        n = moment.size
+        k = self.sample
+        consumed = n
+        if self._phase_at(k) == 'accel' and self.omega is None and self.t_star_s is None:
+            consumed = self.detector.observe(moment)
+            half = np.flatnonzero(np.asarray(measurement.hub_angle_rad[:consumed])
+                                  >= 0.5 * self.cfg.maneuver.slew_angle_rad)
+            if half.size:
+                consumed = int(half[0]) + 1
+                self._no_trigger(k + consumed)
+            elif self.detector.k_star is not None:
+                self._on_t_star(self.detector.k_star)
+        else:
+            hold = self._start_of('hold')
+            if hold is not None and self._start_of('coast_mid') is None and k + n >= hold:
+                consumed = self._observe_hold(measurement, k, hold)
+        self.sample = k + consumed
+        return consumed
+
+    def _on_t_star(self, k_star: int) -> None:
+        self.t_star_s = k_star * self.dt_s
+        omega = self._fallback_omega()
+        dl_fb = min(dl.dl_from_t_star(omega, self.t_star_s, self.cfg.controller.trigger_fraction),
+                    dl.DL_TORQUE_CAP)
+        t2 = math.acos(1.0 - 2.0 * max(dl_fb, 1e-6) ** 2) / omega
+        self.k2_deadline = max(k_star + 1, int(round(t2 / self.dt_s)))
+
+    def _no_trigger(self, k_switch: int) -> None:
+        """Half the slew reached before t*: deflection limiting is not needed (Sec. II.C).
+
+        The controller mirrors the acceleration (rigid bang-bang about this instant);
+        documented choice, as the paper leaves the case open.
+        """
+        self._flag('no_trigger')
+        self.a3 = 1.0
+        self._add(k_switch, NO_TRIGGER_DECEL, 'sharp')
+        self._add(2 * k_switch, 'done', 'sharp')
+
+    def _observe_hold(self, measurement: Measurement, k: int, hold: int) -> int:
+        """Eq (14), generalised: switch when the predicted mid-coast angle reaches theta_f/2.
+
+        With the t4 switch split into half steps at t4 - D/2 and t4 + D/2, the decision is
+        taken at t4 - D/2 from the rigid prediction of the angle at the centre of antisymmetry
+        (the middle of the coast): theta + rate (pi/(2 w) + D/2) + a A3 D pi / (4 w), theta
+        being the hub angle less the quasi-static beam offset (eq 14 when D = 0). The switch
+        is commanded one sample after the measurement, hence the extra lead, and the crossing
+        is rounded to the nearest sample.
+        """
+        omega = self.omega_second
+        dt = self.dt_s
+        delay = 2 * self.half_split_samples * dt
+        scale = (self.omega_model / omega) ** 2
+        offset = self.hub_offset_rad_per_n_m * self.a3 * self.torque_n_m * scale
+        lead = math.pi / (2.0 * omega) + 0.5 * delay + 1.5 * dt
+        extra = self.accel_rad_s2 * self.a3 * delay * math.pi / (4.0 * omega)
+        angle = np.asarray(measurement.hub_angle_rad) - offset
+        predicted = angle + np.asarray(measurement.hub_rate_rad_s) * lead + extra
+        index = np.arange(k, k + predicted.size)
+        hits = np.flatnonzero((index >= hold - 1)
+                              & (predicted >= 0.5 * self.cfg.maneuver.slew_angle_rad))
+        if hits.size == 0:
+            return predicted.size
+        self._schedule_second_half(k + int(hits[0]) + 1 + self.half_split_samples)
+        return int(hits[0]) + 1
+
+    def _schedule_second_half(self, k4: int) -> None:
+        k2, k3 = self._start_of('coast_1'), self._start_of('hold')
+        k5 = k4 + int(round(math.pi / (self.omega_second * self.dt_s)))
+        k6 = k5 + (k4 - k3)
+        k7 = k6 + (k3 - k2)
+        k8 = k7 + k2
+        self._add(k4, 'coast_mid', 'split')
+        self._add(k5, 'decel_hold', 'split')
+        self._add(k6, 'coast_2', 'sharp')
+        self._add(k7, 'decel', 'sharp')
+        self._add(k8, 'done', 'sharp')
+
+    @property
+    def finished(self) -> bool:
+        """True once the command is zero for good."""
+        return self.end_sample is not None and self.sample >= self.end_sample
+
+    def status(self) -> ControllerStatus:
+        """Current decisions (phase, switch times, DL, A3, omega_1, flags)."""
+        end = self.end_sample
+        return ControllerStatus(
+            controller=self.name, phase=self._phase_at(self.sample), sample=self.sample,
+            switch_times_s=tuple(start * self.dt_s for start, _ in self.schedule),
+            dl_ratio=self.dl_ratio, a3_ratio=self.a3, omega_1_rad_s=self.omega,
+            t_star_s=self.t_star_s, flags=tuple(self.flags), finished=self.finished,
+            end_time_s=None if end is None else end * self.dt_s)
+
+
+def make_controller(name: str, cfg: TestbedConfig, model: ModalModel):
+    """Build the command generator ``name`` for the model the controllers assume.
+
+    Parameters
+    ----------
+    name : str
+        One of ``bang_bang``, ``zv``, ``zvd``, ``ei``, ``dl``, ``adl``.
+    cfg : TestbedConfig
+        Scenario; ``cfg.plant`` is the model.
+    model : ModalModel
+        ``modal_model(cfg.plant)``.
+    """
+    check_choice('controller', name, CONTROLLERS)
+    dt = cfg.maneuver.dt_s
+    if name == 'adl':
+        return AdlController(cfg, model)
+    if name == 'dl':
+        return SampledCommand(name, dl_torque(cfg, model), dt)
+    torque = bang_bang_torque(cfg, model)
+    if name != 'bang_bang':
+        shaper = _shaper_for(name, cfg, float(model.flexible_omega_rad_s[0]))
+        torque = convolve_on_grid(torque, shaper, dt)
+    return SampledCommand(name, torque, dt)

@@ -1,0 +1,131 @@
+"""Deflection-limiting shaper equations (eqs 5-18 of the paper) as pure functions.
+
+Conventions: every switch time is measured from the start of the maneuver (t_1 = 0) and the
+shaper of eq (5) acts on a bang-bang torque of amplitude T_max, so the torque levels are
++1, 0, +A3, 0, -A3, 0, -1, 0 (times T_max) between consecutive switches.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .params import check_range
+
+#: DL can never exceed this: A3 = 2 DL is a torque fraction and the motor is torque limited.
+DL_TORQUE_CAP = 0.5
+
+
+@dataclass(frozen=True)
+class DlFirstHalf:
+    """First-half DL shaper parameters (eqs 7, 8a, 8b).
+
+    Attributes
+    ----------
+    dl_ratio : float
+        Deflection limit DL [-].
+    a3_ratio : float
+        Amplitude of the third impulse A3 = 2 DL, as a fraction of T_max [-].
+    t2_s, t3_s : float
+        Second and third command switch times [s].
+    """
+
+    dl_ratio: float
+    a3_ratio: float
+    t2_s: float
+    t3_s: float
+
+
+def dl_first_half(omega_1_rad_s: float, dl_ratio: float) -> DlFirstHalf:
+    """A3, t2 and t3 for a deflection limit DL (eqs 7, 8a, 8b).
+
+    Parameters
+    ----------
+    omega_1_rad_s : float
+        First modal frequency [rad/s] (damping neglected, omega_d = omega_1).
+    dl_ratio : float
+        Deflection limit DL in (0, 0.5] [-].
+    """
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    check_range('dl_ratio', dl_ratio, 0.0, DL_TORQUE_CAP, low_open=True)
+    return DlFirstHalf(dl_ratio=dl_ratio, a3_ratio=2.0 * dl_ratio,
+                       t2_s=math.acos(1.0 - 2.0 * dl_ratio ** 2) / omega_1_rad_s,
+                       t3_s=math.acos(-dl_ratio) / omega_1_rad_s)
+
+
+def first_half_from_t2(omega_1_rad_s: float, t2_s: float) -> DlFirstHalf:
+    """A3 and t3 that cancel the vibration left by a switch-off at ``t2_s``.
+
+    After full torque on [0, t2) the first mode, normalised by its static deflection,
+    oscillates about zero as R cos(w (t - t2) - phi) with R = 2 sin(w t2 / 2) and
+    phi = pi/2 - w t2 / 2. Applying A3 = R at its peak, t3 = t2 + phi / w, leaves it static at
+    A3: the same result as eqs (7)-(8) when t2 comes from eq (8a), and exact for any t2, e.g.
+    one rounded to the sample grid or one forced by a late estimate. A3 is capped at 1 (the
+    torque limit); beyond w t2 = pi/3 the cap leaves a residual that the caller must flag.
+    """
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    check_range('t2_s', t2_s, 0.0, math.pi / omega_1_rad_s, low_open=True)
+    half_phase = 0.5 * omega_1_rad_s * t2_s
+    a3 = 2.0 * math.sin(half_phase)
+    return DlFirstHalf(dl_ratio=0.5 * min(a3, 1.0), a3_ratio=min(a3, 1.0), t2_s=t2_s,
+                       t3_s=t2_s + (0.5 * math.pi - half_phase) / omega_1_rad_s)
+
+
+def second_half(t2_s: float, t3_s: float, t4_s: float, omega_1_rad_s: float
+                ) -> tuple[float, float, float, float]:
+    """t5..t8 from t2, t3, t4 and omega_1 (eq 15, equivalent to eqs 12-13)."""
+    half_period = math.pi / omega_1_rad_s
+    t5 = t4_s + half_period
+    return (t5, 2.0 * t4_s + half_period - t3_s, 2.0 * t4_s + half_period - t2_s,
+            2.0 * t4_s + half_period)
+
+
+def dl_from_t_star(omega_1_rad_s: float, t_star_s: float, trigger_fraction: float = 0.4
+                   ) -> float:
+    """Deflection limit from the time t* at which the moment reached the trigger (eq 11).
+
+    DL = (1 - cos(w1 t*)) / (2 f) with f the trigger fraction (f = 0.4 gives 1.25 (1 - cos)).
+    """
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    check_range('t_star_s', t_star_s, 0.0, None)
+    return (1.0 - math.cos(omega_1_rad_s * t_star_s)) / (2.0 * trigger_fraction)
+
+
+def t_star_from_dl(omega_1_rad_s: float, dl_ratio: float, trigger_fraction: float = 0.4
+                   ) -> float:
+    """Time at which the trigger fraction of the allowable deflection appears (eq 16)."""
+    arg = 1.0 - 2.0 * trigger_fraction * dl_ratio
+    check_range('dl_ratio', dl_ratio, 0.0, 1.0 / trigger_fraction, low_open=True)
+    return math.acos(arg) / omega_1_rad_s
+
+
+def feasible_dl_band(frequency_ratio: float, trigger_fraction: float = 0.4
+                     ) -> tuple[float, float]:
+    """The band of DL for which ADL can work (eq 18 with the torque cap A3 = 2 DL <= 1).
+
+    Lower bound (eq 17-18): t* must exceed half a period of the second mode so that the ETFE
+    can see it, and t* must come before t2 (DL > trigger fraction). Upper bound: the torque
+    cap. The band is empty (low >= high) when the frequency ratio is too small.
+
+    Parameters
+    ----------
+    frequency_ratio : float
+        omega_2 / omega_1 [-], > 1.
+    trigger_fraction : float
+        Fraction of the allowable deflection that triggers the estimate (0.4) [-].
+
+    Returns
+    -------
+    (dl_min, dl_max) : tuple of float
+        DL must satisfy dl_min < DL <= dl_max.
+    """
+    check_range('frequency_ratio', frequency_ratio, 1.0, None, low_open=True)
+    check_range('trigger_fraction', trigger_fraction, 0.0, 0.5, low_open=True)
+    etfe_bound = (1.0 - math.cos(math.pi / frequency_ratio)) / (2.0 * trigger_fraction)
+    return max(etfe_bound, trigger_fraction), DL_TORQUE_CAP
+
+
+def bang_bang_switch_time_s(slew_angle_rad: float, inertia_kg_m2: float, torque_n_m: float
+                            ) -> float:
+    """Rigid-body time-optimal switch time sqrt(theta_f J / T) [s] (total time is twice it)."""
+    check_range('slew_angle_rad', slew_angle_rad, 0.0, None, low_open=True)
+    return math.sqrt(slew_angle_rad * inertia_kg_m2 / torque_n_m)

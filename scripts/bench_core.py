@@ -1,0 +1,68 @@
+"""Benchmark of the offline core: the issue's scenario, goals and speed, printed as figures.
+
+Scenario: Table 1, 60 deg, 1 kHz, default sensor noise, plant EI scale 0.6..1.4 in steps of
+0.1 (model fixed at Table 1), ``--seeds`` seeds each (default 5). Prints, per EI scale, the
+worst case over seeds of: max root moment / allowable, residual / allowable, maneuver time /
+bang-bang, and the p95 of |omega_1 error|; then the speed of one simulated maneuver as a
+multiple of real time, against the same maneuver run sample by sample (the node graph's
+loop) measured in the same run.
+
+    python scripts/bench_core.py [--seeds N]
+"""
+import argparse
+import time
+
+import numpy as np
+
+from adl_slew.cli import EI_SCALES, default_runs, sweep
+from adl_slew.core.params import load_config
+from adl_slew.core.simulate import simulate
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--seeds', type=int, default=5)
+    args = parser.parse_args()
+    cfg = load_config()
+    runs = [r for r in default_runs(cfg) if r[0] in ('bang_bang', 'dl', 'adl_paper', 'adl')]
+    rows = sweep(cfg, runs, list(range(args.seeds)))
+    print(f'scenario: Table 1, EI scale {EI_SCALES[0]}..{EI_SCALES[-1]}, {args.seeds} seeds')
+    print(f'{"run":10s} {"EI":>4s} {"max/allow":>9s} {"resid/allow":>11s} {"time/BB":>8s} '
+          f'{"w1 err p95 %":>12s} {"flags":s}')
+    for label, *_ in runs:
+        for scale in EI_SCALES:
+            sel = [r for r in rows if r['run'] == label and r['ei_scale'] == scale]
+            bb = [r for r in rows if r['run'] == 'bang_bang' and r['ei_scale'] == scale]
+            t_bb = max(r['maneuver_time_s'] for r in bb)
+            errs = [abs(r['omega_1_estimate_rad_s'] / r['omega_1_true_rad_s'] - 1) * 100
+                    for r in sel if r['omega_1_estimate_rad_s'] is not None]
+            p95 = f'{np.percentile(errs, 95):12.2f}' if errs else f'{"-":>12s}'
+            flags = sorted({f for r in sel for f in r['flags']})
+            print(f'{label:10s} {scale:4.1f} {max(r["max_root_moment_ratio"] for r in sel):9.3f} '
+                  f'{max(r["residual_ratio"] for r in sel):11.3f} '
+                  f'{max(r["maneuver_time_s"] for r in sel) / t_bb:8.3f} {p95} {",".join(flags)}')
+    for label, *_ in runs:
+        sel = [r for r in rows if r['run'] == label]
+        worst = max(r['max_root_moment_ratio'] for r in sel)
+        print(f'overall worst {label:10s}: max/allow {worst:.3f}'
+              f'  resid/allow {max(r["residual_ratio"] for r in sel):.3f}')
+
+    # Speed: chunked offline simulation vs the sample-by-sample loop, same maneuver.
+    for name in ('bang_bang', 'adl'):
+        simulate(cfg, name, seed=0)
+        reps = 20
+        t0 = time.perf_counter()
+        for i in range(reps):
+            result = simulate(cfg, name, seed=i)
+        chunked = (time.perf_counter() - t0) / reps
+        t0 = time.perf_counter()
+        simulate(cfg, name, seed=0, max_chunk_samples=1)
+        per_sample = time.perf_counter() - t0
+        sim_s = result.t_s[-1] + cfg.maneuver.dt_s
+        print(f'speed {name:9s}: {sim_s:.2f} s simulated in {chunked * 1e3:.1f} ms = '
+              f'{sim_s / chunked:.0f}x real time (sample by sample: {per_sample * 1e3:.0f} ms, '
+              f'{sim_s / per_sample:.0f}x; chunking gains {per_sample / chunked:.0f}x)')
+
+
+if __name__ == '__main__':
+    main()

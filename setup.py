@@ -1,0 +1,30 @@
+"""ament_python build of adl_slew (colcon on a ROS install, or plain pip)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'adl_slew'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools', 'numpy>=1.26', 'scipy>=1.11', 'pyyaml', 'matplotlib'],
+    extras_require={'test': ['pytest', 'flake8']},
+    zip_safe=True,
+    maintainer='adl_slew developers',
+    maintainer_email='adl-slew@example.org',
+    description='Slewing flexible-structure testbed with adaptive deflection-limiting shaping',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'adl-slew = adl_slew.cli:main',
+        ],
+    },
+)
