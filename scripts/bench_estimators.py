@@ -9,7 +9,7 @@ Sec II.C of the paper), that sample included. The model the estimators use stays
 
 Usage::
 
-    PYTHONPATH=. python scripts/bench_estimators.py [--seeds 200] [--priors 0.05,100]
+    PYTHONPATH=. python scripts/bench_estimators.py [--seeds 200] [--priors 0,0.01,0.05,100]
         [--gain-error-ratio 0.0]
 
 Prints one row per EI scale: true omega_1, t* [samples], the ETFE's and ``model_fit``'s
@@ -94,23 +94,25 @@ def t_star_window(ei_scale: float, seed: int, gain_error_ratio: float = 0.0
                             noise_std_n_m())
 
 
-def _errors_row(errors: np.ndarray) -> list[str]:
+def _errors(errors: np.ndarray) -> str:
+    """Signed mean, mean and 95th percentile of the absolute relative error [%]."""
     abs_error = np.abs(errors)
-    return [f'{100 * errors.mean():+6.2f}', f'{100 * abs_error.mean():5.2f}',
-            f'{100 * np.percentile(abs_error, 95):5.2f}']
+    return f'{100 * errors.mean():+6.2f} {100 * abs_error.mean():5.2f} ' \
+           f'{100 * np.percentile(abs_error, 95):5.2f}'
 
 
 def run(seeds: int, priors: list[float], gain_error_ratio: float) -> None:
     """Print the benchmark table."""
     model = modal_model(MODEL)
     rng = np.random.default_rng(12345)
-    head = f"{'EI':>4} {'w1 rad/s':>8} {'t* samples':>10} | {'etfe: bias':>10} " \
-           f"{'mean':>5} {'p95':>5}"
-    for prior in priors:
-        head += f" | {'fit p=' + format(prior, 'g') + ': bias':>16} {'mean':>5} {'p95':>5} " \
-                f"{'RMSE/CRB':>8}"
-    print(f'{seeds} seeds per EI scale; errors of omega_1 in % of the true value; '
-          f'gauge gain error std {100 * gain_error_ratio:g} %')
+    groups = f"{'':26}| {'etfe (paper)':<18}" + ''.join(
+        f"| {'model_fit, p = ' + format(p, 'g'):<24}" for p in priors)
+    head = f"{'EI':>4} {'w1 rad/s':>8} {'t* samples':>12} | {'bias':>6} {'mean':>5} {'p95':>5} " \
+        + f"| {'bias':>6} {'mean':>5} {'p95':>5} {'R/CRB':>5} " * len(priors)
+    print(f'{seeds} seeds per EI scale; errors of omega_1 in % of the true value (bias = mean '
+          f'error, mean / p95 of |error|); R/CRB = RMSE / Cramer-Rao bound; p = '
+          f'gain_prior_ratio; gauge gain error std {100 * gain_error_ratio:g} %')
+    print(groups)
     print(head)
     print('-' * len(head))
     times = []
@@ -133,24 +135,23 @@ def run(seeds: int, priors: list[float], gain_error_ratio: float) -> None:
                 crb[prior].append(crb_omega_1(window, omega_1, model, gain_prior_ratio=prior)
                                   / omega_1)
         lengths = np.array(lengths)
-        line = f'{ei_scale:4.1f} {omega_1:8.3f} {np.median(lengths):5.0f} ' \
-               f'[{lengths.min()}-{lengths.max()}] | ' + ' '.join(_errors_row(np.array(etfe_err)))
+        line = f'{ei_scale:4.1f} {omega_1:8.3f} {np.median(lengths):4.0f} ' \
+               f"{f'[{lengths.min()}-{lengths.max()}]':>7} | {_errors(np.array(etfe_err))} "
         for prior in priors:
             errors = np.array(fit_err[prior])
             ratio = math.sqrt(np.mean(errors ** 2) / np.mean(np.square(crb[prior])))
-            line += ' | ' + ' '.join(f'{v:>{w}}' for v, w in
-                                     zip(_errors_row(errors), (16, 5, 5))) + f' {ratio:8.2f}'
+            line += f'| {_errors(errors)} {ratio:5.2f} '
         print(line)
     times = np.array(times) * 1e3
     print(f'model_fit time per call: median {np.median(times):.2f} ms, '
-          f'max {times.max():.2f} ms')
+          f'99th percentile {np.percentile(times, 99):.2f} ms, max {times.max():.2f} ms')
 
 
 def main(argv: list[str] | None = None) -> None:
     """Command line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seeds', type=int, default=200, help='noise seeds per EI scale')
-    parser.add_argument('--priors', default='0.05,100',
+    parser.add_argument('--priors', default='0,0.01,0.05,100',
                         help='comma-separated gain_prior_ratio values for model_fit [-]')
     parser.add_argument('--gain-error-ratio', type=float, default=0.0,
                         help='std of a random gauge calibration error per seed [-]')

@@ -63,9 +63,10 @@ from .params import EstimatorParams, check_choice, check_range
 from .plant import ModalModel
 
 MIN_WINDOW_SAMPLES = 8
-# The coarse grid of model_fit steps omega_1 so that the phase of every mode carrying more
-# than _GRID_SHARE of the static moment moves by at most _GRID_PHASE_RAD over the window: the
-# cost then has at most one minimum between neighbouring grid points.
+# The coarse grid of model_fit steps omega_1 so that the phase at the end of the window of
+# every mode carrying more than _GRID_SHARE of the static moment moves by at most
+# _GRID_PHASE_RAD from one point to the next, so that no minimum of the cost hides between
+# grid points.
 _GRID_SHARE = 0.01
 _GRID_PHASE_RAD = math.pi / 4.0
 _GRID_MIN_POINTS = 32
@@ -368,8 +369,8 @@ def etfe(window: EstimationWindow, model: ModalModel, params: EstimatorParams
     if band.size == 0:
         raise ValueError(f'estimator.etfe_n_fft = {n_fft}: no FFT bin other than DC lies in '
                          f'the search band around omega_2 = {omega_2_model:.4g} rad/s')
-    pick_index = int(band[np.nanargmax(np.where(np.isnan(magnitude[band]), -np.inf,
-                                                magnitude[band]))])
+    # 0 / 0 (nan) cannot be a peak; x / 0 (inf) is one, as the paper's FFT would report.
+    pick_index = int(band[np.argmax(np.nan_to_num(magnitude[band], nan=-np.inf))])
     omega_2 = float(frequency[pick_index])
     diagnostics = {'frequency_rad_s': frequency, 'magnitude': magnitude,
                    'input_magnitude': np.abs(u_f), 'pick_rad_s': omega_2,
@@ -444,8 +445,7 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
     omega_1 = float(result.x) if result.fun <= cost_grid[best] else float(grid[best])
     z, dz = _response(np.array([omega_1]), convolution, window.dt_s, structure,
                       derivative=True)
-    gain_arr, cost_arr = _profile(z, moment, weight, gain_0)
-    gain = float(gain_arr[0])
+    gain = float(_profile(z, moment, weight, gain_0)[0][0])
     residual = moment - gain * z[0]
     diagnostics = {
         'omega_1_std_rad_s': _omega_1_std(z[0], dz[0], gain, sigma, weight),
