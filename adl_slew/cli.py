@@ -36,9 +36,11 @@ def _plant(cfg: TestbedConfig, args):
 
 
 def paper_variant(cfg: TestbedConfig) -> TestbedConfig:
-    """The paper's ADL as printed: eq (11) for DL, no second-mode split, no margin."""
-    return dataclasses.replace(cfg, controller=dataclasses.replace(
-        cfg.controller, adl_dl_rule='eq11', adl_mode2_shaping=False, limit_margin_ratio=0.0))
+    """The paper's ADL as printed: eq (11), no second-mode split, margin or refinement."""
+    return dataclasses.replace(
+        cfg, controller=dataclasses.replace(cfg.controller, adl_dl_rule='eq11',
+                                            adl_mode2_shaping=False, limit_margin_ratio=0.0),
+        estimator=dataclasses.replace(cfg.estimator, refine_delay_s=0.0))
 
 
 def cmd_modes(args) -> int:

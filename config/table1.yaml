@@ -49,4 +49,5 @@
       etfe_n_fft: 1024
       search_min_ratio: 0.5
       search_max_ratio: 2.0
-      gain_prior_ratio: 0.05
+      gain_prior_ratio: 0.01          # mass properties and gauge calibration known to ~1 %
+      refine_delay_s: 0.1             # second estimate 100 ms after t* (0: paper, none)

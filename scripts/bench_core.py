@@ -36,11 +36,18 @@ def main() -> None:
             t_bb = max(r['maneuver_time_s'] for r in bb)
             errs = [abs(r['omega_1_estimate_rad_s'] / r['omega_1_true_rad_s'] - 1) * 100
                     for r in sel if r['omega_1_estimate_rad_s'] is not None]
+            refined = [abs(r['omega_1_refined_rad_s'] / r['omega_1_true_rad_s'] - 1) * 100
+                       for r in sel if r['omega_1_refined_rad_s'] is not None]
+            if refined:
+                flags_note = f' refined p95 {np.percentile(refined, 95):.2f} %'
+            else:
+                flags_note = ''
             p95 = f'{np.percentile(errs, 95):12.2f}' if errs else f'{"-":>12s}'
             flags = sorted({f for r in sel for f in r['flags']})
             print(f'{label:10s} {scale:4.1f} {max(r["max_root_moment_ratio"] for r in sel):9.3f} '
                   f'{max(r["residual_ratio"] for r in sel):11.3f} '
-                  f'{max(r["maneuver_time_s"] for r in sel) / t_bb:8.3f} {p95} {",".join(flags)}')
+                  f'{max(r["maneuver_time_s"] for r in sel) / t_bb:8.3f} {p95} {",".join(flags)}'
+                  f'{flags_note}')
     for label, *_ in runs:
         sel = [r for r in rows if r['run'] == label]
         worst = max(r['max_root_moment_ratio'] for r in sel)

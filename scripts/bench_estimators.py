@@ -20,6 +20,7 @@ gain prior, the same window and the true omega_1.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import math
 import time
@@ -27,20 +28,18 @@ import time
 import numpy as np
 
 from adl_slew.core.estimators import EstimationWindow, crb_omega_1, estimate
-from adl_slew.core.params import ControllerParams, EstimatorParams, PlantParams, SensorParams
+from adl_slew.core.params import ControllerParams, SensorParams, load_config
 from adl_slew.core.plant import Plant, modal_model
 from adl_slew.core.sensors import SensorChain
 
-# The Table 1 scenario of the brief: 1 kHz, maximum torque, gauge noise 1 % of the bang-bang
-# peak moment (0.0558 N m) through a 56.5 V/(N m) bridge into a 12-bit +/- 5 V ADC.
-DT_S = 1e-3
-MODEL = PlantParams()
+# The Table 1 scenario, from config/table1.yaml: 1 kHz, maximum torque, gauge noise 1 % of
+# the bang-bang peak moment through a 56.5 V/(N m) bridge into a 12-bit +/- 5 V ADC.
+CONFIG = load_config()
+DT_S = CONFIG.maneuver.dt_s
+MODEL = CONFIG.plant
 TORQUE_N_M = MODEL.max_torque_n_m
-GAUGE_GAIN_V_PER_N_M = 56.5
-GAUGE_NOISE_N_M = 5.58e-4
-SENSORS = SensorParams(gauge_gain_v_per_n_m=GAUGE_GAIN_V_PER_N_M,
-                       gauge_noise_v=GAUGE_NOISE_N_M * GAUGE_GAIN_V_PER_N_M)
-CONTROLLER = ControllerParams(allowable_root_moment_n_m=0.01769, trigger_fraction=0.4)
+SENSORS = CONFIG.sensors
+CONTROLLER = CONFIG.controller
 EI_SCALES = tuple(round(0.6 + 0.1 * i, 1) for i in range(9))
 # Long enough for the trigger at the softest plant (t* ~ 165 samples at EI x 0.6).
 RESPONSE_SAMPLES = 400
@@ -97,18 +96,18 @@ def t_star_window(ei_scale: float, seed: int, gain_error_ratio: float = 0.0
 def _errors(errors: np.ndarray) -> str:
     """Signed mean, mean and 95th percentile of the absolute relative error [%]."""
     abs_error = np.abs(errors)
-    return f'{100 * errors.mean():+6.2f} {100 * abs_error.mean():5.2f} ' \
-           f'{100 * np.percentile(abs_error, 95):5.2f}'
+    return f'{100 * errors.mean():+6.2f} {100 * abs_error.mean():6.2f} ' \
+           f'{100 * np.percentile(abs_error, 95):6.2f}'
 
 
 def run(seeds: int, priors: list[float], gain_error_ratio: float) -> None:
     """Print the benchmark table."""
     model = modal_model(MODEL)
     rng = np.random.default_rng(12345)
-    groups = f"{'':26}| {'etfe (paper)':<18}" + ''.join(
-        f"| {'model_fit, p = ' + format(p, 'g'):<24}" for p in priors)
-    head = f"{'EI':>4} {'w1 rad/s':>8} {'t* samples':>12} | {'bias':>6} {'mean':>5} {'p95':>5} " \
-        + f"| {'bias':>6} {'mean':>5} {'p95':>5} {'R/CRB':>5} " * len(priors)
+    groups = f"{'':28}| {'etfe (paper)':<21}" + ''.join(
+        f"| {'model_fit, p = ' + format(p, 'g'):<27}" for p in priors)
+    head = f"{'EI':>4} {'w1 rad/s':>8} {'t* samples':>13} | {'bias':>6} {'mean':>6} {'p95':>6} " \
+        + f"| {'bias':>6} {'mean':>6} {'p95':>6} {'R/CRB':>5} " * len(priors)
     print(f'{seeds} seeds per EI scale; errors of omega_1 in % of the true value (bias = mean '
           f'error, mean / p95 of |error|); R/CRB = RMSE / Cramer-Rao bound; p = '
           f'gain_prior_ratio; gauge gain error std {100 * gain_error_ratio:g} %')
@@ -124,10 +123,10 @@ def run(seeds: int, priors: list[float], gain_error_ratio: float) -> None:
         for seed in range(seeds):
             window = t_star_window(ei_scale, seed, gain_error_ratio * rng.standard_normal())
             lengths.append(window.n_samples)
-            etfe_err.append(estimate('etfe', window, model, EstimatorParams()).omega_1_rad_s
+            etfe_err.append(estimate('etfe', window, model, CONFIG.estimator).omega_1_rad_s
                             / omega_1 - 1.0)
             for prior in priors:
-                params = EstimatorParams(gain_prior_ratio=prior)
+                params = dataclasses.replace(CONFIG.estimator, gain_prior_ratio=prior)
                 start = time.perf_counter()
                 result = estimate('model_fit', window, model, params)
                 times.append(time.perf_counter() - start)
@@ -136,7 +135,7 @@ def run(seeds: int, priors: list[float], gain_error_ratio: float) -> None:
                                   / omega_1)
         lengths = np.array(lengths)
         line = f'{ei_scale:4.1f} {omega_1:8.3f} {np.median(lengths):4.0f} ' \
-               f"{f'[{lengths.min()}-{lengths.max()}]':>7} | {_errors(np.array(etfe_err))} "
+               f"{f'[{lengths.min()}-{lengths.max()}]':>9} | {_errors(np.array(etfe_err))} "
         for prior in priors:
             errors = np.array(fit_err[prior])
             ratio = math.sqrt(np.mean(errors ** 2) / np.mean(np.square(crb[prior])))

@@ -14,16 +14,16 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import matplotlib
 import numpy as np
 
-from bench_estimators import (DT_S, MODEL, TORQUE_N_M, measured_moment_n_m, noise_std_n_m,
+from bench_estimators import (CONFIG, DT_S, MODEL, TORQUE_N_M, measured_moment_n_m, noise_std_n_m,
                               t_star_window, trigger_index, true_moment_n_m,
                               true_omega_1_rad_s)
 from adl_slew.core.estimators import EstimationWindow, etfe
-from adl_slew.core.params import EstimatorParams
 from adl_slew.core.plant import modal_model
 
 matplotlib.use('Agg')
@@ -48,6 +48,13 @@ def plant_transfer(ei_scale: float, omega_rad_s: np.ndarray) -> np.ndarray:
     return np.abs(modes @ model.static_moment_gain_n_m_per_n_m)
 
 
+def search_band_rad_s(model) -> tuple[float, float]:
+    """The ETFE's search band around the model's omega_2 [rad/s]."""
+    omega_2 = float(model.flexible_omega_rad_s[1])
+    return (CONFIG.estimator.search_min_ratio * omega_2,
+            CONFIG.estimator.search_max_ratio * omega_2)
+
+
 def spectra_panels(ax_g, ax_u, model, omega_2_true: float) -> None:
     """Panels (a) and (b): nominal plant, noise seed 0."""
     moment = measured_moment_n_m(1.0, 0, LONG_SAMPLES)
@@ -55,8 +62,9 @@ def spectra_panels(ax_g, ax_u, model, omega_2_true: float) -> None:
     short = EstimationWindow(np.full(k_star + 1, TORQUE_N_M), moment[:k_star + 1], DT_S,
                              noise_std_n_m())
     long = EstimationWindow(np.full(LONG_SAMPLES, TORQUE_N_M), moment, DT_S, noise_std_n_m())
-    est_short = etfe(short, model, EstimatorParams())
-    est_long = etfe(long, model, EstimatorParams(etfe_n_fft=4096))
+    n_fft = CONFIG.estimator.etfe_n_fft
+    est_short = etfe(short, model, CONFIG.estimator)
+    est_long = etfe(long, model, dataclasses.replace(CONFIG.estimator, etfe_n_fft=4096))
     d_s, d_l = est_short.diagnostics, est_long.diagnostics
     fine = np.linspace(0.5, 130.0, 4000)
     ax_g.semilogy(d_l['frequency_rad_s'], d_l['magnitude'], color='0.65', lw=0.8,
@@ -64,10 +72,9 @@ def spectra_panels(ax_g, ax_u, model, omega_2_true: float) -> None:
     ax_g.semilogy(fine, plant_transfer(1.0, fine), 'k--', lw=1.0,
                   label='plant transfer function (exact)')
     ax_g.semilogy(d_s['frequency_rad_s'], d_s['magnitude'], 'o-', color='C0', ms=4,
-                  label=f't* window ({short.n_samples} samples, 1024-pt FFT, as the paper)')
+                  label=f't* window ({short.n_samples} samples, {n_fft}-pt FFT, as the paper)')
     for ax in (ax_g, ax_u):
-        ax.axvspan(0.5 * model.flexible_omega_rad_s[1], 2.0 * model.flexible_omega_rad_s[1],
-                   color='C2', alpha=0.07, label='search band')
+        ax.axvspan(*search_band_rad_s(model), color='C2', alpha=0.07, label='search band')
         ax.axvline(omega_2_true, color='C3', lw=1.5, label=f'true omega_2 = {omega_2_true:.1f}')
         ax.axvline(d_s['input_zero_rad_s'], color='C1', ls=':', lw=2,
                    label=f"2 pi/(N dt) of the t* window = {d_s['input_zero_rad_s']:.1f}")
@@ -85,7 +92,8 @@ def spectra_panels(ax_g, ax_u, model, omega_2_true: float) -> None:
     ax_u.plot(d_s['frequency_rad_s'], d_s['input_magnitude'], 'o-', color='C0', ms=3,
               label='|U| of the t* window (rectangle of N samples)')
     ax_u.set_xlim(0.0, 130.0)
-    ax_u.set_xlabel('frequency  [rad/s]  (bins 2 pi k / (1024 dt) = 6.14 k rad/s)')
+    ax_u.set_xlabel(f'frequency  [rad/s]  (bins 2 pi k / ({n_fft} dt) = '
+                    f'{2 * np.pi / (n_fft * DT_S):.2f} k rad/s)')
     ax_u.set_ylabel('|U|  [N m]')
     ax_u.set_title('(b) input spectrum of the t* window: zeros at 2 pi m / (N dt)', loc='left')
     ax_u.grid(True, alpha=0.3)
@@ -98,11 +106,11 @@ def sweep_panel(ax, model) -> None:
     omega_1 = np.array([true_omega_1_rad_s(float(s)) for s in SWEEP_SCALES])
     truth = ratio * omega_1
     zero, picks_clean, noisy_x, noisy_pick, on_zero, k_stars = [], [], [], [], [], []
-    bin_rad_s = 2.0 * np.pi / (EstimatorParams().etfe_n_fft * DT_S)
+    bin_rad_s = 2.0 * np.pi / (CONFIG.estimator.etfe_n_fft * DT_S)
     for scale in SWEEP_SCALES:
         for seed in range(SWEEP_SEEDS):
             window = t_star_window(scale, seed)
-            result = etfe(window, model, EstimatorParams())
+            result = etfe(window, model, CONFIG.estimator)
             noisy_x.append(scale)
             noisy_pick.append(result.omega_2_rad_s)
             zeros = result.diagnostics['input_zero_rad_s'] * np.arange(1, 4)
@@ -111,7 +119,7 @@ def sweep_panel(ax, model) -> None:
         k_star = trigger_index(moment)
         clean = EstimationWindow(np.full(k_star + 1, TORQUE_N_M), moment[:k_star + 1], DT_S,
                                  0.0)
-        result = etfe(clean, model, EstimatorParams())
+        result = etfe(clean, model, CONFIG.estimator)
         picks_clean.append(result.omega_2_rad_s)
         zero.append(result.diagnostics['input_zero_rad_s'])
         k_stars.append(k_star)
@@ -119,9 +127,8 @@ def sweep_panel(ax, model) -> None:
     omega_1_t_star = omega_1 * np.array(k_stars) * DT_S
     for value in bin_rad_s * np.arange(1, 20):
         ax.axhline(value, color='0.85', lw=0.6, zorder=0)
-    omega_2_model = model.flexible_omega_rad_s[1]
-    ax.axhspan(0.5 * omega_2_model, 2.0 * omega_2_model, color='C2', alpha=0.07,
-               label='search band (0.5-2 x model omega_2)')
+    ax.axhspan(*search_band_rad_s(model), color='C2', alpha=0.07,
+               label='search band around the model omega_2')
     ax.plot(SWEEP_SCALES, truth, color='C3', lw=2, label='true omega_2 of the plant')
     ax.plot(SWEEP_SCALES, zero, color='C1', ls=':', lw=2,
             label='input zero 2 pi/(N dt), N = samples 0..t* (noise-free t*)')
@@ -140,7 +147,7 @@ def sweep_panel(ax, model) -> None:
             transform=ax.transAxes, ha='right', va='bottom', fontsize=8.5,
             bbox={'facecolor': 'white', 'edgecolor': '0.6'})
     ax.set_xlabel('plant EI / model EI  [-]')
-    ax.set_ylabel('omega_2  [rad/s]  (grey lines: 1024-pt FFT bins)')
+    ax.set_ylabel(f'omega_2  [rad/s]  (grey lines: {CONFIG.estimator.etfe_n_fft}-pt FFT bins)')
     ax.set_ylim(15.0, 100.0)
     ax.set_title('(c) the t* ETFE peak follows the input zero, not omega_2', loc='left')
     ax.legend(fontsize=7.5, loc='upper left', framealpha=0.9)

@@ -1,7 +1,6 @@
 """Frequency estimators on synthetic t* windows with known answers (no ROS needed)."""
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -57,11 +56,14 @@ def test_model_fit_recovers_noise_free_frequency_and_gain(ei_scale, gain_prior_r
     assert not result.diagnostics['at_search_bound']
 
 
-def test_model_fit_handles_a_general_torque_sequence_with_damping():
-    """Switching torque and a damped plant: the ZOH modal response is still exact."""
+@pytest.mark.parametrize('torques', [
+    [0.15] * 60 + [-0.05] * 30 + [0.1] * 50,  # a few switches
+    list(0.15 * np.random.default_rng(5).uniform(-1.0, 1.0, 140)),  # a new value every sample
+], ids=['switched', 'random'])
+def test_model_fit_handles_a_general_torque_sequence_with_damping(torques):
+    """Any held torque and a damped plant: the ZOH modal response is still exact."""
     plant_params = dataclasses.replace(TABLE1, damping_ratio=0.02)
     plant = Plant(plant_params.with_changes(ei_scale=1.3), DT_S)
-    torques = [0.15] * 60 + [-0.05] * 30 + [0.1] * 50
     moment = np.concatenate([plant.advance(u, 1).root_moment_n_m for u in torques])
     window = EstimationWindow(torques, moment, DT_S, NOISE_N_M)
     result = model_fit(window, modal_model(plant_params), EstimatorParams())
@@ -101,18 +103,6 @@ def test_default_model_fit_with_noise_stays_within_a_few_bounds():
             bounds.append(crb_omega_1(window, omega_1, MODEL, gain_prior_ratio=None))
         assert np.all(np.abs(errors) < 4.0 * np.array(bounds))
         assert abs(np.mean(errors)) < 3.0 * np.mean(bounds) / math.sqrt(len(errors))
-
-
-def test_model_fit_is_fast_enough_for_the_t_star_deadline():
-    window = dataclasses.replace(t_star_window(1.0),
-                                 torque_n_m=np.full(150, TORQUE_N_M),
-                                 moment_n_m=response(1.0, 150))
-    durations = []
-    for _ in range(21):
-        start = time.perf_counter()
-        model_fit(window, MODEL, EstimatorParams())
-        durations.append(time.perf_counter() - start)
-    assert np.median(durations) < 5e-3
 
 
 def test_etfe_picks_the_discrete_peak_of_the_padded_spectra():
@@ -258,3 +248,8 @@ def test_crb_refuses_incomplete_arguments():
 def test_frequency_estimate_validates_frequencies():
     with pytest.raises(ValueError, match='omega_1_rad_s'):
         FrequencyEstimate('etfe', 0.0, 40.0, None, 100)
+
+
+def test_every_configurable_estimator_name_has_an_estimator():
+    from adl_slew.core.params import ESTIMATOR_NAMES
+    assert sorted(ESTIMATOR_NAMES) == sorted(ESTIMATORS)

@@ -42,6 +42,7 @@ BAD_VALUES = [
     ('controller', 'estimate_latency_s', -0.001), ('controller', 'estimate_latency_s', 2.0),
     ('estimator', 'etfe_n_fft', 8), ('estimator', 'search_min_ratio', 1.5),
     ('estimator', 'search_max_ratio', 0.5), ('estimator', 'gain_prior_ratio', -1.0),
+    ('estimator', 'refine_delay_s', -0.1), ('estimator', 'refine_delay_s', 11.0),
 ]
 # Values of the wrong type are refused too, with the same kind of message.
 BAD_TYPES = [
@@ -121,10 +122,6 @@ def test_node_specific_section_is_read(tmp_path):
     assert cfg.maneuver.slew_angle_deg == 45.0
 
 
-@pytest.mark.xfail(strict=True, reason='load_config merges ros__parameters sections with a '
-                   'shallow dict.update: a later section that sets one key of a group '
-                   'replaces the whole group, so keys given only in /** silently revert to '
-                   'the dataclass defaults (ROS 2 merges per parameter)')
 def test_sections_merge_per_parameter_like_ros(tmp_path):
     path = tmp_path / 'two.yaml'
     path.write_text(yaml.safe_dump({
@@ -191,3 +188,8 @@ def test_with_changes_refuses_bad_scale(scale):
 def test_with_changes_validates_the_result():
     with pytest.raises(ValueError, match=r'plant\.tip_mass_kg'):
         PlantParams().with_changes(1.0, tip_mass_kg=-1.0)
+
+
+def test_unknown_estimator_name_is_refused_at_load(tmp_path):
+    with pytest.raises(ValueError, match=r"estimator\.name = 'model-fit'"):
+        load_config(write_params(tmp_path / 'e.yaml', {'estimator': {'name': 'model-fit'}}))

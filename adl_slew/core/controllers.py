@@ -59,7 +59,8 @@ class ControllerStatus:
         Time the moment reached the trigger level [s].
     flags : tuple of str
         Exceptional events: ``estimate_late``, ``estimate_rejected``, ``fallback_model``,
-        ``no_trigger``, ``dl_capped``, ``a3_capped``, ``estimate_after_commit``, ``timeout``.
+        ``no_trigger``, ``dl_capped``, ``a3_capped``, ``estimate_after_commit``,
+        ``estimate_refined``, ``estimate_early_ignored``, ``estimator_failed``, ``timeout``.
     finished : bool
         True once the command is zero for good.
     end_time_s : float or None
@@ -332,6 +333,11 @@ class AdlController:
         """Apply a pending estimate or the fallback deadline before commanding a sample."""
         if self.pending is not None and 'no_trigger' in self.flags:
             self.pending = None  # the maneuver no longer needs one
+        if self.pending is not None and self.t_star_s is None:
+            # Before this maneuver's t* an estimate can only be stale (e.g. a latched one from
+            # a previous maneuver): it is ignored, never used.
+            self.pending = None
+            self._flag('estimate_early_ignored')
         if self.pending is not None:
             estimate, self.pending = self.pending, None
             omega = float(estimate.omega_1_rad_s)
@@ -342,13 +348,38 @@ class AdlController:
             elif self.omega is None:
                 self._commit(omega, self._dl_for(omega, estimate))
             else:
-                self._flag('estimate_after_commit')
-                if self._start_of('coast_mid') is None:
-                    self.omega_second = omega  # still in time for t4 and t5
+                self._refine(omega)
         if (self.omega is None and self.k2_deadline is not None
                 and self.sample >= self.k2_deadline):
             self._flag('fallback_model')
             self._commit_fallback()
+
+    def _refine(self, omega: float) -> None:
+        """Use a later estimate: re-time t3 and A3 if still in time, else the second half.
+
+        With t2 already executed, ``first_half_from_t2`` gives the A3 and t3 that cancel the
+        first-mode vibration for the refined omega_1 exactly.
+        """
+        self._flag('estimate_after_commit' if 'fallback_model' in self.flags
+                   else 'estimate_refined')
+        if self._start_of('coast_mid') is not None:
+            return
+        self.omega_second = omega
+        k2, k3 = self._start_of('coast_1'), self._start_of('hold')
+        h = self.half_split_samples
+        if k3 is None or k3 - h <= self.sample or omega * k2 * self.dt_s >= math.pi:
+            return
+        a3, t3 = self._first_half(omega, k2)
+        k3_new = max(k2 + h + 1, int(round(t3 / self.dt_s)))
+        if k3_new - h <= self.sample:
+            return
+        # Replace the pending hold switch (the last one added) by the re-timed one.
+        self.schedule.pop()
+        del self.edges[-(2 if h > 0 else 1):]
+        self.a3 = a3
+        self.dl_ratio = 0.5 * a3
+        self.omega = omega
+        self._add(k3_new, 'hold', 'split')
 
     def _fallback_omega(self) -> float:
         return self.omega_model * self.cfg.controller.fallback_margin_ratio
@@ -364,27 +395,39 @@ class AdlController:
         if dl_ratio > dl.DL_TORQUE_CAP:
             self._flag('dl_capped')
             dl_ratio = dl.DL_TORQUE_CAP
-        dl_ratio = max(dl_ratio, 1e-6)
-        t2 = math.acos(1.0 - 2.0 * dl_ratio ** 2) / omega
-        k2 = max(1, int(round(t2 / dt)))
+        k2 = self._k2_for(omega, dl_ratio)
         if k2 < self.sample:
             self._flag('estimate_late')
             k2 = self.sample
-        if omega * k2 * dt < math.pi:
-            first = dl.first_half_from_t2(omega, k2 * dt)
-            if 2.0 * math.sin(0.5 * omega * k2 * dt) > 1.0:
-                self._flag('a3_capped')
-            a3, t3 = first.a3_ratio, first.t3_s
-        else:
-            self._flag('a3_capped')
-            a3, t3 = 1.0, k2 * dt
-        k3 = max(k2, int(round(t3 / dt)))
+        a3, t3 = self._first_half(omega, k2)
+        k3 = max(k2 + self.half_split_samples + 1, int(round(t3 / dt)))
         self.omega = self.omega_second = omega
         self.dl_ratio = 0.5 * a3
         self.a3 = a3
-        self._set_split(omega * self.ratio_2_1)
         self._add(k2, 'coast_1', 'sharp')
-        self._add(k3, 'hold', 'sharp')
+        self._add(k3, 'hold', 'split')
+
+    def _k2_for(self, omega: float, dl_ratio: float) -> int:
+        """Sample of t2 for a DL (eq 8a, with the t3 split); sets the split for omega."""
+        self._set_split(omega * self.ratio_2_1)
+        dl_ratio = min(max(dl_ratio, 1e-6), dl.DL_TORQUE_CAP)
+        t2 = dl.t2_for_a3(omega, 2.0 * dl_ratio, self._split_s())
+        return max(1, int(round(t2 / self.dt_s)))
+
+    def _split_s(self) -> float:
+        return 2 * self.half_split_samples * self.dt_s
+
+    def _first_half(self, omega: float, k2: int) -> tuple[float, float]:
+        """A3 and t3 for the executed (or scheduled) t2 = k2 dt, with the t3 split."""
+        t2 = k2 * self.dt_s
+        if omega * t2 < math.pi:
+            first = dl.first_half_from_t2(omega, t2, self._split_s())
+            raw = 2.0 * math.sin(0.5 * omega * t2) / math.cos(0.5 * omega * self._split_s())
+            if raw > 1.0:
+                self._flag('a3_capped')
+            return first.a3_ratio, first.t3_s
+        self._flag('a3_capped')
+        return 1.0, t2
 
     def _set_split(self, omega_2: float) -> None:
         if self.cfg.controller.adl_mode2_shaping and math.isfinite(omega_2):
@@ -434,10 +477,9 @@ class AdlController:
     def _on_t_star(self, k_star: int) -> None:
         self.t_star_s = k_star * self.dt_s
         omega = self._fallback_omega()
-        dl_fb = min(dl.dl_from_t_star(omega, self.t_star_s, self.cfg.controller.trigger_fraction),
-                    dl.DL_TORQUE_CAP)
-        t2 = math.acos(1.0 - 2.0 * max(dl_fb, 1e-6) ** 2) / omega
-        self.k2_deadline = max(k_star + 1, int(round(t2 / self.dt_s)))
+        dl_fb = dl.dl_from_t_star(omega, self.t_star_s, self.cfg.controller.trigger_fraction)
+        # The sample at which the fallback's own t2 falls: the last moment to wait.
+        self.k2_deadline = max(k_star + 1, self._k2_for(omega, dl_fb))
 
     def _no_trigger(self, k_switch: int) -> None:
         """Half the slew reached before t*: deflection limiting is not needed (Sec. II.C).
@@ -485,7 +527,7 @@ class AdlController:
         k8 = k7 + k2
         self._add(k4, 'coast_mid', 'split')
         self._add(k5, 'decel_hold', 'split')
-        self._add(k6, 'coast_2', 'sharp')
+        self._add(k6, 'coast_2', 'split')
         self._add(k7, 'decel', 'sharp')
         self._add(k8, 'done', 'sharp')
 

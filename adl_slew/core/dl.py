@@ -52,22 +52,38 @@ def dl_first_half(omega_1_rad_s: float, dl_ratio: float) -> DlFirstHalf:
                        t3_s=math.acos(-dl_ratio) / omega_1_rad_s)
 
 
-def first_half_from_t2(omega_1_rad_s: float, t2_s: float) -> DlFirstHalf:
+def first_half_from_t2(omega_1_rad_s: float, t2_s: float, split_s: float = 0.0
+                       ) -> DlFirstHalf:
     """A3 and t3 that cancel the vibration left by a switch-off at ``t2_s``.
 
     After full torque on [0, t2) the first mode, normalised by its static deflection,
     oscillates about zero as R cos(w (t - t2) - phi) with R = 2 sin(w t2 / 2) and
     phi = pi/2 - w t2 / 2. Applying A3 = R at its peak, t3 = t2 + phi / w, leaves it static at
     A3: the same result as eqs (7)-(8) when t2 comes from eq (8a), and exact for any t2, e.g.
-    one rounded to the sample grid or one forced by a late estimate. A3 is capped at 1 (the
-    torque limit); beyond w t2 = pi/3 the cap leaves a residual that the caller must flag.
+    one rounded to the sample grid or one forced by a late estimate.
+
+    When the t3 step is split into two half steps at t3 -/+ ``split_s``/2 (to spare the second
+    mode), the first mode sees it with weight cos(w split / 2), so A3 = R / cos(w split / 2)
+    cancels it exactly. A3 is capped at 1 (the torque limit); the caller flags it.
     """
     check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
     check_range('t2_s', t2_s, 0.0, math.pi / omega_1_rad_s, low_open=True)
+    check_range('split_s', split_s, 0.0, math.pi / omega_1_rad_s, high_open=True)
     half_phase = 0.5 * omega_1_rad_s * t2_s
-    a3 = 2.0 * math.sin(half_phase)
+    a3 = 2.0 * math.sin(half_phase) / math.cos(0.5 * omega_1_rad_s * split_s)
     return DlFirstHalf(dl_ratio=0.5 * min(a3, 1.0), a3_ratio=min(a3, 1.0), t2_s=t2_s,
                        t3_s=t2_s + (0.5 * math.pi - half_phase) / omega_1_rad_s)
+
+
+def t2_for_a3(omega_1_rad_s: float, a3_ratio: float, split_s: float = 0.0) -> float:
+    """The t2 whose first half ends in a hold at ``a3_ratio`` (inverse of the above) [s].
+
+    Without a split this is eq (8a) with A3 = 2 DL.
+    """
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    check_range('a3_ratio', a3_ratio, 0.0, 1.0, low_open=True)
+    amplitude = a3_ratio * math.cos(0.5 * omega_1_rad_s * split_s)
+    return 2.0 * math.asin(min(0.5 * amplitude, 1.0)) / omega_1_rad_s
 
 
 def second_half(t2_s: float, t3_s: float, t4_s: float, omega_1_rad_s: float
@@ -87,14 +103,17 @@ def dl_from_t_star(omega_1_rad_s: float, t_star_s: float, trigger_fraction: floa
     """
     check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
     check_range('t_star_s', t_star_s, 0.0, None)
+    check_range('trigger_fraction', trigger_fraction, 0.0, 1.0, low_open=True)
     return (1.0 - math.cos(omega_1_rad_s * t_star_s)) / (2.0 * trigger_fraction)
 
 
 def t_star_from_dl(omega_1_rad_s: float, dl_ratio: float, trigger_fraction: float = 0.4
                    ) -> float:
     """Time at which the trigger fraction of the allowable deflection appears (eq 16)."""
-    arg = 1.0 - 2.0 * trigger_fraction * dl_ratio
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    check_range('trigger_fraction', trigger_fraction, 0.0, 1.0, low_open=True)
     check_range('dl_ratio', dl_ratio, 0.0, 1.0 / trigger_fraction, low_open=True)
+    arg = 1.0 - 2.0 * trigger_fraction * dl_ratio
     return math.acos(arg) / omega_1_rad_s
 
 

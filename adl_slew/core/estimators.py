@@ -10,12 +10,16 @@ omega_2 / omega_1 (step 3).
     ``|G| = |Y / U|`` of the window zero-padded to ``etfe_n_fft`` points; its largest value in
     the search band around the model's omega_2 is taken as omega_2. With a constant torque the
     window is a rectangle whose spectrum ``U`` is zero at ``2 pi m / (N dt)``; for a window as
-    short as t* the first zero lies in the search band and the pick follows it, i.e. follows
-    t*, rather than the resonance (see ``input_zero_rad_s`` in the diagnostics).
+    short as t* the first zero lies in the search band, ``|Y / U|`` is largest at the FFT bin
+    nearest to it (nearest to the second zero on the softest plants), and the pick follows
+    t*, not the resonance (``input_zero_rad_s`` in the diagnostics). For Table 1 the trigger
+    fixes omega_1 t* at about 0.90 rad, so 2 pi / (N dt) is about 1.18 omega_2, and the
+    1024-point bins are 6.14 rad/s (14 % of omega_2) apart: the ETFE is some 20 % high, in
+    bin-sized steps (``scripts/plot_etfe.py``, ``docs/etfe_window_artifact.png``).
 ``model_fit``
     Weighted least squares of the window against the modal model with omega_1 (and the static
     gain) as the only unknowns. It uses the whole transient, not only its spectrum, and reaches
-    the Cramer-Rao bound of :func:`crb_omega_1`.
+    the Cramer-Rao bound of :func:`crb_omega_1` (``scripts/bench_estimators.py``).
 
 What ``model_fit`` and :func:`crb_omega_1` take as known, and why
 ------------------------------------------------------------------
@@ -56,8 +60,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.linalg import toeplitz
 from scipy.optimize import minimize_scalar
+from scipy.signal import fftconvolve
 
 from .params import EstimatorParams, check_choice, check_range
 from .plant import ModalModel
@@ -70,6 +74,8 @@ MIN_WINDOW_SAMPLES = 8
 _GRID_SHARE = 0.01
 _GRID_PHASE_RAD = math.pi / 4.0
 _GRID_MIN_POINTS = 32
+# Up to this many torque steps the response is superposed directly, beyond by FFT.
+_DIRECT_MAX_STEPS = 16
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
 
@@ -225,15 +231,7 @@ def _window_steps(window: EstimationWindow) -> np.ndarray:
     return steps
 
 
-def _convolution(steps: np.ndarray) -> np.ndarray:
-    """Matrix ``D`` with ``(D @ s)_k = sum_j steps_j s_(k-j)``: superposes held-torque steps.
-
-    Returned transposed, shape (N, N), so that ``kernels @ D`` convolves each row.
-    """
-    return toeplitz(steps, np.zeros_like(steps)).T
-
-
-def _response(omega_1_rad_s: np.ndarray, convolution: np.ndarray, dt_s: float,
+def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
               structure: _Structure, derivative: bool = False
               ) -> tuple[np.ndarray, np.ndarray | None]:
     """Unit-gain root moment ``z`` and optionally ``dz / d omega_1`` on the samples.
@@ -247,8 +245,8 @@ def _response(omega_1_rad_s: np.ndarray, convolution: np.ndarray, dt_s: float,
     ----------
     omega_1_rad_s : numpy.ndarray, shape (M,)
         Trial first modal frequencies [rad/s].
-    convolution : numpy.ndarray, shape (N, N)
-        From :func:`_convolution` of the torque increments [N m].
+    steps : numpy.ndarray, shape (N,)
+        Torque increments ``u_k - u_(k-1)`` [N m].
     dt_s : float
         Sample period [s].
     structure : _Structure
@@ -263,20 +261,33 @@ def _response(omega_1_rad_s: np.ndarray, convolution: np.ndarray, dt_s: float,
     dz : numpy.ndarray, shape (M, N) or None
         Its derivative in omega_1 [N m s per unit gain].
     """
-    t = np.arange(convolution.shape[0]) * dt_s
+    t = np.arange(steps.size) * dt_s
     zeta = structure.damping_ratio
     root = math.sqrt(1.0 - zeta ** 2)
     wt = omega_1_rad_s[:, None, None] * structure.ratios * t[:, None]  # (M, N, R)
     cos = np.cos(root * wt)
     if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is identically 0 or 1
-        return (1.0 - cos) @ structure.shares @ convolution, None
+        return _superpose((1.0 - cos) @ structure.shares, steps), None
     decay = np.exp(-zeta * wt)
     sin = np.sin(root * wt)
-    z = (1.0 - decay * (cos + zeta / root * sin)) @ structure.shares @ convolution
+    z = _superpose((1.0 - decay * (cos + zeta / root * sin)) @ structure.shares, steps)
     if not derivative:
         return z, None
     d_step = (t[:, None] * structure.ratios / root) * decay * sin
-    return z, d_step @ structure.shares @ convolution
+    return z, _superpose(d_step @ structure.shares, steps)
+
+
+def _superpose(kernels: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """``sum_j steps_j kernel_(k-j)`` for each row: the held torque as a sum of steps."""
+    jumps = np.flatnonzero(steps)
+    if jumps.size > _DIRECT_MAX_STEPS:
+        return fftconvolve(kernels, steps[None, :], axes=-1)[:, :steps.size]
+    # Few steps (a constant or bang-bang torque): shifted copies are exact and cheaper than
+    # an FFT or a BLAS product, whose thread pool adds millisecond outliers on small arrays.
+    out = np.zeros_like(kernels)
+    for j in jumps:
+        out[:, j:] += steps[j] * kernels[:, :steps.size - j]
+    return out
 
 
 def _gain_weight(noise_std_n_m: float, gain_prior_ratio: float, gain_n_m_per_n_m: float
@@ -429,13 +440,12 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
     step_rad_s = _GRID_PHASE_RAD / (ratio_max * window.duration_s)
     n_grid = max(_GRID_MIN_POINTS, int(math.ceil((high - low) / step_rad_s)) + 1)
     grid = np.linspace(low, high, n_grid)
-    convolution = _convolution(steps)
-    z_grid, _ = _response(grid, convolution, window.dt_s, structure)
+    z_grid, _ = _response(grid, steps, window.dt_s, structure)
     _, cost_grid = _profile(z_grid, moment, weight, gain_0)
     best = int(np.argmin(cost_grid))
 
     def cost(omega_1_rad_s: float) -> float:
-        z, _ = _response(np.array([omega_1_rad_s]), convolution, window.dt_s, structure)
+        z, _ = _response(np.array([omega_1_rad_s]), steps, window.dt_s, structure)
         return float(_profile(z, moment, weight, gain_0)[1][0])
 
     bracket = (grid[max(best - 1, 0)], grid[min(best + 1, n_grid - 1)])
@@ -443,8 +453,7 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
     result = minimize_scalar(cost, bounds=bracket, method='bounded',
                              options={'xatol': xatol})
     omega_1 = float(result.x) if result.fun <= cost_grid[best] else float(grid[best])
-    z, dz = _response(np.array([omega_1]), convolution, window.dt_s, structure,
-                      derivative=True)
+    z, dz = _response(np.array([omega_1]), steps, window.dt_s, structure, derivative=True)
     gain = float(_profile(z, moment, weight, gain_0)[0][0])
     residual = moment - gain * z[0]
     diagnostics = {
@@ -544,7 +553,7 @@ def crb_omega_1(window_or_length: EstimationWindow | int, omega_1_rad_s: float,
         else static_gain_n_m_per_n_m
     check_range('static_gain_n_m_per_n_m', gain, 0.0, None, low_open=True)
     steps = _torque_steps('torque_n_m', torque)
-    z, dz = _response(np.array([float(omega_1_rad_s)]), _convolution(steps), float(dt_s),
-                      structure, derivative=True)
+    z, dz = _response(np.array([float(omega_1_rad_s)]), steps, float(dt_s), structure,
+                      derivative=True)
     weight = _gain_weight(float(noise_std_n_m), prior, structure.gain_n_m_per_n_m)
     return _omega_1_std(z[0], dz[0], gain, float(noise_std_n_m), weight)

@@ -206,6 +206,8 @@ class ManeuverParams:
 
 
 CONTROLLERS = ('bang_bang', 'zv', 'zvd', 'ei', 'dl', 'adl')
+#: Estimator names (``adl_slew.core.estimators.ESTIMATORS`` has one function per name).
+ESTIMATOR_NAMES = ('etfe', 'model_fit')
 DL_RULES = ('eq11', 'estimator')
 
 
@@ -290,20 +292,28 @@ class EstimatorParams:
         Relative standard deviation of the prior on the static root-moment gain (moment per
         unit torque) around the model's value, used by ``model_fit``; 0 takes the model's gain
         as exact, a large value (e.g. 100) leaves it free [-].
+    refine_delay_s : float
+        Time after t* at which the estimator runs again on the grown window (which then holds
+        the free first-mode oscillation after t2), so the controller can re-time t3 and use
+        the refined omega_1 for the second half; 0 disables it (the paper has no refinement)
+        [s].
     """
 
     name: str = 'model_fit'
     etfe_n_fft: int = 1024
     search_min_ratio: float = 0.5
     search_max_ratio: float = 2.0
-    gain_prior_ratio: float = 0.05
+    gain_prior_ratio: float = 0.01
+    refine_delay_s: float = 0.1
 
     def __post_init__(self):
+        check_choice('estimator.name', self.name, ESTIMATOR_NAMES)
         _check_int('estimator.etfe_n_fft', self.etfe_n_fft, 16, 2 ** 20)
         check_range('estimator.search_min_ratio', self.search_min_ratio, 0.0, 1.0,
                     low_open=True)
         check_range('estimator.search_max_ratio', self.search_max_ratio, 1.0, 100.0)
         check_range('estimator.gain_prior_ratio', self.gain_prior_ratio, 0.0, 1e6)
+        check_range('estimator.refine_delay_s', self.refine_delay_s, 0.0, 10.0)
 
 
 @dataclass(frozen=True)
@@ -336,6 +346,9 @@ def config_from_dict(params: Mapping[str, Any], source: str = 'config') -> Testb
         if group not in _GROUPS:
             raise ValueError(f'{source}: unknown parameter group {group!r}; '
                              f'known groups {sorted(_GROUPS)}')
+        if not isinstance(values, Mapping):
+            raise ValueError(f'{source}: parameter group {group!r} must be a mapping, '
+                             f'got {values!r}')
         cls = _GROUPS[group]
         names = {f.name for f in dataclasses.fields(cls)}
         for key in values:
@@ -384,10 +397,15 @@ def load_config(path: str | os.PathLike | None = None) -> TestbedConfig:
         raise FileNotFoundError(f'config: file {str(path)!r} does not exist')
     with open(path, encoding='utf-8') as stream:
         document = yaml.safe_load(stream) or {}
-    params = {}
+    params: dict = {}
     for section in document.values():
         if isinstance(section, dict) and 'ros__parameters' in section:
-            params.update(section['ros__parameters'])
+            # Later sections override earlier ones parameter by parameter, as ROS 2 does.
+            for group, values in (section['ros__parameters'] or {}).items():
+                if isinstance(values, dict):
+                    params.setdefault(group, {}).update(values)
+                else:
+                    params[group] = values
     if not params:
         raise ValueError(f'config: {str(path)!r} has no "<node>: ros__parameters:" section')
     return config_from_dict(params, source=str(path))

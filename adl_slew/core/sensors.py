@@ -15,6 +15,7 @@ it is evaluated exactly in integer arithmetic on the counts and scaled to rad/s 
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from fractions import Fraction
@@ -149,6 +150,7 @@ def _det3(m: list[list[Fraction]]) -> Fraction:
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
 
 
+@functools.lru_cache(maxsize=32)
 def _exact_weights(window_samples: int) -> list[Fraction]:
     """Endpoint-slope weights ``h[k]`` of the quadratic least-squares fit, as fractions.
 
@@ -446,3 +448,18 @@ class SensorChain:
     def reset(self) -> None:
         """Start a new maneuver: reset the rate history; the gauge noise stream continues."""
         self.processor.reset()
+
+    def snapshot(self) -> tuple:
+        """The chain's state (noise stream position, rate history), for :meth:`restore`.
+
+        Lets a chunked simulation measure ahead speculatively and rewind to the sample where
+        a trigger cut the chunk, much cheaper than a deep copy.
+        """
+        history = self.processor._history
+        return (self.daq._rng.bit_generator.state,
+                None if history is None else history.copy())
+
+    def restore(self, state: tuple) -> None:
+        """Return to a state taken by :meth:`snapshot`."""
+        self.daq._rng.bit_generator.state = state[0]
+        self.processor._history = None if state[1] is None else state[1].copy()

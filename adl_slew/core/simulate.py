@@ -8,7 +8,6 @@ from there. Every object is chunk-invariant, so the result equals a sample-by-sa
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -18,7 +17,7 @@ import numpy as np
 from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, estimate
 from .metrics import ManeuverMetrics, maneuver_metrics
-from .params import PlantParams, TestbedConfig
+from .params import ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice
 from .plant import Plant, modal_model
 from .sensors import Measurement, SensorChain
 
@@ -43,6 +42,7 @@ class SimulationResult:
     metrics: ManeuverMetrics
     omega_1_true_rad_s: float
     plant: PlantParams
+    refined_estimate: FrequencyEstimate | None = None
     extra: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
@@ -54,6 +54,8 @@ class SimulationResult:
             'omega_1_true_rad_s': self.omega_1_true_rad_s,
             'omega_1_estimate_rad_s': None if est is None else est.omega_1_rad_s,
             'omega_2_estimate_rad_s': None if est is None else est.omega_2_rad_s,
+            'omega_1_refined_rad_s': (None if self.refined_estimate is None
+                                      else self.refined_estimate.omega_1_rad_s),
             'omega_1_used_rad_s': self.status.omega_1_rad_s,
             't_star_s': self.status.t_star_s,
             'dl_ratio': self.status.dl_ratio,
@@ -107,12 +109,19 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
     ctrl = make_controller(controller, cfg, model)
     is_adl = controller == 'adl'
     est_name = (estimator or cfg.estimator.name) if is_adl else None
+    if est_name is not None:
+        check_choice('estimator', est_name, ESTIMATOR_NAMES)
     detector = TStarDetector(cfg.controller.trigger_fraction
                              * cfg.controller.allowable_root_moment_n_m)
     latency = int(round(cfg.controller.estimate_latency_s / dt))
-    apply_at = None
+    # Estimator runs: (sample at which the window ends, exclusive) -> estimate, applied
+    # `latency` samples later. The first ends just after t*, the refinement R samples later.
+    refine = int(round(cfg.estimator.refine_delay_s / dt))
+    runs_due: list[int] = []
+    to_apply: list[tuple[int, FrequencyEstimate]] = []
     found: FrequencyEstimate | None = None
-    window_samples = None
+    refined: FrequencyEstimate | None = None
+    failures: list[str] = []
 
     torques: list[np.ndarray] = []
     truth: list = []
@@ -123,37 +132,48 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
     k_stop = None
     timed_out = False
     while k_stop is None or k < k_stop:
-        if apply_at is not None and k == apply_at:
-            ctrl.apply_estimate(found)
-            apply_at = None
+        while to_apply and to_apply[0][0] == k:
+            ctrl.apply_estimate(to_apply.pop(0)[1])
         limit = max_chunk_samples
-        if apply_at is not None:
-            limit = min(limit, apply_at - k)
+        for due in runs_due[:1] + [a for a, _ in to_apply[:1]]:
+            limit = min(limit, due - k)
         if k_stop is not None:
             limit = min(limit, k_stop - k)
         torque, n = ctrl.command_run(limit)
         n = min(n, limit)
         states = sim.trajectory(torque, n)
         out = sim.outputs(states[:, :-1])
-        snapshot = copy.deepcopy(sensors)
+        snapshot = sensors.snapshot()
         meas = sensors.measure(out.root_moment_n_m, out.hub_angle_rad)
         used = ctrl.observe(meas)
         if is_adl and detector.k_star is None:
             # The controller stops at its own t* (same detector), so both agree on the chunk.
             used = detector.observe(meas.root_moment_n_m[:used])
             if detector.k_star is not None:
-                window_samples = detector.k_star + 1
+                runs_due = [detector.k_star + 1]
+                if refine > 0:
+                    runs_due.append(detector.k_star + 1 + refine)
         if used < n:
-            sensors = snapshot
+            sensors.restore(snapshot)
             meas = sensors.measure(out.root_moment_n_m[:used], out.hub_angle_rad[:used])
         sim.state = states[:, used].copy()
         torques.append(np.full(used, torque))
         truth.append((out.hub_angle_rad[:used], out.root_moment_n_m[:used]))
         measured.append(meas)
         k += used
-        if window_samples is not None and found is None and is_adl:
-            found = _estimate(cfg, model, est_name, torques, measured, window_samples)
-            apply_at = window_samples + latency
+        if runs_due and k == runs_due[0]:
+            try:
+                result = _estimate(cfg, model, est_name, torques, measured, runs_due.pop(0))
+            except ValueError as exc:
+                # e.g. a window too short for the estimator: the controller falls back.
+                failures.append(str(exc))
+                result = None
+            if result is not None:
+                if found is None:
+                    found = result
+                else:
+                    refined = result
+                to_apply.append((k + latency, result))
         if k_stop is None and ctrl.finished:
             k_stop = k + residual_samples
         elif k_stop is None and k >= k_max:
@@ -166,15 +186,17 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
     status = ctrl.status()
     if timed_out:
         status = dataclasses.replace(status, flags=status.flags + ('timeout',))
+    if failures:
+        status = dataclasses.replace(status, flags=status.flags + ('estimator_failed',))
     metrics = maneuver_metrics(t, torque_all, moment, angle, cfg.maneuver.slew_angle_rad,
                                cfg.controller.allowable_root_moment_n_m,
                                cfg.maneuver.residual_window_s)
     return SimulationResult(
         controller=controller, estimator=est_name, seed=seed, t_s=t, torque_n_m=torque_all,
         root_moment_n_m=moment, hub_angle_rad=angle, measured=_concat(measured),
-        status=status, estimate=found, metrics=metrics,
+        status=status, estimate=found, metrics=metrics, refined_estimate=refined,
         omega_1_true_rad_s=float(modal_model(plant_params).flexible_omega_rad_s[0]),
-        plant=plant_params)
+        plant=plant_params, extra={'estimator_errors': failures})
 
 
 def _slice(meas: Measurement, n: int) -> Measurement:

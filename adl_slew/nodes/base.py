@@ -1,0 +1,341 @@
+"""What every testbed node shares: core parameters, readiness diagnostics and ``main``.
+
+Parameters
+    Each node declares the core parameter groups it uses (``plant.beam_length_m``, ...) with a
+    ``ParameterDescriptor`` built from the core dataclass itself (type from the annotation,
+    description and unit from its numpydoc, allowed range from its validation), plus its own
+    parameters. The values are turned into the core :class:`~adl_slew.core.params.TestbedConfig`
+    by :func:`~adl_slew.core.params.config_from_dict`, so the validation and the messages are
+    the core's; an on-set-parameters callback runs the same validation on live changes and
+    refuses bad values with the core's message. The ranges are stated in the descriptor's
+    ``additional_constraints`` and not as ``floating_point_range``: rclpy would enforce those
+    itself, with its own message and edge tolerance, and most core bounds are open.
+
+Readiness
+    Each node publishes on ``diagnostics`` (latched) the number of matched endpoints of every
+    publisher and subscription it owns, whenever it changes, so that a bringup can wait for the
+    whole graph to be connected before starting a maneuver (DDS matching is per endpoint pair;
+    seeing a node in the graph does not mean its peers have matched it).
+"""
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import re
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from adl_slew.core import params as core_params
+from adl_slew.core.estimators import ESTIMATORS
+from adl_slew.core.params import TestbedConfig, config_from_dict
+
+from . import contract, conversions
+
+_PARAMETER_TYPES = {'float': ParameterType.PARAMETER_DOUBLE,
+                    'int': ParameterType.PARAMETER_INTEGER,
+                    'bool': ParameterType.PARAMETER_BOOL,
+                    'str': ParameterType.PARAMETER_STRING}
+
+#: Groups of :class:`TestbedConfig` and their dataclasses.
+GROUPS = {f.name: type(f.default_factory()) for f in dataclasses.fields(TestbedConfig)}
+
+#: Core parameters that may change while a node runs (they take effect at the next
+#: maneuver); every other core parameter is read-only, since the plant model, the sensor
+#: calibration and the sample rate are fixed when a node starts.
+LIVE_GROUPS = ('controller', 'estimator')
+LIVE_PARAMETERS = ('maneuver.slew_angle_deg', 'maneuver.residual_window_s')
+
+STEADY = Clock(clock_type=ClockType.STEADY_TIME)
+
+
+@dataclass(frozen=True)
+class NodeParameter:
+    """A node's own (non-core) parameter.
+
+    Attributes
+    ----------
+    name : str
+        Parameter name.
+    default : bool, int, float or str
+        Default value; its type is the parameter's type.
+    description : str
+        Meaning, with the unit in brackets.
+    check : callable
+        Raises ``ValueError`` with the core's message style for a bad value.
+    constraints : str
+        The allowed values in words (``additional_constraints``).
+    read_only : bool
+        Whether the value is fixed once the node runs.
+    """
+
+    name: str
+    default: Any
+    description: str
+    check: Callable[[Any], None]
+    constraints: str
+    read_only: bool = True
+
+
+def range_parameter(name: str, default: float, description: str, low=None, high=None,
+                    low_open: bool = False, high_open: bool = False,
+                    read_only: bool = True) -> NodeParameter:
+    """A numeric :class:`NodeParameter` checked by the core's ``check_range``."""
+    def check(value):
+        core_params.check_range(name, value, low, high, low_open, high_open)
+    return NodeParameter(name, default, description, check,
+                         _range_text(low, high, low_open, high_open), read_only)
+
+
+def choice_parameter(name: str, default: str, description: str, choices: Iterable[str],
+                     read_only: bool = True) -> NodeParameter:
+    """A string :class:`NodeParameter` checked by the core's ``check_choice``."""
+    choices = tuple(choices)
+    return NodeParameter(name, default, description,
+                         lambda value: core_params.check_choice(name, value, choices),
+                         f'one of {sorted(choices)}', read_only)
+
+
+def _range_text(low, high, low_open, high_open) -> str:
+    lo = '-inf' if low is None else repr(low)
+    hi = 'inf' if high is None else repr(high)
+    return (f"allowed range {'(' if low_open or low is None else '['}{lo}, {hi}"
+            f"{')' if high_open or high is None else ']'}")
+
+
+def field_docs(cls) -> dict:
+    """Descriptions of a dataclass's fields from the numpydoc ``Parameters`` section."""
+    doc = inspect.getdoc(cls) or ''
+    match = re.search(r'^Parameters\n-+\n(.*?)(?:\n\n[A-Z][a-z]+\n-+\n|\Z)', doc, re.S | re.M)
+    docs: dict = {}
+    names: list = []
+    for line in (match.group(1) if match else '').splitlines():
+        if line and not line[0].isspace() and ' : ' in line:
+            names = [n.strip() for n in line.split(' : ')[0].split(',')]
+            for n in names:
+                docs[n] = ''
+        elif line.strip():
+            for n in names:
+                docs[n] = (docs[n] + ' ' + line.strip()).strip()
+    return docs
+
+
+@contextmanager
+def _recording_checks(rules: dict):
+    """Record the core's range and choice checks while its dataclasses validate themselves.
+
+    The core states each field's allowed range once, in ``__post_init__``; recording those
+    calls on the defaults turns them into descriptor text without a second copy of the
+    ranges. (A range that depends on another field is recorded at the defaults.)
+    """
+    saved = (core_params.check_range, core_params.check_choice, core_params._check_int)
+
+    def check_range(name, value, low=None, high=None, low_open=False, high_open=False):
+        rules.setdefault(name, _range_text(low, high, low_open, high_open))
+        return saved[0](name, value, low, high, low_open, high_open)
+
+    def check_choice(name, value, choices):
+        rules.setdefault(name, f'one of {sorted(choices)}')
+        return saved[1](name, value, choices)
+
+    def check_int(name, value, low, high):
+        rules.setdefault(name, 'integer, ' + _range_text(low, high, False, False))
+        return saved[2](name, value, low, high)
+
+    core_params.check_range, core_params.check_choice = check_range, check_choice
+    core_params._check_int = check_int
+    try:
+        yield rules
+    finally:
+        core_params.check_range, core_params.check_choice, core_params._check_int = saved
+
+
+def core_parameter_table(groups: Iterable[str]) -> list:
+    """(name, default, type, description, constraints) of every core parameter in ``groups``.
+
+    Used for the descriptors and for ``docs/topic_contract.md``.
+    """
+    rules: dict = {}
+    rows = []
+    for group in groups:
+        cls = GROUPS[group]
+        with _recording_checks(rules):
+            defaults = cls()
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            name = f'{group}.{f.name}'
+            type_name = f.type if isinstance(f.type, str) else f.type.__name__
+            rule = rules.get(name, 'true or false' if type_name == 'bool' else '')
+            if name == 'estimator.name':
+                rule = f'one of {sorted(ESTIMATORS)}'
+            rows.append((name, getattr(defaults, f.name), type_name, docs.get(f.name, ''),
+                         rule))
+    return rows
+
+
+class TestbedNode(Node):
+    """A node whose parameters are (a subset of) the core configuration plus its own.
+
+    Parameters
+    ----------
+    node_name : str
+        Default node name (the executable name).
+    groups : tuple of str
+        Core parameter groups the node uses; the others keep the core defaults.
+    own : tuple of NodeParameter
+        The node's own parameters.
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``).
+
+    Raises
+    ------
+    ValueError
+        If a parameter is bad; the message is the core's and names it.
+    """
+
+    def __init__(self, node_name: str, groups: tuple, own: tuple = (), **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._groups = tuple(groups)
+        self._own = {p.name: p for p in own}
+        self._names = self._declare()
+        self.cfg = self._validate(self._values())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
+        self._endpoints: dict = {}
+        self._reported: dict | None = None
+        self.node_status: dict = {}
+        self._diagnostics = self.create_publisher(
+            conversions.DiagnosticArray, contract.DIAGNOSTICS.name, contract.LATCHED)
+        self.create_timer(0.05, self._report_connections, clock=STEADY)
+
+    # ------------------------------------------------------------------ parameters
+    def _declare(self) -> list:
+        names = []
+        for name, default, type_name, doc, rule in core_parameter_table(self._groups):
+            names.append(name)
+            live = name.split('.')[0] in LIVE_GROUPS or name in LIVE_PARAMETERS
+            descriptor = ParameterDescriptor(
+                name=name, type=_PARAMETER_TYPES[type_name], description=doc,
+                additional_constraints=rule + ('' if live else '; read-only while running'),
+                read_only=not live)
+            self.declare_parameter(name, default, descriptor)
+        for p in self._own.values():
+            descriptor = ParameterDescriptor(
+                name=p.name, type=_PARAMETER_TYPES[type(p.default).__name__],
+                description=p.description, additional_constraints=p.constraints,
+                read_only=p.read_only)
+            self.declare_parameter(p.name, p.default, descriptor)
+            names.append(p.name)
+        return names
+
+    def _values(self) -> dict:
+        return {p.name: p.value for p in self.get_parameters(self._names)}
+
+    def own(self, name: str) -> Any:
+        """Current value of one of the node's own parameters."""
+        return self.get_parameter(name).value
+
+    def _validate(self, values: dict) -> TestbedConfig:
+        """Core config from flat parameter values; raises the core's ``ValueError``."""
+        nested: dict = {group: {} for group in self._groups}
+        for name, value in values.items():
+            group, _, key = name.partition('.')
+            if group in nested and key:
+                nested[group][key] = value
+        cfg = config_from_dict(nested, source=self.get_name())
+        if 'estimator' in self._groups:
+            # The core checks the name only when it runs an estimator; a node checks it now.
+            core_params.check_choice('estimator.name', cfg.estimator.name, ESTIMATORS)
+        for name, p in self._own.items():
+            p.check(values[name])
+        return cfg
+
+    def _on_set_parameters(self, parameters: list) -> SetParametersResult:
+        values = self._values()
+        values.update({p.name: p.value for p in parameters})
+        try:
+            self._validate(values)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, parameters: list) -> None:
+        self.cfg = self._validate(self._values())
+        self.on_parameters_changed([p.name for p in parameters])
+
+    def on_parameters_changed(self, names: list) -> None:
+        """Hook: ``self.cfg`` and the own parameters have changed (live parameters only)."""
+
+    # ------------------------------------------------------------------ endpoints
+    def contract_publisher(self, entry: contract.Topic, msg_type):
+        """Publisher of a contract topic with the contract's QoS, tracked for readiness."""
+        pub = self.create_publisher(msg_type, entry.name, entry.profile)
+        self._endpoints[contract.PUBLISHER_KEY + entry.name] = pub.get_subscription_count
+        return pub
+
+    def contract_subscription(self, entry: contract.Topic, msg_type, callback, **kwargs):
+        """Subscription to a contract topic with the contract's QoS, tracked for readiness."""
+        sub = self.create_subscription(msg_type, entry.name, callback, entry.profile, **kwargs)
+        self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
+        return sub
+
+    def _report_connections(self) -> None:
+        report = {key: count() for key, count in self._endpoints.items()}
+        report.update(self.node_status)
+        if report != self._reported:
+            self._reported = report
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self, level: bytes = conversions.DiagnosticStatus.OK,
+                            message: str = 'running') -> None:
+        """Publish the endpoint counts and ``node_status`` on ``diagnostics``."""
+        values = dict(self._reported or {})
+        values.update(self.node_status)
+        self._diagnostics.publish(conversions.diagnostic_array(
+            self.get_clock().now().nanoseconds, self.get_fully_qualified_name(), values,
+            level, message))
+
+
+def run(node_class: type, args=None) -> int:
+    """Jazzy ``main``: init, build the node, spin, shut down; 2 if a parameter is bad.
+
+    Spins an ``EventsExecutor`` (the fast one at 1 kHz) in the main thread, always with a
+    finite timeout (without one it never runs a callback in this rclpy).
+    """
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=args)
+    logger = rclpy.logging.get_logger(getattr(node_class, 'node_name', node_class.__name__))
+    try:
+        node = node_class()
+    except (ValueError, rclpy.exceptions.ParameterException) as exc:
+        logger.fatal(f'bad parameter: {exc}')
+        rclpy.try_shutdown()
+        return 2
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main_for(node_class: type) -> Callable:
+    """A console-script ``main(args=None)`` for ``node_class``."""
+    def main(args=None) -> None:
+        sys.exit(run(node_class, args))
+    main.__doc__ = f'Run the ``{node_class.node_name}`` node.'
+    return main

@@ -1,0 +1,164 @@
+"""``etfe_estimator``: the frequency estimator of the ADL method (Sec. II.C, steps 1-3).
+
+Buffers the torque command and the measured root moment from the maneuver start (the first
+non-zero torque command), finds t* with the core ``TStarDetector``, and runs the selected
+core estimator (``estimator.name``) on the window up to and including t*, and again
+``estimator.refine_delay_s`` later on the grown window (as the offline simulation does). Each
+result goes out on ``estimate`` (latched): omega_1, omega_2, the static gain, t*, DL by eq (11)
+and the window; a failure goes out as an ERROR status with the core's message, so the
+controller need not wait for it. The estimator's own diagnostics (for ETFE the spectrum) go to
+``estimate/diagnostics``. A maneuver ends when the torque has been zero for
+``maneuver.residual_window_s``; the next non-zero command starts the next one.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+
+from adl_slew.core import dl
+from adl_slew.core.controllers import TStarDetector
+from adl_slew.core.estimators import EstimationWindow, estimate
+from adl_slew.core.plant import modal_model
+from adl_slew.core.simulate import noise_std_n_m
+
+from . import contract, conversions
+from .base import TestbedNode, main_for
+
+WINDOW_NAMES = ('initial', 'refined')
+
+
+def estimation_windows(k_star: int, refine_delay_s: float, dt_s: float) -> list:
+    """Window lengths [samples] of the estimator runs after t* = k_star dt (as offline)."""
+    refine = int(round(refine_delay_s / dt_s))
+    return [k_star + 1] + ([k_star + 1 + refine] if refine > 0 else [])
+
+
+class EtfeEstimator(TestbedNode):
+    """Frequency estimation on the t* window; see the module docstring."""
+
+    node_name = contract.ESTIMATOR
+
+    def __init__(self, **kwargs):
+        super().__init__(self.node_name,
+                         ('plant', 'sensors', 'maneuver', 'controller', 'estimator'), (),
+                         **kwargs)
+        self._estimate_pub = self.contract_publisher(contract.ESTIMATE, DiagnosticArray)
+        self._diagnostics_pub = self.contract_publisher(contract.ESTIMATE_DIAGNOSTICS,
+                                                        DiagnosticArray)
+        self.contract_subscription(contract.TORQUE_COMMAND, WrenchStamped, self._on_command)
+        self.contract_subscription(contract.MEASUREMENT, JointState, self._on_measurement)
+        self._reset()
+
+    def _reset(self) -> None:
+        self.start_ns = None
+        self.cfg_run = self.cfg
+        self.torque: list = []
+        self.moment: list = []
+        self.detector = None
+        self.runs_due: list = []
+        self.runs_done = 0
+        self.zero_samples = 0
+
+    # ------------------------------------------------------------------ buffers
+    def _index(self, stamp_ns: int) -> int:
+        return conversions.sample_index(stamp_ns, self.start_ns,
+                                        self.cfg_run.maneuver.sample_rate_hz)
+
+    def _on_command(self, msg: WrenchStamped) -> None:
+        torque = conversions.command_torque(msg)
+        stamp = conversions.to_ns(msg.header.stamp)
+        if self.start_ns is None:
+            if torque == 0.0:
+                return
+            self._reset()
+            self.start_ns = stamp
+            cfg = self.cfg_run = self.cfg
+            ctl = cfg.controller
+            self.detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
+            self.get_logger().info(f'maneuver started at t = {stamp / 1e9:.6f} s')
+        k = self._index(stamp)
+        if k < len(self.torque):
+            return  # a repeated command
+        if k > len(self.torque):
+            self.get_logger().warning(f'{k - len(self.torque)} torque commands missing '
+                                      'before this one; holding the last',
+                                      throttle_duration_sec=1.0)
+            self.torque.extend([self.torque[-1]] * (k - len(self.torque)))
+        self.torque.append(torque)
+        self.zero_samples = self.zero_samples + 1 if torque == 0.0 else 0
+        self._run_due()
+        residual = self.cfg_run.maneuver.residual_window_s * self.cfg_run.maneuver.sample_rate_hz
+        if self.zero_samples >= residual:
+            self.get_logger().info('maneuver over; waiting for the next one')
+            self._reset()
+
+    def _on_measurement(self, msg: JointState) -> None:
+        if self.start_ns is None:
+            return
+        k = self._index(conversions.to_ns(msg.header.stamp))
+        if k != len(self.moment):
+            return  # before the start, or repeated (gaps cannot happen on a reliable stream)
+        _, _, moment, _ = conversions.joint_state_values(msg)
+        self.moment.append(moment)
+        if self.detector.k_star is None:
+            self.detector.observe(np.array([moment]))
+            if self.detector.k_star is not None:
+                cfg = self.cfg_run
+                self.runs_due = estimation_windows(self.detector.k_star,
+                                                   cfg.estimator.refine_delay_s,
+                                                   cfg.maneuver.dt_s)
+                self.get_logger().info(f't* = {self.detector.k_star * cfg.maneuver.dt_s:.3f} s')
+        self._run_due()
+
+    # ------------------------------------------------------------------ estimation
+    def _run_due(self) -> None:
+        while (self.runs_due and len(self.torque) >= self.runs_due[0]
+               and len(self.moment) >= self.runs_due[0]):
+            self._run(self.runs_due.pop(0))
+
+    def _run(self, n: int) -> None:
+        cfg = self.cfg_run
+        dt = cfg.maneuver.dt_s
+        k_star = self.detector.k_star
+        window_name = WINDOW_NAMES[min(self.runs_done, 1)]
+        self.runs_done += 1
+        stamp = conversions.sample_time_ns(self.start_ns, n - 1, cfg.maneuver.sample_rate_hz)
+        common = {'maneuver_start_ns': self.start_ns, 'window': window_name, 'n_samples': n,
+                  't_star_s': k_star * dt, 'estimator': cfg.estimator.name}
+        t0 = time.perf_counter()
+        try:
+            window = EstimationWindow(torque_n_m=np.array(self.torque[:n]),
+                                      moment_n_m=np.array(self.moment[:n]), dt_s=dt,
+                                      noise_std_n_m=noise_std_n_m(cfg))
+            result = estimate(cfg.estimator.name, window, modal_model(cfg.plant),
+                              cfg.estimator)
+        except ValueError as exc:
+            self.get_logger().error(f'{window_name} estimate failed: {exc}')
+            self._estimate_pub.publish(conversions.diagnostic_array(
+                stamp, 'estimate', common, DiagnosticStatus.ERROR, str(exc)))
+            return
+        values = dict(common)
+        values.update(conversions.estimate_values(result))
+        values['dl_ratio'] = dl.dl_from_t_star(result.omega_1_rad_s, k_star * dt,
+                                               cfg.controller.trigger_fraction)
+        values['compute_time_s'] = time.perf_counter() - t0
+        self._estimate_pub.publish(conversions.diagnostic_array(
+            stamp, 'estimate', values, DiagnosticStatus.OK,
+            f'{window_name}: omega_1 = {result.omega_1_rad_s:.4f} rad/s'))
+        diagnostics = dict(common)
+        diagnostics.update(result.diagnostics)
+        self._diagnostics_pub.publish(conversions.diagnostic_array(
+            stamp, 'estimate/diagnostics', diagnostics, DiagnosticStatus.OK, window_name))
+        self.get_logger().info(f'{window_name} estimate over {n} samples: omega_1 = '
+                               f'{result.omega_1_rad_s:.4f} rad/s, omega_2 = '
+                               f'{result.omega_2_rad_s:.4f} rad/s')
+
+
+main = main_for(EtfeEstimator)
+
+if __name__ == '__main__':
+    main()
