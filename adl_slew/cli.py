@@ -36,10 +36,11 @@ def _plant(cfg: TestbedConfig, args):
 
 
 def paper_variant(cfg: TestbedConfig) -> TestbedConfig:
-    """The paper's ADL as printed: eq (11), no second-mode split, margin or refinement."""
+    """The paper's ADL as printed: t* at 40 %, eq (11), no split, margin or refinement."""
     return dataclasses.replace(
         cfg, controller=dataclasses.replace(cfg.controller, adl_dl_rule='eq11',
-                                            adl_mode2_shaping=False, limit_margin_ratio=0.0),
+                                            adl_mode2_shaping=False, limit_margin_ratio=0.0,
+                                            trigger_fraction=0.4),
         estimator=dataclasses.replace(cfg.estimator, refine_delay_s=0.0))
 
 

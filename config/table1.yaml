@@ -34,7 +34,9 @@
       # The paper's setting: 50 % of the bang-bang peak in the accelerating half
       # (0.035381 N m on this plant), as an absolute value.
       allowable_root_moment_n_m: 0.01769
-      trigger_fraction: 0.4
+      # t* at 35 % of the allowable moment (the paper: 40 %): with the 7 % margin and the t3
+      # split our t2 comes when the moment is at ~37 %, so 40 % would always be late.
+      trigger_fraction: 0.35
       dl_ratio: 0.5                   # traditional DL
       ei_vtol_ratio: 0.05
       adl_dl_rule: estimator          # 'eq11' is the paper's rule
@@ -42,7 +44,7 @@
       plausible_omega_min_ratio: 0.5
       plausible_omega_max_ratio: 2.0
       fallback_margin_ratio: 1.0
-      limit_margin_ratio: 0.05         # design the hold for 95 % of the allowable moment
+      limit_margin_ratio: 0.07         # design the hold for 93 % of the allowable moment
       estimate_latency_s: 0.0
     estimator:
       name: model_fit                 # 'etfe' is the paper's estimator

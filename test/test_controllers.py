@@ -262,8 +262,8 @@ def test_adl_with_no_estimate_falls_back_on_the_model():
     assert status.omega_1_rad_s == pytest.approx(OMEGA_1, rel=1e-12)
     assert status.t_star_s == pytest.approx(t_star_sample() * DT_S, abs=1e-12)
     # Eq 11 with the model omega gives the DL it used, up to grid rounding of t2.
-    assert status.dl_ratio == pytest.approx(dl.dl_from_t_star(OMEGA_1, status.t_star_s),
-                                            rel=0.01)
+    assert status.dl_ratio == pytest.approx(
+        dl.dl_from_t_star(OMEGA_1, status.t_star_s, CFG.controller.trigger_fraction), rel=0.01)
     assert len(status.switch_times_s) == 8
     assert torque.sum() == pytest.approx(0.0, abs=1e-12)
     assert np.abs(torque).max() <= T_MAX
@@ -347,7 +347,7 @@ def test_adl_estimate_after_the_fallback_deadline_re_times_t3():
 
 def test_adl_refinement_that_needs_a3_above_one_is_flagged():
     _, deadline = fallback_run()
-    omega = 1.1 * OMEGA_1
+    omega = 1.3 * OMEGA_1
     assert 2.0 * math.sin(0.5 * omega * deadline * DT_S) > 1.0  # more than the motor has
     ctrl = AdlController(CFG, MODEL)
     torque = drive(ctrl, hooks={deadline + 20: lambda c: c.apply_estimate(
