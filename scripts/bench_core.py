@@ -15,8 +15,10 @@ import time
 import numpy as np
 
 from adl_slew.cli import EI_SCALES, default_runs, sweep
+from adl_slew.core.estimators import EstimationWindow, crb_omega_1
 from adl_slew.core.params import load_config
-from adl_slew.core.simulate import simulate
+from adl_slew.core.plant import modal_model
+from adl_slew.core.simulate import noise_std_n_m, simulate
 
 
 def main() -> None:
@@ -53,6 +55,39 @@ def main() -> None:
         worst = max(r['max_root_moment_ratio'] for r in sel)
         print(f'overall worst {label:10s}: max/allow {worst:.3f}'
               f'  resid/allow {max(r["residual_ratio"] for r in sel):.3f}')
+
+    # Estimator accuracy against the Cramer-Rao bound of the very windows the ADL used: the
+    # first estimate (samples 0..t*) and the refinement (t* + refine_delay_s, which holds the
+    # t2 switch and the free oscillation after it).
+    print('\nomega_1 estimates of the ADL runs vs the Cramer-Rao bound of their own windows')
+    print(f'{"EI":>4s} {"first p95 %":>11s} {"RMSE/CRB":>8s} {"refined p95 %":>13s} '
+          f'{"RMSE/CRB":>8s}')
+    dt = cfg.maneuver.dt_s
+    refine = int(round(cfg.estimator.refine_delay_s / dt))
+    model = modal_model(cfg.plant)
+    for scale in EI_SCALES:
+        plant = cfg.plant.with_changes(ei_scale=scale)
+        truth = float(modal_model(plant).flexible_omega_rad_s[0])
+        stats = {'first': ([], []), 'refined': ([], [])}
+        for seed in range(args.seeds):
+            r = simulate(cfg, 'adl', plant=plant, seed=seed)
+            k_star = int(round(r.status.t_star_s / dt))
+            for key, est, n in (('first', r.estimate, k_star + 1),
+                                ('refined', r.refined_estimate, k_star + 1 + refine)):
+                if est is None:
+                    continue
+                window = EstimationWindow(torque_n_m=r.torque_n_m[:n],
+                                          moment_n_m=r.measured.root_moment_n_m[:n],
+                                          dt_s=dt, noise_std_n_m=noise_std_n_m(cfg))
+                stats[key][0].append(est.omega_1_rad_s - truth)
+                stats[key][1].append(crb_omega_1(window, truth, model,
+                                                 gain_prior_ratio=cfg.estimator.gain_prior_ratio))
+        cells = []
+        for key in ('first', 'refined'):
+            err, crb = (np.array(v) for v in stats[key])
+            cells.append(f'{np.percentile(np.abs(err) / truth * 100, 95):11.2f} '
+                         f'{np.sqrt(np.mean(err ** 2)) / np.sqrt(np.mean(crb ** 2)):8.2f}')
+        print(f'{scale:4.1f} {cells[0]}   {cells[1]}')
 
     # Speed: chunked offline simulation vs the sample-by-sample loop, same maneuver.
     for name in ('bang_bang', 'adl'):
