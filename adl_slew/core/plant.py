@@ -26,6 +26,8 @@ from scipy.optimize import brentq
 from .params import PlantParams
 
 _QUAD_POINTS = 600
+# (PlantParams, dt_s) -> per-sample cos, sin, decay and time of the flexible modes.
+_BASIS_CACHE: dict = {}
 
 
 @dataclass(frozen=True)
@@ -241,31 +243,51 @@ class Plant:
                            hub_rate_rad_s=states[1] @ m.angle_gain,
                            root_moment_n_m=states[0] @ m.moment_gain)
 
+    def _basis(self, n_samples: int):
+        """cos, sin and decay of every flexible mode at t = k dt, k = 0..n.
+
+        The sample grid is the same for every call, so the transcendental functions are
+        evaluated once per plant and sample period (shared by all instances) and sliced.
+        """
+        key = (self.params, self.dt_s)
+        cached = _BASIS_CACHE.get(key)
+        if cached is None or cached[0].shape[0] <= n_samples:
+            size = max(n_samples + 1, 4096 if cached is None else 2 * cached[0].shape[0])
+            m = self.model
+            t = np.arange(size, dtype=float)[:, None] * self.dt_s
+            w = m.omega_rad_s[1:]
+            wd = w * np.sqrt(1.0 - m.damping_ratio ** 2)
+            cached = (np.cos(wd * t), np.sin(wd * t), np.exp(-m.damping_ratio * w * t), t[:, 0])
+            if len(_BASIS_CACHE) >= 64:
+                _BASIS_CACHE.clear()
+            _BASIS_CACHE[key] = cached
+        cos, sin, decay, t = cached
+        n = n_samples + 1
+        return cos[:n], sin[:n], decay[:n], t[:n]
+
     def trajectory(self, torque_n_m: float, n_samples: int) -> np.ndarray:
         """States at samples 0..n (shape (2, n+1, modes)) under a held torque; no mutation."""
         m = self.model
         u = self.saturate(torque_n_m)
-        t = np.arange(n_samples + 1, dtype=float)[:, None] * self.dt_s
+        cos, sin, decay, t = self._basis(n_samples)
         disp0, vel0 = self.state[0], self.state[1]
         b = m.input_gain
         omega = m.omega_rad_s
         zeta = m.damping_ratio
-        disp = np.empty((n_samples + 1, omega.size))
-        vel = np.empty_like(disp)
+        out = np.empty((2, n_samples + 1, omega.size))
         # Rigid mode: constant acceleration.
         acc = b[0] * u
-        disp[:, 0] = disp0[0] + vel0[0] * t[:, 0] + 0.5 * acc * t[:, 0] ** 2
-        vel[:, 0] = vel0[0] + acc * t[:, 0]
+        out[0, :, 0] = disp0[0] + vel0[0] * t + 0.5 * acc * t ** 2
+        out[1, :, 0] = vel0[0] + acc * t
         # Flexible modes: closed-form damped oscillation about the static deflection.
         w = omega[1:]
         wd = w * np.sqrt(1.0 - zeta ** 2)
-        e0 = disp0[1:] - b[1:] * u / w ** 2
+        static = b[1:] * u / w ** 2
+        e0 = disp0[1:] - static
         v0 = vel0[1:]
-        decay = np.exp(-zeta * w * t)
-        cos, sin = np.cos(wd * t), np.sin(wd * t)
-        disp[:, 1:] = b[1:] * u / w ** 2 + decay * (e0 * cos + (v0 + zeta * w * e0) / wd * sin)
-        vel[:, 1:] = decay * (v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin)
-        return np.stack([disp, vel])
+        out[0, :, 1:] = static + decay * (e0 * cos + (v0 + zeta * w * e0) / wd * sin)
+        out[1, :, 1:] = decay * (v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin)
+        return out
 
     def advance(self, torque_n_m: float, n_samples: int = 1) -> PlantOutput:
         """Hold ``torque_n_m`` for ``n_samples``; return the outputs at those samples' starts."""
