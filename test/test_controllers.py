@@ -239,9 +239,13 @@ def hold_amplitude(torque: np.ndarray, omega: float) -> tuple[float, float, floa
     Returns (A3, amplitude in the hold, amplitude after the command), in units of T_max.
     """
     levels = torque / T_MAX
-    coast_1 = int(np.flatnonzero(levels == 0.0)[0])
-    a3 = float(levels[coast_1:].max())  # the hold is the highest level after t2
-    hold = np.flatnonzero(levels == a3)
+    values, starts = runs(levels)
+    lengths = np.diff(np.append(starts, levels.size))
+    first = int(np.argmax(values != 1.0))  # t2: the first run after the full-torque one
+    # The hold is the longest run after t2 (the first-coast pulse is short).
+    hold_run = first + int(np.argmax(lengths[first:] * (values[first:] > 0.0)))
+    a3 = float(values[hold_run])
+    hold = np.arange(starts[hold_run], starts[hold_run] + lengths[hold_run])
     amplitude = single_mode_amplitude(np.append(levels, np.zeros(10)), omega)
     return a3, float(amplitude[hold[-1]]), float(amplitude[-1])
 
@@ -434,3 +438,53 @@ def test_adl_with_a_perfect_estimate_limits_the_moment_and_the_residual(ei_scale
     # Bang-bang leaves about 1.7 x the allowable moment here.
     assert np.abs(residual.root_moment_n_m).max() < 0.15 * allowable
     assert abs(residual.hub_angle_rad.mean() - THETA_F) < 2e-3
+
+
+def modal_residual_ratio(torque: np.ndarray, model) -> np.ndarray:
+    """Residual amplitude of each flexible mode after a torque sequence, / the allowable.
+
+    A step a at sample k leaves mu_r a exp(-i omega_r k dt) (zero-order hold, undamped).
+    """
+    steps = np.diff(np.concatenate([[0.0], torque, [0.0]]))
+    t = np.arange(steps.size) * DT_S
+    phasors = np.exp(-1j * np.outer(model.flexible_omega_rad_s, t)) @ steps
+    return (np.abs(phasors * model.static_moment_gain_n_m_per_n_m)
+            / CFG.controller.allowable_root_moment_n_m)
+
+
+@pytest.mark.parametrize('ei_scale', [0.6, 1.0, 1.4])
+def test_adl_with_the_true_omega_cancels_the_first_and_second_modes(ei_scale):
+    # Noise-free plant, estimate = truth: the first half cancels the first mode exactly on the
+    # grid and the first-coast pulse the mode-2 vibration of t1 and t2; what is left comes from
+    # rounding t4..t8 to the grid.
+    truth = CFG.plant.with_changes(ei_scale)
+    truth_model = modal_model(truth)
+    omega = float(truth_model.flexible_omega_rad_s[0])
+    ctrl = AdlController(CFG, MODEL)
+    plant = Plant(truth, DT_S)
+    k_star = int(np.flatnonzero(Plant(truth, DT_S).advance(T_MAX, 1000).root_moment_n_m
+                                >= ctrl.detector.level_n_m)[0])
+    torque = drive(ctrl, plant=plant, hooks={k_star + 1: lambda c: c.apply_estimate(
+        estimate(omega, STATIC_GAIN))})
+    assert ctrl.status().flags == ()
+    assert len(ctrl.coast_steps) > 1  # the pulse is there
+    assert np.abs(torque).max() <= T_MAX
+    assert torque.sum() == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_array_equal(torque[::-1], -torque)  # antisymmetric
+    assert_first_mode_cancelled(torque, omega)
+    first, second = modal_residual_ratio(torque, truth_model)[:2]
+    assert first < 0.01 and second < 0.005
+    residual = plant.advance(0.0, 3000)
+    assert np.abs(residual.root_moment_n_m).max() < 0.03 * CFG.controller.allowable_root_moment_n_m
+    assert abs(residual.hub_angle_rad.mean() - THETA_F) < 2e-3
+
+
+def test_adl_without_mode2_shaping_has_no_pulse():
+    ctrl = AdlController(with_controller(adl_mode2_shaping=False), MODEL)
+    torque = drive(ctrl, hooks={t_star_sample() + 1: lambda c: c.apply_estimate(
+        estimate(OMEGA_1, STATIC_GAIN))})
+    assert ctrl.coast_steps == [(ctrl.schedule[1][0], -1.0)]
+    levels, _ = runs(torque / T_MAX)
+    assert levels.size == 7  # eq (5): 1, 0, A3, 0, -A3, 0, -1
+    assert torque.sum() == pytest.approx(0.0, abs=1e-12)
+    assert_first_mode_cancelled(torque, OMEGA_1)

@@ -121,6 +121,43 @@ def test_t2_for_a3_inverts_first_half_from_t2(a3, split_phase):
         assert t2 == pytest.approx(dl.dl_first_half(OMEGA, a3 / 2.0).t2_s, rel=1e-12)  # eq 8a
 
 
+@pytest.mark.parametrize('phase', [0.3, 1.0, 2.0])
+@pytest.mark.parametrize('split_phase', [0.0, 0.5])
+def test_hold_from_phasor_generalises_first_half_from_t2(phase, split_phase):
+    t2, split = phase / OMEGA, split_phase / OMEGA
+    phasor = dl.mode_phasor(OMEGA, [(0.0, 1.0), (t2, -1.0)])
+    a3, t3 = dl.hold_from_phasor(OMEGA, phasor, t2, split)
+    ref = dl.first_half_from_t2(OMEGA, t2, split)
+    assert min(a3, 1.0) == pytest.approx(ref.a3_ratio, rel=1e-12)
+    assert t3 == pytest.approx(ref.t3_s, rel=1e-12)
+
+
+@pytest.mark.parametrize('z', [0.4 + 0.3j, -1.2j, -0.9 + 0.1j])
+def test_hold_from_phasor_cancels_any_state(z):
+    split = 0.3 / OMEGA
+    a3, t3 = dl.hold_from_phasor(OMEGA, z, 0.5, split)
+    assert 0.5 <= t3 < 0.5 + 2.0 * math.pi / OMEGA
+    hold = [(t3 - split / 2, a3 / 2), (t3 + split / 2, a3 / 2)]
+    assert abs(z + dl.mode_phasor(OMEGA, hold)) < 1e-12
+
+
+@pytest.mark.parametrize('level', [-1.0, 1.0, 0.6])
+@pytest.mark.parametrize('z', [0.9 + 0.2j, -0.3j, 1.0])
+def test_cancelling_pulse_cancels_the_phasor(level, z):
+    omega_2 = 5.88 * OMEGA
+    tb, tc = dl.cancelling_pulse(omega_2, z, level, 0.12)
+    assert 0.12 <= tb < tc <= 0.12 + 2.0 * math.pi / omega_2 + (tc - tb)
+    assert abs(z + dl.mode_phasor(omega_2, [(tb, level), (tc, -level)])) < 1e-12
+
+
+def test_cancelling_pulse_too_weak_is_none():
+    assert dl.cancelling_pulse(40.0, 1.5 + 0j, 0.5, 0.1) is None
+
+
+def test_mode_phasor_of_a_zv_pair_is_zero():
+    assert abs(dl.mode_phasor(OMEGA, [(0.2, 0.5), (0.2 + math.pi / OMEGA, 0.5)])) < 1e-12
+
+
 @pytest.mark.parametrize('dl_ratio', [0.3, 0.5])
 @pytest.mark.parametrize('coast_s', [0.0, 0.37, 1.2])
 def test_full_command_with_eq15_is_rest_to_rest(dl_ratio, coast_s):

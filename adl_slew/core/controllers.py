@@ -12,13 +12,15 @@ chunks) and by the controller node (one sample at a time), with the same results
 
 Grid rounding rule: switch times computed from frequencies (t2, t3, the half period of
 eq 15) are rounded to the nearest sample; A3 and t3 are then recomputed from the rounded t2
-(:func:`~adl_slew.core.dl.first_half_from_t2`) so that the vibration cancellation is exact
-for the switch that really happens. Durations copied by symmetry (eqs 12-13, 15) are copied
+(:func:`~adl_slew.core.dl.first_half_from_t2`, or with ADL's first-coast pulse
+:func:`~adl_slew.core.dl.hold_from_phasor`) so that the vibration cancellation is exact
+for the switches that really happen. Durations copied by symmetry (eqs 12-13, 15) are copied
 in samples, so the torque integral of a rest-to-rest command is exactly zero. Bang-bang
 rounds its switch time up to the grid and lowers the torque so the rigid slew is exact.
 """
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass
 
@@ -230,11 +232,14 @@ class AdlController:
     - ``adl_mode2_shaping``: the switches t4 and t5, half a first-mode period apart, excite
       the second mode in phase when omega_2/omega_1 is near an even number (5.88 for Table
       1); each is split into two half steps centred on it, half a period of the *estimated*
-      omega_2 apart (a centred ZV shaper). Centred splits leave the first-mode cancellation
-      of the (t4, t5) pair, the antisymmetry and the zero net impulse exact; the switches of
-      the two triples (t1-t3, t6-t8) stay sharp because splitting one of them would break the
-      first-mode design (and a shaped onset would delay t* past t2). The t4 rule accounts
-      for the split;
+      omega_2 apart (a centred ZV shaper), and so are t3 and t6, with A3 raised to keep the
+      first mode cancelled. Centred splits leave the first-mode cancellation of the (t4, t5)
+      pair, the antisymmetry and the zero net impulse exact. The identification step t1
+      stays sharp (a shaped onset would delay t* past t2); the mode-2 vibration of t1 and
+      t2 is cancelled in the first coast by a short full-torque pulse, with t2 co-designed
+      so that the hold keeps its target and t3, A3 recomputed exactly for the first mode;
+      t2 and the pulse edges are split at the mode-3 ZV spacing (:meth:`_co_design`). The
+      second half is the mirror image of the first. The t4 rule accounts for the split;
     - the t4 rule uses the rigid-body angle: the hub angle minus the quasi-static flexible
       offset the model predicts for the hold torque (scaled by the estimated stiffness).
     """
@@ -248,8 +253,9 @@ class AdlController:
         self.dt_s = cfg.maneuver.dt_s
         self.torque_n_m = cfg.plant.max_torque_n_m
         self.omega_model = float(model.flexible_omega_rad_s[0])
-        self.ratio_2_1 = float(model.flexible_omega_rad_s[1] / self.omega_model) \
-            if model.flexible_omega_rad_s.size > 1 else math.inf
+        self.ratio_2_1, self.ratio_3_1 = (
+            float(model.flexible_omega_rad_s[r] / self.omega_model)
+            if model.flexible_omega_rad_s.size > r else math.inf for r in (1, 2))
         self.accel_rad_s2 = self.torque_n_m / model.rigid_inertia_kg_m2
         flex = slice(1, None)
         # Hub angle per unit constant torque due to the quasi-static beam deflection.
@@ -261,6 +267,9 @@ class AdlController:
         # Output torque steps (sample, amplitude [N m]); the output is their running sum.
         self.edges: list[tuple[int, float]] = [(0, self.torque_n_m)]
         self.half_split_samples = 0
+        self.half_split_3_samples = 0
+        # Steps from t2 to the first-coast pulse (sample, step in units of T_max).
+        self.coast_steps: list[tuple[int, float]] = []
         self.flags: list[str] = []
         self.a3 = None
         self.dl_ratio = None
@@ -294,13 +303,15 @@ class AdlController:
     def _add(self, k: int, phase: str, how: str) -> None:
         """Append a switch of the command to ``phase`` at sample k.
 
-        ``how`` places its output step: ``sharp`` at k, or ``split`` as two half steps at
-        k - h and k + h (h = half the mode-2 split).
+        ``how`` places its output step: ``sharp`` at k, ``split`` as two half steps at
+        k - h and k + h (h = half the mode-2 split), or ``none`` when the caller places it.
         """
         step = self._level(phase) - self._level(self.schedule[-1][1])
         self.schedule.append((k, phase))
         h = self.half_split_samples
-        if how == 'split' and h > 0:
+        if how == 'none':
+            pass
+        elif how == 'split' and h > 0:
             self.edges += [(k - h, 0.5 * step), (k + h, 0.5 * step)]
         else:
             self.edges.append((k, step))
@@ -369,8 +380,8 @@ class AdlController:
         h = self.half_split_samples
         if k3 is None or k3 - h <= self.sample or omega * k2 * self.dt_s >= math.pi:
             return
-        a3, t3 = self._first_half(omega, k2)
-        k3_new = max(k2 + h + 1, int(round(t3 / self.dt_s)))
+        a3, k3_new = self._hold(omega, self.coast_steps)
+        k3_new = max(self.coast_steps[-1][0] + h + 1, k3_new)
         if k3_new - h <= self.sample:
             return
         # Replace the pending hold switch (the last one added) by the re-timed one.
@@ -390,26 +401,82 @@ class AdlController:
                                               self.cfg.controller.trigger_fraction))
 
     def _commit(self, omega: float, dl_ratio: float) -> None:
-        """Fix omega_1, DL, A3, t2, t3 (steps 4-5) and the mode-2 split."""
-        dt = self.dt_s
+        """Fix omega_1, DL, A3, t2, the first-coast pulse, t3 (steps 4-5) and the splits."""
         if dl_ratio > dl.DL_TORQUE_CAP:
             self._flag('dl_capped')
             dl_ratio = dl.DL_TORQUE_CAP
         k2 = self._k2_for(omega, dl_ratio)
-        if k2 < self.sample:
+        late = k2 < self.sample
+        if late:
             self._flag('estimate_late')
             k2 = self.sample
-        a3, t3 = self._first_half(omega, k2)
-        k3 = max(k2 + self.half_split_samples + 1, int(round(t3 / dt)))
+        self.coast_steps = self._co_design(omega, k2, min(2.0 * dl_ratio, 1.0), late)
+        a3, k3 = self._hold(omega, self.coast_steps)
+        k3 = max(self.coast_steps[-1][0] + self.half_split_samples + 1, k3)
         self.omega = self.omega_second = omega
         self.dl_ratio = 0.5 * a3
         self.a3 = a3
-        self._add(k2, 'coast_1', 'sharp')
+        self._add(self.coast_steps[0][0], 'coast_1', 'none')
+        self.edges += [(k, step * self.torque_n_m) for k, step in self.coast_steps]
         self._add(k3, 'hold', 'split')
+
+    def _split_3(self, k: int, step: float) -> list[tuple[int, float]]:
+        """A step at sample k as two half steps a mode-3 ZV spacing apart (from k on)."""
+        d = 2 * self.half_split_3_samples
+        return [(k, 0.5 * step), (k + d, 0.5 * step)] if d > 0 else [(k, step)]
+
+    def _co_design(self, omega: float, k2: int, a3_target: float, late: bool
+                   ) -> list[tuple[int, float]]:
+        """t2 and a first-coast pulse that cancel the mode-2 vibration of t1 and t2.
+
+        The identification step t1 is a sharp full-torque step; t2 and the pulse edges are
+        split at the mode-3 ZV spacing (model ratios omega_r / omega_1). The mode-2 vibration
+        left by t1 and t2 is cancelled in the first coast by a full-torque pulse
+        (:func:`~adl_slew.core.dl.cancelling_pulse`) that must end before the split t3
+        starts; cancelling it there, a fraction of a second after it arose, keeps the
+        cancellation insensitive to the error of omega_2. The pulse moves the first mode, so
+        t2 is re-chosen on the grid near ``k2`` (at ``k2`` when ``late``) for the hold
+        closest to ``a3_target``; the hold is then exact (:meth:`_hold`). Without a fitting
+        pulse the plan is a sharp t2 at ``k2``. The second coast mirrors all of it.
+
+        Returns the steps (sample, step in units of T_max), t2 first.
+        """
+        plain = [(k2, -1.0)]
+        if self.half_split_samples == 0:
+            return plain
+        dt = self.dt_s
+        omega_2 = omega * self.ratio_2_1
+        shift = self.half_split_3_samples * dt
+        # A pulse edge split from k on acts on mode 2 as a sharp one at k + shift weighted
+        # by cos(omega_2 shift): the sharp pulse placed at k must cancel this phasor.
+        weight = cmath.exp(1j * omega_2 * shift) / math.cos(omega_2 * shift)
+        best = None
+        # The pulse moves A3 by omega_1 x its impulse, a few per cent, i.e. t2 by a few
+        # samples: a mode-2 quarter period either side is ample.
+        reach = 0 if late else self.half_split_samples
+        for k in range(max(self.sample, 1, k2 - reach), k2 + reach + 1):
+            if omega * k * dt >= math.pi:
+                break
+            t2_steps = self._split_3(k, -1.0)
+            phasor = dl.mode_phasor(omega_2, [(0.0, 1.0)] + [(j * dt, a) for j, a in t2_steps])
+            for level in (-1.0, 1.0):
+                span = dl.cancelling_pulse(omega_2, phasor * weight, level,
+                                           (t2_steps[-1][0] + 1) * dt)
+                if span is None:
+                    continue
+                kb, kc = (int(round(t / dt)) for t in span)
+                steps = t2_steps + self._split_3(kb, level) + self._split_3(kc, -level)
+                a3, k3 = self._hold(omega, steps, flag=False)
+                if k3 - self.half_split_samples <= steps[-1][0]:
+                    continue
+                miss = abs(a3 - a3_target)
+                if (late or miss <= omega * dt) and (best is None or miss < best[0]):
+                    best = (miss, steps)
+        return plain if best is None else best[1]
 
     def _k2_for(self, omega: float, dl_ratio: float) -> int:
         """Sample of t2 for a DL (eq 8a, with the t3 split); sets the split for omega."""
-        self._set_split(omega * self.ratio_2_1)
+        self._set_split(omega)
         dl_ratio = min(max(dl_ratio, 1e-6), dl.DL_TORQUE_CAP)
         t2 = dl.t2_for_a3(omega, 2.0 * dl_ratio, self._split_s())
         return max(1, int(round(t2 / self.dt_s)))
@@ -417,22 +484,34 @@ class AdlController:
     def _split_s(self) -> float:
         return 2 * self.half_split_samples * self.dt_s
 
-    def _first_half(self, omega: float, k2: int) -> tuple[float, float]:
-        """A3 and t3 for the executed (or scheduled) t2 = k2 dt, with the t3 split."""
-        t2 = k2 * self.dt_s
-        if omega * t2 < math.pi:
-            first = dl.first_half_from_t2(omega, t2, self._split_s())
-            raw = 2.0 * math.sin(0.5 * omega * t2) / math.cos(0.5 * omega * self._split_s())
-            if raw > 1.0:
-                self._flag('a3_capped')
-            return first.a3_ratio, first.t3_s
-        self._flag('a3_capped')
-        return 1.0, t2
+    def _hold(self, omega: float, steps: list[tuple[int, float]], flag: bool = True
+              ) -> tuple[float, int]:
+        """A3 and the t3 sample after t1 and the coast ``steps`` (t2 first), with the t3 split.
 
-    def _set_split(self, omega_2: float) -> None:
-        if self.cfg.controller.adl_mode2_shaping and math.isfinite(omega_2):
-            # Half of the ZV spacing pi / omega_2, on the grid (the split must be centred).
-            self.half_split_samples = int(round(0.5 * math.pi / (omega_2 * self.dt_s)))
+        The hold cancels the first-mode vibration the steps before it leave, exactly for the
+        switches on the grid (:func:`~adl_slew.core.dl.hold_from_phasor`; for a sharp t2
+        alone this is :func:`~adl_slew.core.dl.first_half_from_t2`).
+        """
+        dt = self.dt_s
+        k2 = steps[0][0]
+        if omega * k2 * dt >= math.pi:
+            if flag:
+                self._flag('a3_capped')
+            return 1.0, k2
+        a3, t3 = dl.hold_from_phasor(
+            omega, dl.mode_phasor(omega, [(0.0, 1.0)] + [(k * dt, a) for k, a in steps]),
+            k2 * dt, self._split_s())
+        if a3 > 1.0 and flag:
+            self._flag('a3_capped')
+        return min(a3, 1.0), int(round(t3 / dt))
+
+    def _set_split(self, omega: float) -> None:
+        if not self.cfg.controller.adl_mode2_shaping:
+            return
+        # Half of the ZV spacing pi / omega_r, on the grid (the split must be centred).
+        self.half_split_samples, self.half_split_3_samples = (
+            int(round(0.5 * math.pi / (omega * ratio * self.dt_s))) if math.isfinite(ratio)
+            else 0 for ratio in (self.ratio_2_1, self.ratio_3_1))
 
     # ----------------------------------------------------------------- interface
     def _next_change(self, k: int) -> int | None:
@@ -442,7 +521,8 @@ class AdlController:
         return min(later) if later else None
 
     def _output(self, k: int) -> float:
-        return float(sum(step for start, step in self.edges if start <= k))
+        # fsum: the steps cancel exactly, so the command is exactly zero after the end.
+        return math.fsum(step for start, step in self.edges if start <= k)
 
     def command_run(self, max_samples: int) -> tuple[float, int]:
         """Torque for the next sample and how long it lasts (see module docstring)."""
@@ -520,15 +600,19 @@ class AdlController:
         return int(hits[0]) + 1
 
     def _schedule_second_half(self, k4: int) -> None:
-        k2, k3 = self._start_of('coast_1'), self._start_of('hold')
+        """t5..t8 (eq 15): the mirror image of the first half about the middle of the coast.
+
+        A step at sample k of the first half reappears at k8 - k with the same sign, so the
+        command is antisymmetric and its net impulse exactly zero.
+        """
+        k3 = self._start_of('hold')
         k5 = k4 + int(round(math.pi / (self.omega_second * self.dt_s)))
-        k6 = k5 + (k4 - k3)
-        k7 = k6 + (k3 - k2)
-        k8 = k7 + k2
+        k8 = k5 + k4
         self._add(k4, 'coast_mid', 'split')
         self._add(k5, 'decel_hold', 'split')
-        self._add(k6, 'coast_2', 'split')
-        self._add(k7, 'decel', 'sharp')
+        self._add(k8 - k3, 'coast_2', 'split')
+        self._add(k8 - self.coast_steps[-1][0], 'decel', 'none')
+        self.edges += [(k8 - k, step * self.torque_n_m) for k, step in self.coast_steps]
         self._add(k8, 'done', 'sharp')
 
     @property

@@ -6,6 +6,7 @@ shaper of eq (5) acts on a bang-bang torque of amplitude T_max, so the torque le
 """
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass
 
@@ -84,6 +85,54 @@ def t2_for_a3(omega_1_rad_s: float, a3_ratio: float, split_s: float = 0.0) -> fl
     check_range('a3_ratio', a3_ratio, 0.0, 1.0, low_open=True)
     amplitude = a3_ratio * math.cos(0.5 * omega_1_rad_s * split_s)
     return 2.0 * math.asin(min(0.5 * amplitude, 1.0)) / omega_1_rad_s
+
+
+def mode_phasor(omega_rad_s: float, steps: list[tuple[float, float]]) -> complex:
+    """Residual phasor sum a exp(-i w t) of torque steps (t [s], a) at frequency ``omega_rad_s``.
+
+    Once the torque is constant, an undamped mode of frequency w that started at rest
+    oscillates about its static level as -Re(Z exp(i w t)), in units of its static
+    deflection per unit step: |Z| is the vibration amplitude, zero when cancelled.
+    """
+    return complex(sum(a * cmath.exp(-1j * omega_rad_s * t) for t, a in steps))
+
+
+def hold_from_phasor(omega_1_rad_s: float, phasor: complex, t_after_s: float,
+                     split_s: float = 0.0) -> tuple[float, float]:
+    """The hold step (A3, t3) that cancels a first-mode residual ``phasor`` (raw A3, t3 [s]).
+
+    A step A3 at t3, split into two half steps at t3 -/+ ``split_s``/2 (weight
+    cos(w split / 2)), cancels the vibration when A3 cos(w split / 2) exp(-i w t3) = -Z:
+    :func:`first_half_from_t2` is the case Z = 1 - exp(-i w t2). t3 is the first such time
+    after ``t_after_s``; A3 is not capped (the caller caps it at 1 and flags it).
+    """
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    check_range('split_s', split_s, 0.0, math.pi / omega_1_rad_s, high_open=True)
+    a3 = abs(phasor) / math.cos(0.5 * omega_1_rad_s * split_s)
+    period = 2.0 * math.pi / omega_1_rad_s
+    t3 = (-math.atan2((-phasor).imag, (-phasor).real) / omega_1_rad_s) % period
+    t3 += period * math.ceil((t_after_s - t3) / period)
+    return a3, t3
+
+
+def cancelling_pulse(omega_rad_s: float, phasor: complex, level: float, t_after_s: float
+                     ) -> tuple[float, float] | None:
+    """Start and end [s] of a torque pulse at ``level`` that cancels a residual ``phasor``.
+
+    A pulse of level q on [tb, tc), centred at m with width w, adds
+    2 i q sin(w omega / 2) exp(-i omega m) to the phasor (:func:`mode_phasor`); it cancels Z
+    for sin(w omega / 2) = |Z| / (2 |q|) and the first centre m with tb >= ``t_after_s``.
+    None when |Z| > 2 |q| (no pulse of that level can do it).
+    """
+    check_range('omega_rad_s', omega_rad_s, 0.0, None, low_open=True)
+    if abs(phasor) > 2.0 * abs(level) or level == 0.0:
+        return None
+    half_width = math.asin(abs(phasor) / (2.0 * abs(level))) / omega_rad_s
+    target = 1j * phasor / level  # exp(-i omega m) up to a positive factor
+    period = 2.0 * math.pi / omega_rad_s
+    centre = (-math.atan2(target.imag, target.real) / omega_rad_s) % period
+    centre += period * math.ceil((t_after_s + half_width - centre) / period)
+    return centre - half_width, centre + half_width
 
 
 def second_half(t2_s: float, t3_s: float, t4_s: float, omega_1_rad_s: float
