@@ -41,7 +41,8 @@ def paper_variant(cfg: TestbedConfig) -> TestbedConfig:
         cfg, controller=dataclasses.replace(cfg.controller, adl_dl_rule='eq11',
                                             adl_mode2_shaping=False, limit_margin_ratio=0.0,
                                             trigger_fraction=0.4),
-        estimator=dataclasses.replace(cfg.estimator, refine_delay_s=0.0))
+        estimator=dataclasses.replace(cfg.estimator, refine_delay_s=0.0,
+                                      refine_late_delay_s=0.0))
 
 
 def cmd_modes(args) -> int:

@@ -53,3 +53,4 @@
       search_max_ratio: 2.0
       gain_prior_ratio: 0.01          # mass properties and gauge calibration known to ~1 %
       refine_delay_s: 0.1             # second estimate 100 ms after t* (0: paper, none)
+      refine_late_delay_s: 0.45       # last estimate, for t4..t8 (0: none)

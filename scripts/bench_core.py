@@ -16,7 +16,7 @@ import numpy as np
 
 from adl_slew.cli import EI_SCALES, default_runs, sweep
 from adl_slew.core.estimators import EstimationWindow, crb_omega_1
-from adl_slew.core.params import load_config
+from adl_slew.core.params import estimation_window_ends, load_config
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import noise_std_n_m, simulate
 
@@ -57,13 +57,12 @@ def main() -> None:
               f'  resid/allow {max(r["residual_ratio"] for r in sel):.3f}')
 
     # Estimator accuracy against the Cramer-Rao bound of the very windows the ADL used: the
-    # first estimate (samples 0..t*) and the refinement (t* + refine_delay_s, which holds the
-    # t2 switch and the free oscillation after it).
+    # first estimate (samples 0..t*) and the last refinement (which holds the t2 switch and
+    # the free oscillation after it).
     print('\nomega_1 estimates of the ADL runs vs the Cramer-Rao bound of their own windows')
     print(f'{"EI":>4s} {"first p95 %":>11s} {"RMSE/CRB":>8s} {"refined p95 %":>13s} '
           f'{"RMSE/CRB":>8s}')
     dt = cfg.maneuver.dt_s
-    refine = int(round(cfg.estimator.refine_delay_s / dt))
     model = modal_model(cfg.plant)
     for scale in EI_SCALES:
         plant = cfg.plant.with_changes(ei_scale=scale)
@@ -71,9 +70,9 @@ def main() -> None:
         stats = {'first': ([], []), 'refined': ([], [])}
         for seed in range(args.seeds):
             r = simulate(cfg, 'adl', plant=plant, seed=seed)
-            k_star = int(round(r.status.t_star_s / dt))
-            for key, est, n in (('first', r.estimate, k_star + 1),
-                                ('refined', r.refined_estimate, k_star + 1 + refine)):
+            ends = estimation_window_ends(int(round(r.status.t_star_s / dt)), cfg.estimator, dt)
+            for key, est, n in (('first', r.estimate, ends[0]),
+                                ('refined', r.refined_estimate, ends[-1])):
                 if est is None:
                     continue
                 window = EstimationWindow(torque_n_m=r.torque_n_m[:n],

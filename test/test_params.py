@@ -193,3 +193,17 @@ def test_with_changes_validates_the_result():
 def test_unknown_estimator_name_is_refused_at_load(tmp_path):
     with pytest.raises(ValueError, match=r"estimator\.name = 'model-fit'"):
         load_config(write_params(tmp_path / 'e.yaml', {'estimator': {'name': 'model-fit'}}))
+
+
+def test_estimation_windows_end_after_t_star_and_after_each_refinement():
+    from adl_slew.core.params import EstimatorParams, estimation_window_ends
+    params = EstimatorParams(refine_delay_s=0.1, refine_late_delay_s=0.45)
+    assert estimation_window_ends(120, params, 1e-3) == [121, 221, 571]
+    assert estimation_window_ends(120, EstimatorParams(refine_delay_s=0.0,
+                                                       refine_late_delay_s=0.0), 1e-3) == [121]
+
+
+def test_late_refinement_must_come_after_the_first():
+    from adl_slew.core.params import EstimatorParams
+    with pytest.raises(ValueError, match='estimator.refine_late_delay_s'):
+        EstimatorParams(refine_delay_s=0.2, refine_late_delay_s=0.1)

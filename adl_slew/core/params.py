@@ -297,6 +297,10 @@ class EstimatorParams:
         the free first-mode oscillation after t2), so the controller can re-time t3 and use
         the refined omega_1 for the second half; 0 disables it (the paper has no refinement)
         [s].
+    refine_late_delay_s : float
+        Time after t* of a last estimate on the window that now holds the whole first coast;
+        too late to re-time t3, it sets omega_1 for t4..t8 (where a 1 % error leaves ~4 % of
+        first-mode residual); 0 disables it [s].
     """
 
     name: str = 'model_fit'
@@ -305,6 +309,7 @@ class EstimatorParams:
     search_max_ratio: float = 2.0
     gain_prior_ratio: float = 0.01
     refine_delay_s: float = 0.1
+    refine_late_delay_s: float = 0.0
 
     def __post_init__(self):
         check_choice('estimator.name', self.name, ESTIMATOR_NAMES)
@@ -314,6 +319,25 @@ class EstimatorParams:
         check_range('estimator.search_max_ratio', self.search_max_ratio, 1.0, 100.0)
         check_range('estimator.gain_prior_ratio', self.gain_prior_ratio, 0.0, 1e6)
         check_range('estimator.refine_delay_s', self.refine_delay_s, 0.0, 10.0)
+        check_range('estimator.refine_late_delay_s', self.refine_late_delay_s, 0.0, 10.0)
+        if 0.0 < self.refine_late_delay_s <= self.refine_delay_s:
+            raise ValueError(f'estimator.refine_late_delay_s = {self.refine_late_delay_s!r} '
+                             'is not allowed; allowed: 0 (off) or more than '
+                             f'estimator.refine_delay_s = {self.refine_delay_s!r}')
+
+
+def estimation_window_ends(k_star: int, params: EstimatorParams, dt_s: float) -> list[int]:
+    """Samples (exclusive ends) of the windows the estimator runs on after t* = k_star dt.
+
+    The first ends just after t* (step 2 of the paper); the refinements, when enabled, end
+    ``refine_delay_s`` and ``refine_late_delay_s`` later. The offline simulation and the
+    estimator node both use this, so they estimate on the same windows.
+    """
+    ends = [k_star + 1]
+    for delay in (params.refine_delay_s, params.refine_late_delay_s):
+        if delay > 0.0:
+            ends.append(k_star + 1 + int(round(delay / dt_s)))
+    return ends
 
 
 @dataclass(frozen=True)

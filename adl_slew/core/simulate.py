@@ -17,7 +17,8 @@ import numpy as np
 from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, estimate
 from .metrics import ManeuverMetrics, maneuver_metrics
-from .params import ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice
+from .params import (ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice,
+                     estimation_window_ends)
 from .plant import Plant, modal_model
 from .sensors import Measurement, SensorChain
 
@@ -115,8 +116,7 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
                              * cfg.controller.allowable_root_moment_n_m)
     latency = int(round(cfg.controller.estimate_latency_s / dt))
     # Estimator runs: (sample at which the window ends, exclusive) -> estimate, applied
-    # `latency` samples later. The first ends just after t*, the refinement R samples later.
-    refine = int(round(cfg.estimator.refine_delay_s / dt))
+    # `latency` samples later (see estimation_window_ends).
     runs_due: list[int] = []
     to_apply: list[tuple[int, FrequencyEstimate]] = []
     found: FrequencyEstimate | None = None
@@ -150,9 +150,7 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
             # The controller stops at its own t* (same detector), so both agree on the chunk.
             used = detector.observe(meas.root_moment_n_m[:used])
             if detector.k_star is not None:
-                runs_due = [detector.k_star + 1]
-                if refine > 0:
-                    runs_due.append(detector.k_star + 1 + refine)
+                runs_due = estimation_window_ends(detector.k_star, cfg.estimator, dt)
         if used < n:
             sensors.restore(snapshot)
             meas = sensors.measure(out.root_moment_n_m[:used], out.hub_angle_rad[:used])
