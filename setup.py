@@ -31,6 +31,12 @@ setup(
     entry_points={
         'console_scripts': [
             'adl-slew = adl_slew.cli:main',
+            # The testbed's nodes (executable name = node name, for `ros2 run adl_slew ...`).
+            'plant_sim = adl_slew.nodes.plant_sim:main',
+            'sensor_publisher = adl_slew.nodes.sensor_publisher:main',
+            'etfe_estimator = adl_slew.nodes.etfe_estimator:main',
+            'adl_controller = adl_slew.nodes.adl_controller:main',
+            'recorder = adl_slew.nodes.recorder:main',
         ],
     },
 )

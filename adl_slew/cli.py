@@ -349,6 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', help='directory for table2.json and runs.png')
     p.set_defaults(func=cmd_table2)
 
+    sub.add_parser('bringup', add_help=False,
+                   help='run one maneuver on the ROS 2 node graph (see adl-slew bringup -h)')
+
     p = sub.add_parser('sweep', help='every controller over plant EI 0.6..1.4 and seeds')
     common(p, plant=False)
     p.add_argument('--seeds', type=int, default=5)
@@ -360,6 +363,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Entry point of ``adl-slew``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ['bringup']:
+        # The node graph needs rclpy; import it only for this subcommand so that the offline
+        # tools keep working without ROS.
+        from .bringup import main as bringup_main
+        return bringup_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

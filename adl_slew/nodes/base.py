@@ -23,6 +23,7 @@ import dataclasses
 import inspect
 import re
 import sys
+import traceback
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
@@ -34,7 +35,6 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from adl_slew.core import params as core_params
-from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.params import TestbedConfig, config_from_dict
 
 from . import contract, conversions
@@ -173,8 +173,6 @@ def core_parameter_table(groups: Iterable[str]) -> list:
             name = f'{group}.{f.name}'
             type_name = f.type if isinstance(f.type, str) else f.type.__name__
             rule = rules.get(name, 'true or false' if type_name == 'bool' else '')
-            if name == 'estimator.name':
-                rule = f'one of {sorted(ESTIMATORS)}'
             rows.append((name, getattr(defaults, f.name), type_name, docs.get(f.name, ''),
                          rule))
     return rows
@@ -183,16 +181,14 @@ def core_parameter_table(groups: Iterable[str]) -> list:
 class TestbedNode(Node):
     """A node whose parameters are (a subset of) the core configuration plus its own.
 
+    Subclasses set ``node_name`` (the default node name, equal to the executable name),
+    ``groups`` (the core parameter groups the node uses; the others keep the core defaults)
+    and ``own_parameters`` (tuple of :class:`NodeParameter`).
+
     Parameters
     ----------
-    node_name : str
-        Default node name (the executable name).
-    groups : tuple of str
-        Core parameter groups the node uses; the others keep the core defaults.
-    own : tuple of NodeParameter
-        The node's own parameters.
     **kwargs
-        Passed to :class:`rclpy.node.Node` (e.g. ``context``).
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
 
     Raises
     ------
@@ -200,10 +196,13 @@ class TestbedNode(Node):
         If a parameter is bad; the message is the core's and names it.
     """
 
-    def __init__(self, node_name: str, groups: tuple, own: tuple = (), **kwargs):
-        super().__init__(node_name, **kwargs)
-        self._groups = tuple(groups)
-        self._own = {p.name: p for p in own}
+    node_name = ''
+    groups: tuple = ()
+    own_parameters: tuple = ()
+
+    def __init__(self, **kwargs):
+        super().__init__(self.node_name, **kwargs)
+        self._own = {p.name: p for p in self.own_parameters}
         self._names = self._declare()
         self.cfg = self._validate(self._values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -218,7 +217,7 @@ class TestbedNode(Node):
     # ------------------------------------------------------------------ parameters
     def _declare(self) -> list:
         names = []
-        for name, default, type_name, doc, rule in core_parameter_table(self._groups):
+        for name, default, type_name, doc, rule in core_parameter_table(self.groups):
             names.append(name)
             live = name.split('.')[0] in LIVE_GROUPS or name in LIVE_PARAMETERS
             descriptor = ParameterDescriptor(
@@ -244,15 +243,12 @@ class TestbedNode(Node):
 
     def _validate(self, values: dict) -> TestbedConfig:
         """Core config from flat parameter values; raises the core's ``ValueError``."""
-        nested: dict = {group: {} for group in self._groups}
+        nested: dict = {group: {} for group in self.groups}
         for name, value in values.items():
             group, _, key = name.partition('.')
             if group in nested and key:
                 nested[group][key] = value
         cfg = config_from_dict(nested, source=self.get_name())
-        if 'estimator' in self._groups:
-            # The core checks the name only when it runs an estimator; a node checks it now.
-            core_params.check_choice('estimator.name', cfg.estimator.name, ESTIMATORS)
         for name, p in self._own.items():
             p.check(values[name])
         return cfg
@@ -267,11 +263,8 @@ class TestbedNode(Node):
         return SetParametersResult(successful=True)
 
     def _post_set_parameters(self, parameters: list) -> None:
+        # Live parameters only: the nodes read self.cfg when a maneuver starts.
         self.cfg = self._validate(self._values())
-        self.on_parameters_changed([p.name for p in parameters])
-
-    def on_parameters_changed(self, names: list) -> None:
-        """Hook: ``self.cfg`` and the own parameters have changed (live parameters only)."""
 
     # ------------------------------------------------------------------ endpoints
     def contract_publisher(self, entry: contract.Topic, msg_type):
@@ -286,21 +279,19 @@ class TestbedNode(Node):
         self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
         return sub
 
+    def drop_contract_subscription(self, entry: contract.Topic, sub) -> None:
+        """Destroy a subscription made by :meth:`contract_subscription`."""
+        self._endpoints.pop(contract.SUBSCRIPTION_KEY + entry.name, None)
+        self.destroy_subscription(sub)
+
     def _report_connections(self) -> None:
         report = {key: count() for key, count in self._endpoints.items()}
         report.update(self.node_status)
         if report != self._reported:
             self._reported = report
-            self.publish_diagnostics()
-
-    def publish_diagnostics(self, level: bytes = conversions.DiagnosticStatus.OK,
-                            message: str = 'running') -> None:
-        """Publish the endpoint counts and ``node_status`` on ``diagnostics``."""
-        values = dict(self._reported or {})
-        values.update(self.node_status)
-        self._diagnostics.publish(conversions.diagnostic_array(
-            self.get_clock().now().nanoseconds, self.get_fully_qualified_name(), values,
-            level, message))
+            self._diagnostics.publish(conversions.diagnostic_array(
+                self.get_clock().now().nanoseconds, self.get_fully_qualified_name(), report,
+                message='running'))
 
 
 def run(node_class: type, args=None) -> int:
@@ -321,16 +312,23 @@ def run(node_class: type, args=None) -> int:
         return 2
     executor = EventsExecutor()
     executor.add_node(node)
+    code = 0
     try:
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001 - a callback failed
+        # A callback that was running when a signal shut the context down fails to publish;
+        # that is the shutdown, not an error. Anything else is.
+        if rclpy.ok():
+            logger.fatal('a callback failed:\n' + traceback.format_exc())
+            code = 1
     finally:
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
 
 
 def main_for(node_class: type) -> Callable:

@@ -14,11 +14,12 @@ QoS (REP 2003, sized for 1 kHz on a VM, see ``/work/shared/ROS_FROM_PYPI.md``):
 - ``LATCHED``: latest estimate, controller status and node diagnostics: reliable,
   TRANSIENT_LOCAL, KEEP_LAST 1, so a late subscriber gets the latest value.
 - ``CLOCK``: ``/clock`` best effort, KEEP_LAST 1, what rclpy's time source subscribes with.
-- ``RECORDER``: the recorder's subscriptions, reliable KEEP_LAST 1000 (durability volatile, or
-  transient local on latched topics to get the value published before it joined).
+- Readers of latched topics (the recorder, a bringup) use transient local with
+  ``LATCHED_READER_DEPTH``; the recorder reads the streams with ``STREAM``.
 """
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -32,6 +33,9 @@ RECORDER = 'recorder'
 NODES = (PLANT, SENSORS, ESTIMATOR, CONTROLLER)
 
 STREAM_DEPTH = 1000
+#: History of a reader of a latched topic: one sample per writer is kept by each writer, and
+#: several writers (``diagnostics``) or quick successive values (``estimate``) must all fit.
+LATCHED_READER_DEPTH = 100
 
 STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                     reliability=ReliabilityPolicy.RELIABLE,
@@ -78,6 +82,12 @@ class Topic:
     recorded: bool = True
 
     @property
+    def msg_type(self):
+        """The message class."""
+        package, kind, name = self.type_name.split('/')
+        return getattr(importlib.import_module(f'{package}.{kind}'), name)
+
+    @property
     def profile(self) -> QoSProfile:
         """The publisher's QoS profile."""
         return {'stream': STREAM, 'latched': LATCHED, 'clock': CLOCK}[self.qos]
@@ -95,7 +105,7 @@ ESTIMATE = Topic('estimate', 'diagnostic_msgs/msg/DiagnosticArray', 'latched', (
 ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
                              'latched', (ESTIMATOR,), ())
 STATUS = Topic('controller/status', 'diagnostic_msgs/msg/DiagnosticArray', 'latched',
-               (CONTROLLER,), ())
+               (CONTROLLER,), (ESTIMATOR,))
 DIAGNOSTICS = Topic('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'latched',
                     NODES + (RECORDER,), ())
 CLOCK_TOPIC = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'clock', (PLANT,), (),
@@ -111,14 +121,6 @@ START_SERVICE = 'start'
 #: Keys of the per-node readiness diagnostics (values: matched endpoint counts).
 PUBLISHER_KEY = 'publisher '
 SUBSCRIPTION_KEY = 'subscription '
-
-
-def topic(name: str) -> Topic:
-    """The contract entry of a topic, by its (relative) name."""
-    for entry in TOPICS:
-        if entry.name == name:
-            return entry
-    raise KeyError(f'topic {name!r} is not in the contract; known {[t.name for t in TOPICS]}')
 
 
 def expected_matches(nodes, recording: bool) -> dict:

@@ -20,17 +20,26 @@ Field mapping (documented in ``docs/topic_contract.md``):
   JSON-encoded values (floats by ``repr``, so they round-trip exactly; ``null`` for None).
 
 Every sample message is stamped with its sample time ``t_start + k / sample_rate_hz``.
+
+The 1 kHz messages are built and read directly as CDR bytes (``*_cdr`` functions), the
+format rmw_fastrtps puts on the wire (XCDR1 with its alignment rules), and published and
+taken raw: an rclpy message object costs 15-25 us to build and serialize or to deserialize,
+the CDR path 2-6 us, which is some 15 % of the graph's CPU per sample on this two-core
+machine. The tests check these bytes against ``rclpy.serialization`` both ways; input in any
+other encoding is read through rclpy.
 """
 from __future__ import annotations
 
 import json
 import math
+import struct
 from typing import Any, Mapping
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from adl_slew.core.estimators import FrequencyEstimate
@@ -65,29 +74,20 @@ def sample_index(stamp_ns: int, start_ns: int, sample_rate_hz: float) -> int:
 
 
 # ----------------------------------------------------------------------------- DAQ
-def daq_raw_msg(stamp_ns: int, encoder_counts: int, gauge_v: float) -> JointState:
-    """What a DAQ driver publishes for one sample: encoder counts and bridge voltage."""
-    msg = JointState()
-    msg.header.stamp = to_time(stamp_ns)
-    msg.name = [contract.ENCODER_CHANNEL, contract.GAUGE_CHANNEL]
-    msg.position = [float(encoder_counts), float(gauge_v)]
-    return msg
-
-
-def daq_raw_from_msg(msg: JointState) -> tuple[int, float]:
-    """(encoder counts, bridge voltage [V]) of a ``daq/raw`` message.
+def daq_channels(names, position) -> tuple[int, float]:
+    """(encoder counts, bridge voltage [V]) from the names and positions of ``daq/raw``.
 
     Raises
     ------
     ValueError
         If a channel is missing or the encoder reading is not an integer.
     """
-    values = _channels(msg.name, msg.position, 'daq/raw position')
+    values = _channels(names, position, 'daq/raw position')
     try:
         counts_f, volts = values[contract.ENCODER_CHANNEL], values[contract.GAUGE_CHANNEL]
     except KeyError as exc:
         raise ValueError(f'daq/raw: channel {exc.args[0]!r} missing; got names '
-                         f'{list(msg.name)}') from None
+                         f'{list(names)}') from None
     if not (math.isfinite(counts_f) and counts_f == int(counts_f)):
         raise ValueError(f'daq/raw: {contract.ENCODER_CHANNEL} = {counts_f!r} is not an '
                          'integer count')
@@ -106,52 +106,188 @@ def adc_code(gauge_v: float, sensors: SensorParams) -> int:
 
 
 # ----------------------------------------------------------------------------- joints
-def joint_state_msg(stamp_ns: int, angle_rad: float, rate_rad_s: float,
-                    root_moment_n_m: float, hub_torque_n_m: float = NAN) -> JointState:
-    """Hub angle and rate, root bending moment (and the applied torque, ground truth only)."""
-    msg = JointState()
-    msg.header.stamp = to_time(stamp_ns)
-    msg.name = [contract.HUB_JOINT, contract.BEAM_ROOT_JOINT]
-    msg.position = [float(angle_rad), NAN]
-    msg.velocity = [float(rate_rad_s), NAN]
-    msg.effort = [float(hub_torque_n_m), float(root_moment_n_m)]
-    return msg
-
-
-def joint_state_values(msg: JointState) -> tuple[float, float, float, float]:
-    """(hub angle [rad], hub rate [rad/s], root moment [N m], hub torque [N m]) of a message.
+def joint_values(names, position, velocity, effort) -> tuple[float, float, float, float]:
+    """(hub angle [rad], hub rate [rad/s], root moment [N m], hub torque [N m]).
 
     Raises
     ------
     ValueError
         If the joints or their fields are missing.
     """
-    names = list(msg.name)
+    names = list(names)
     try:
         hub, root = names.index(contract.HUB_JOINT), names.index(contract.BEAM_ROOT_JOINT)
     except ValueError:
         raise ValueError(f'joint_states: need joints {contract.HUB_JOINT!r} and '
                          f'{contract.BEAM_ROOT_JOINT!r}; got {names}') from None
-    if not (len(msg.position) == len(msg.velocity) == len(msg.effort) == len(names)):
+    if not (len(position) == len(velocity) == len(effort) == len(names)):
         raise ValueError('joint_states: position, velocity and effort must each have one '
                          f'value per name ({len(names)})')
-    return (float(msg.position[hub]), float(msg.velocity[hub]), float(msg.effort[root]),
-            float(msg.effort[hub]))
+    return (float(position[hub]), float(velocity[hub]), float(effort[root]),
+            float(effort[hub]))
 
 
-# ----------------------------------------------------------------------------- command
-def command_msg(stamp_ns: int, torque_n_m: float) -> WrenchStamped:
-    """Torque command for the sample stamped ``stamp_ns``."""
-    msg = WrenchStamped()
-    msg.header.stamp = to_time(stamp_ns)
-    msg.header.frame_id = contract.HUB_FRAME
-    msg.wrench.torque.z = float(torque_n_m)
-    return msg
+# ----------------------------------------------------------------------------- raw CDR
+_CDR_LE = b'\x00\x01\x00\x00'
 
 
-def command_torque(msg: WrenchStamped) -> float:
-    """Commanded torque about the slew axis [N m]."""
-    return float(msg.wrench.torque.z)
+class _CdrWriter:
+    """Little-endian XCDR1 writer; offsets are relative to the end of the 4-byte header."""
+
+    def __init__(self):
+        self.parts = [_CDR_LE]
+        self.size = 0
+
+    def _align(self, n: int) -> None:
+        pad = -self.size % n
+        if pad:
+            self.parts.append(b'\x00' * pad)
+            self.size += pad
+
+    def _put(self, data: bytes) -> None:
+        self.parts.append(data)
+        self.size += len(data)
+
+    def time(self, ns: int) -> None:
+        self._align(4)
+        self._put(struct.pack('<iI', ns // NS_PER_S, ns % NS_PER_S))
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b'\x00'
+        self._align(4)
+        self._put(struct.pack('<I', len(data)) + data)
+
+    def strings(self, texts) -> None:
+        self._align(4)
+        self._put(struct.pack('<I', len(texts)))
+        for text in texts:
+            self.string(text)
+
+    def doubles(self, values) -> None:
+        self._align(4)
+        self._put(struct.pack('<I', len(values)))
+        if values:
+            self._align(8)
+            self._put(struct.pack(f'<{len(values)}d', *values))
+
+    def bytes(self) -> bytes:
+        return b''.join(self.parts)
+
+
+class _CdrReader:
+    """Reads what :class:`_CdrWriter` writes (either byte order)."""
+
+    def __init__(self, data: bytes):
+        if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+            raise ValueError('not plain CDR')
+        self.data = memoryview(data)[4:]
+        self.order = '<' if data[1] == 1 else '>'
+        self.pos = 0
+
+    def _align(self, n: int) -> None:
+        self.pos += -self.pos % n
+
+    def _take(self, fmt: str, size: int, align: int) -> tuple:
+        self._align(align)
+        values = struct.unpack_from(self.order + fmt, self.data, self.pos)
+        self.pos += size
+        return values
+
+    def time(self) -> int:
+        sec, nanosec = self._take('iI', 8, 4)
+        return sec * NS_PER_S + nanosec
+
+    def string(self) -> str:
+        (n,) = self._take('I', 4, 4)
+        text = bytes(self.data[self.pos:self.pos + n - 1]).decode()
+        self.pos += n
+        return text
+
+    def strings(self) -> list:
+        (n,) = self._take('I', 4, 4)
+        return [self.string() for _ in range(n)]
+
+    def doubles(self) -> tuple:
+        (n,) = self._take('I', 4, 4)
+        return self._take(f'{n}d', 8 * n, 8) if n else ()
+
+
+def joint_state_cdr(stamp_ns: int, names, position, velocity=(), effort=(),
+                    frame_id: str = '') -> bytes:
+    """A ``sensor_msgs/JointState`` as CDR bytes."""
+    w = _CdrWriter()
+    w.time(int(stamp_ns))
+    w.string(frame_id)
+    w.strings(names)
+    w.doubles(position)
+    w.doubles(velocity)
+    w.doubles(effort)
+    return w.bytes()
+
+
+def read_joint_state_cdr(data: bytes) -> tuple:
+    """(stamp [ns], names, position, velocity, effort) of a CDR ``sensor_msgs/JointState``."""
+    try:
+        r = _CdrReader(data)
+        stamp = r.time()
+        r.string()
+        return stamp, r.strings(), r.doubles(), r.doubles(), r.doubles()
+    except (ValueError, struct.error, UnicodeDecodeError):
+        msg = deserialize_message(bytes(data), JointState)
+        return (to_ns(msg.header.stamp), list(msg.name), tuple(msg.position),
+                tuple(msg.velocity), tuple(msg.effort))
+
+
+def command_cdr(stamp_ns: int, torque_n_m: float) -> bytes:
+    """The torque command (``geometry_msgs/WrenchStamped``) as CDR bytes."""
+    w = _CdrWriter()
+    w.time(int(stamp_ns))
+    w.string(contract.HUB_FRAME)
+    w._align(8)
+    w._put(struct.pack('<6d', 0.0, 0.0, 0.0, 0.0, 0.0, float(torque_n_m)))
+    return w.bytes()
+
+
+def read_command_cdr(data: bytes) -> tuple:
+    """(stamp [ns], torque about z [N m]) of a CDR ``geometry_msgs/WrenchStamped``."""
+    try:
+        r = _CdrReader(data)
+        stamp = r.time()
+        r.string()
+        return stamp, r._take('6d', 48, 8)[5]
+    except (ValueError, struct.error, UnicodeDecodeError):
+        msg = deserialize_message(bytes(data), WrenchStamped)
+        return to_ns(msg.header.stamp), float(msg.wrench.torque.z)
+
+
+_DAQ_NAMES = (contract.ENCODER_CHANNEL, contract.GAUGE_CHANNEL)
+_JOINT_NAMES = (contract.HUB_JOINT, contract.BEAM_ROOT_JOINT)
+
+
+def daq_raw_cdr(stamp_ns: int, encoder_counts: int, gauge_v: float) -> bytes:
+    """What a DAQ driver publishes on ``daq/raw`` for one sample, as CDR bytes."""
+    return joint_state_cdr(stamp_ns, _DAQ_NAMES, (float(encoder_counts), float(gauge_v)))
+
+
+def read_daq_raw_cdr(data: bytes) -> tuple:
+    """(stamp [ns], encoder counts, bridge voltage [V]) of a CDR ``daq/raw`` message."""
+    stamp, names, position, _, _ = read_joint_state_cdr(data)
+    return (stamp,) + daq_channels(names, position)
+
+
+def joint_state_values_cdr(stamp_ns: int, angle_rad: float, rate_rad_s: float,
+                           root_moment_n_m: float, hub_torque_n_m: float = NAN) -> bytes:
+    """Hub angle [rad] and rate [rad/s], root moment [N m] and, ground truth only, the
+    applied torque [N m] (else NaN) as a CDR ``sensor_msgs/JointState``."""
+    return joint_state_cdr(stamp_ns, _JOINT_NAMES, (float(angle_rad), NAN),
+                           (float(rate_rad_s), NAN), (float(hub_torque_n_m),
+                                                      float(root_moment_n_m)))
+
+
+def read_joint_state_values_cdr(data: bytes) -> tuple:
+    """(stamp [ns], angle [rad], rate [rad/s], root moment [N m], hub torque [N m])."""
+    stamp, names, position, velocity, effort = read_joint_state_cdr(data)
+    return (stamp,) + joint_values(names, position, velocity, effort)
 
 
 # ----------------------------------------------------------------------------- key/values
@@ -196,11 +332,6 @@ def _channels(names, values, what: str) -> dict:
 
 
 # ----------------------------------------------------------------------------- estimate
-#: Keys of the ``estimate`` message that rebuild a :class:`FrequencyEstimate`.
-ESTIMATE_KEYS = ('estimator', 'omega_1_rad_s', 'omega_2_rad_s', 'static_gain_n_m_per_n_m',
-                 'n_samples')
-
-
 def estimate_values(estimate: FrequencyEstimate) -> dict:
     """The scalar fields of an estimate (its diagnostics go to ``estimate/diagnostics``)."""
     return {'estimator': estimate.estimator, 'omega_1_rad_s': float(estimate.omega_1_rad_s),

@@ -2,16 +2,23 @@
 
 Buffers the torque command and the measured root moment from the maneuver start (the first
 non-zero torque command), finds t* with the core ``TStarDetector``, and runs the selected
-core estimator (``estimator.name``) on the window up to and including t*, and again
-``estimator.refine_delay_s`` later on the grown window (as the offline simulation does). Each
+core estimator (``estimator.name``) on the window up to and including t*, and again on the
+grown windows ``estimator.refine_delay_s`` (and ``refine_late_delay_s``) later, the windows
+of ``adl_slew.core.params.estimation_window_ends`` that the offline simulation uses. Each
 result goes out on ``estimate`` (latched): omega_1, omega_2, the static gain, t*, DL by eq (11)
 and the window; a failure goes out as an ERROR status with the core's message, so the
 controller need not wait for it. The estimator's own diagnostics (for ETFE the spectrum) go to
-``estimate/diagnostics``. A maneuver ends when the torque has been zero for
+``estimate/diagnostics``.
+
+The node listens to the 1 kHz streams only while it needs them: once the last window is
+done it unsubscribes (each subscriber costs every 1 kHz publisher CPU, and this machine has
+two cores for the whole graph), and subscribes again when the controller reports the
+maneuver done (``controller/status``). A maneuver also ends when the torque has been zero for
 ``maneuver.residual_window_s``; the next non-zero command starts the next one.
 """
 from __future__ import annotations
 
+import collections
 import time
 
 import numpy as np
@@ -22,36 +29,59 @@ from sensor_msgs.msg import JointState
 from adl_slew.core import dl
 from adl_slew.core.controllers import TStarDetector
 from adl_slew.core.estimators import EstimationWindow, estimate
+from adl_slew.core.params import estimation_window_ends
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import noise_std_n_m
 
 from . import contract, conversions
-from .base import TestbedNode, main_for
+from .base import STEADY, TestbedNode, main_for
 
-WINDOW_NAMES = ('initial', 'refined')
-
-
-def estimation_windows(k_star: int, refine_delay_s: float, dt_s: float) -> list:
-    """Window lengths [samples] of the estimator runs after t* = k_star dt (as offline)."""
-    refine = int(round(refine_delay_s / dt_s))
-    return [k_star + 1] + ([k_star + 1 + refine] if refine > 0 else [])
+#: Measurements kept from before a maneuver's first command (real time: they may overtake it).
+RECENT_SAMPLES = 1000
 
 
 class EtfeEstimator(TestbedNode):
     """Frequency estimation on the t* window; see the module docstring."""
 
     node_name = contract.ESTIMATOR
+    groups = ('plant', 'sensors', 'maneuver', 'controller', 'estimator')
 
     def __init__(self, **kwargs):
-        super().__init__(self.node_name,
-                         ('plant', 'sensors', 'maneuver', 'controller', 'estimator'), (),
-                         **kwargs)
+        super().__init__(**kwargs)
+        modal_model(self.cfg.plant)  # computed once now rather than at the first t*
         self._estimate_pub = self.contract_publisher(contract.ESTIMATE, DiagnosticArray)
         self._diagnostics_pub = self.contract_publisher(contract.ESTIMATE_DIAGNOSTICS,
                                                         DiagnosticArray)
-        self.contract_subscription(contract.TORQUE_COMMAND, WrenchStamped, self._on_command)
-        self.contract_subscription(contract.MEASUREMENT, JointState, self._on_measurement)
+        self.contract_subscription(contract.STATUS, DiagnosticArray, self._on_status)
+        self._streams: list = []
+        self._disarm_due = False
         self._reset()
+        self._arm()
+        self.create_timer(0.05, self._disarm_if_due, clock=STEADY)
+
+    # ------------------------------------------------------------------ subscriptions
+    def _arm(self) -> None:
+        if not self._streams:
+            self._streams = [
+                (contract.TORQUE_COMMAND, self.contract_subscription(
+                    contract.TORQUE_COMMAND, WrenchStamped, self._on_command, raw=True)),
+                (contract.MEASUREMENT, self.contract_subscription(
+                    contract.MEASUREMENT, JointState, self._on_measurement, raw=True))]
+
+    def _disarm_if_due(self) -> None:
+        # Not from the subscriptions' own callbacks: destroy them from this timer.
+        if self._disarm_due:
+            self._disarm_due = False
+            for entry, sub in self._streams:
+                self.drop_contract_subscription(entry, sub)
+            self._streams = []
+            self.get_logger().info('windows done; not listening until the maneuver is over')
+
+    def _on_status(self, msg: DiagnosticArray) -> None:
+        state = conversions.diagnostic_values(msg).get('state')
+        if state in ('done', 'idle') and not self._streams:
+            self._reset()
+            self._arm()
 
     def _reset(self) -> None:
         self.start_ns = None
@@ -62,24 +92,27 @@ class EtfeEstimator(TestbedNode):
         self.runs_due: list = []
         self.runs_done = 0
         self.zero_samples = 0
+        self._recent = collections.deque(maxlen=RECENT_SAMPLES)
 
     # ------------------------------------------------------------------ buffers
     def _index(self, stamp_ns: int) -> int:
         return conversions.sample_index(stamp_ns, self.start_ns,
                                         self.cfg_run.maneuver.sample_rate_hz)
 
-    def _on_command(self, msg: WrenchStamped) -> None:
-        torque = conversions.command_torque(msg)
-        stamp = conversions.to_ns(msg.header.stamp)
+    def _on_command(self, data: bytes) -> None:
+        stamp, torque = conversions.read_command_cdr(data)
         if self.start_ns is None:
             if torque == 0.0:
                 return
+            early = [r for r in self._recent if r[0] >= stamp]
             self._reset()
             self.start_ns = stamp
             cfg = self.cfg_run = self.cfg
             ctl = cfg.controller
             self.detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
             self.get_logger().info(f'maneuver started at t = {stamp / 1e9:.6f} s')
+            for sample in early:
+                self._add_moment(*sample)
         k = self._index(stamp)
         if k < len(self.torque):
             return  # a repeated command
@@ -96,21 +129,25 @@ class EtfeEstimator(TestbedNode):
             self.get_logger().info('maneuver over; waiting for the next one')
             self._reset()
 
-    def _on_measurement(self, msg: JointState) -> None:
+    def _on_measurement(self, data: bytes) -> None:
+        stamp, _, _, moment, _ = conversions.read_joint_state_values_cdr(data)
         if self.start_ns is None:
+            # In real time a measurement can overtake the first command: keep the latest.
+            self._recent.append((stamp, moment))
             return
-        k = self._index(conversions.to_ns(msg.header.stamp))
+        self._add_moment(stamp, moment)
+
+    def _add_moment(self, stamp: int, moment: float) -> None:
+        k = self._index(stamp)
         if k != len(self.moment):
             return  # before the start, or repeated (gaps cannot happen on a reliable stream)
-        _, _, moment, _ = conversions.joint_state_values(msg)
         self.moment.append(moment)
         if self.detector.k_star is None:
             self.detector.observe(np.array([moment]))
             if self.detector.k_star is not None:
                 cfg = self.cfg_run
-                self.runs_due = estimation_windows(self.detector.k_star,
-                                                   cfg.estimator.refine_delay_s,
-                                                   cfg.maneuver.dt_s)
+                self.runs_due = estimation_window_ends(self.detector.k_star, cfg.estimator,
+                                                       cfg.maneuver.dt_s)
                 self.get_logger().info(f't* = {self.detector.k_star * cfg.maneuver.dt_s:.3f} s')
         self._run_due()
 
@@ -119,12 +156,14 @@ class EtfeEstimator(TestbedNode):
         while (self.runs_due and len(self.torque) >= self.runs_due[0]
                and len(self.moment) >= self.runs_due[0]):
             self._run(self.runs_due.pop(0))
+            if not self.runs_due:
+                self._disarm_due = True
 
     def _run(self, n: int) -> None:
         cfg = self.cfg_run
         dt = cfg.maneuver.dt_s
         k_star = self.detector.k_star
-        window_name = WINDOW_NAMES[min(self.runs_done, 1)]
+        window_name = 'initial' if self.runs_done == 0 else f'refined_{self.runs_done}'
         self.runs_done += 1
         stamp = conversions.sample_time_ns(self.start_ns, n - 1, cfg.maneuver.sample_rate_hz)
         common = {'maneuver_start_ns': self.start_ns, 'window': window_name, 'n_samples': n,

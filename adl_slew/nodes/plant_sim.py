@@ -9,10 +9,13 @@ Time (parameter ``mode``):
 ``lockstep``
     The plant owns ``/clock``: it advances from sample k to k + 1 only when the command for
     sample k has arrived. On that command it publishes the ground truth of sample k, advances,
-    and publishes the DAQ reading of sample k + 1 and the clock; the reading of sample 0 goes
-    out with the first command. A command therefore always depends on readings up to the
-    previous sample (one sample of computation delay, as offline), two samples are in flight,
-    and the run is deterministic for a seed and as fast as the graph allows.
+    and publishes the DAQ reading of sample k + 1 (and the clock, every ``clock_period_s``:
+    each /clock message wakes every node, and the stamps, not the node clocks, carry the
+    sample time); the reading of sample 0 goes out with the first command. A command
+    therefore depends on readings up to the previous sample (one sample of computation
+    delay, as offline), two samples are in flight, and the run is deterministic for a seed
+    and as fast as the graph allows. Time stands still without commands, so there is no
+    watchdog; while idle the clock is repeated for late joiners.
 ``realtime``
     A steady 1 kHz timer; each sample the plant publishes the reading, applies the latest
     command (holding it if the next one is late), and zeroes the torque when no command has
@@ -41,24 +44,25 @@ class PlantSim(TestbedNode):
     """The simulated plant and DAQ; see the module docstring."""
 
     node_name = contract.PLANT
+    groups = ('plant', 'sensors', 'maneuver')
+    own_parameters = (
+        choice_parameter('mode', 'lockstep',
+                         'lockstep: advance one sample per command and publish /clock '
+                         '(simulation time); realtime: run at the wall-clock rate '
+                         'holding the last command', MODES),
+        range_parameter('seed', 0, 'Seed of the gauge noise [-]', 0, 2 ** 63 - 1),
+        range_parameter('command_timeout_s', 0.1,
+                        'Real-time mode: the torque is zeroed when no command has '
+                        'arrived for this long (watchdog) [s]', 0.0, 10.0,
+                        low_open=True, read_only=False),
+        range_parameter('clock_period_s', 0.01,
+                        'Lockstep mode: /clock is published every this long of '
+                        'simulation time, rounded to whole samples (at least one) [s]',
+                        0.0, 1.0),
+    )
 
     def __init__(self, **kwargs):
-        own = (
-            choice_parameter('mode', 'lockstep',
-                             'lockstep: advance one sample per command and publish /clock '
-                             '(simulation time); realtime: run at the wall-clock rate '
-                             'holding the last command', MODES),
-            range_parameter('seed', 0, 'Seed of the gauge noise [-]', 0, 2 ** 63 - 1),
-            range_parameter('command_timeout_s', 0.1,
-                            'Real-time mode: the torque is zeroed when no command has '
-                            'arrived for this long (watchdog) [s]', 0.0, 10.0,
-                            low_open=True, read_only=False),
-            range_parameter('clock_period_s', 0.001,
-                            'Lockstep mode: /clock is published every this long of '
-                            'simulation time, rounded to whole samples (at least one) [s]',
-                            0.0, 1.0),
-        )
-        super().__init__(self.node_name, ('plant', 'sensors', 'maneuver'), own, **kwargs)
+        super().__init__(**kwargs)
         cfg = self.cfg
         self.lockstep = self.own('mode') == 'lockstep'
         self.rate_hz = cfg.maneuver.sample_rate_hz
@@ -77,7 +81,8 @@ class PlantSim(TestbedNode):
 
         self._raw_pub = self.contract_publisher(contract.DAQ_RAW, JointState)
         self._truth_pub = self.contract_publisher(contract.GROUND_TRUTH, JointState)
-        self.contract_subscription(contract.TORQUE_COMMAND, WrenchStamped, self._on_command)
+        self.contract_subscription(contract.TORQUE_COMMAND, WrenchStamped, self._on_command,
+                                   raw=True)
         if self.lockstep:
             self._clock_pub = self.create_publisher(Clock, contract.CLOCK_TOPIC.name,
                                                     contract.CLOCK)
@@ -100,7 +105,7 @@ class PlantSim(TestbedNode):
         """The DAQ reading of the current sample (draws its gauge noise: once per sample)."""
         out = self._current
         raw = self.daq.sample(np.array([out.root_moment_n_m]), np.array([out.hub_angle_rad]))
-        self._raw_pub.publish(conversions.daq_raw_msg(
+        self._raw_pub.publish(conversions.daq_raw_cdr(
             self._stamp(self.k), int(raw.encoder_counts[0]), float(raw.gauge_v[0])))
         self._raw_sent = True
 
@@ -110,7 +115,7 @@ class PlantSim(TestbedNode):
             self._publish_raw()
         applied = self.plant.saturate(torque_n_m)
         out = self._current
-        self._truth_pub.publish(conversions.joint_state_msg(
+        self._truth_pub.publish(conversions.joint_state_values_cdr(
             self._stamp(self.k), float(out.hub_angle_rad), float(out.hub_rate_rad_s),
             float(out.root_moment_n_m), applied))
         self.plant.advance(applied, 1)
@@ -120,17 +125,16 @@ class PlantSim(TestbedNode):
         self._stepped = True
 
     # ------------------------------------------------------------------ lockstep
-    def _on_command(self, msg: WrenchStamped) -> None:
-        self._last_command_steady_ns = STEADY.now().nanoseconds
-        torque = conversions.command_torque(msg)
+    def _on_command(self, data: bytes) -> None:
+        stamp, torque = conversions.read_command_cdr(data)
         if not math.isfinite(torque):
             self.get_logger().error(f'non-finite torque command {torque!r} ignored',
                                     throttle_duration_sec=1.0)
             return
         if not self.lockstep:
+            self._last_command_steady_ns = STEADY.now().nanoseconds
             self._held_n_m = torque
             return
-        stamp = conversions.to_ns(msg.header.stamp)
         due = self._stamp(self.k)
         if stamp < due - self.dt_ns / 2:
             self.get_logger().warning(

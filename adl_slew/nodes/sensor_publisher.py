@@ -19,17 +19,22 @@ class SensorPublisher(TestbedNode):
     """Calibration of the DAQ stream; see the module docstring."""
 
     node_name = contract.SENSORS
+    groups = ('sensors', 'maneuver')
 
     def __init__(self, **kwargs):
-        super().__init__(self.node_name, ('sensors', 'maneuver'), (), **kwargs)
+        super().__init__(**kwargs)
         self.processor = SensorProcessor(self.cfg.sensors, self.cfg.maneuver.dt_s)
         self._dt_ns = conversions.NS_PER_S / self.cfg.maneuver.sample_rate_hz
         self._last_ns = None
         self._pub = self.contract_publisher(contract.MEASUREMENT, JointState)
-        self.contract_subscription(contract.DAQ_RAW, JointState, self._on_raw)
+        self.contract_subscription(contract.DAQ_RAW, JointState, self._on_raw, raw=True)
 
-    def _on_raw(self, msg: JointState) -> None:
-        stamp = conversions.to_ns(msg.header.stamp)
+    def _on_raw(self, data: bytes) -> None:
+        try:
+            stamp, counts, volts = conversions.read_daq_raw_cdr(data)
+        except ValueError as exc:
+            self.get_logger().error(f'bad DAQ sample: {exc}', throttle_duration_sec=1.0)
+            return
         if self._last_ns is not None:
             if stamp <= self._last_ns:
                 self.get_logger().warning('repeated or older DAQ sample dropped',
@@ -41,13 +46,12 @@ class SensorPublisher(TestbedNode):
                     'off for one filter window', throttle_duration_sec=1.0)
         self._last_ns = stamp
         try:
-            counts, volts = conversions.daq_raw_from_msg(msg)
             meas = self.processor.process([conversions.adc_code(volts, self.cfg.sensors)],
                                           [counts])
         except ValueError as exc:
             self.get_logger().error(f'bad DAQ sample: {exc}', throttle_duration_sec=1.0)
             return
-        self._pub.publish(conversions.joint_state_msg(
+        self._pub.publish(conversions.joint_state_values_cdr(
             stamp, float(meas.hub_angle_rad[0]), float(meas.hub_rate_rad_s[0]),
             float(meas.root_moment_n_m[0])))
 

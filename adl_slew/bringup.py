@@ -1,0 +1,451 @@
+"""``adl-slew bringup``: run one maneuver on the node graph and print its metrics.
+
+Starts ``plant_sim``, ``sensor_publisher``, ``etfe_estimator``, ``adl_controller`` and the
+``recorder``, each as its own process in its own session (process group), with
+``config/table1.yaml`` and ``config/testbed.yaml`` as parameter files; waits until every node
+reports all its endpoints matched (``diagnostics``) and ``~/start`` is available; starts the
+maneuver; waits for the controller's ``done`` status and for the recorder to have it on disk;
+stops every process (SIGINT, then SIGTERM, then SIGKILL, each with a deadline; also on Ctrl-C
+or SIGTERM, and the children get SIGTERM if the bringup itself dies); then computes from the
+recorded ground truth the same summary as ``adl-slew simulate`` (same JSON keys). A node that
+exits early or stalls the graph is named in the error, with the tail of its log.
+
+Lockstep runs are deterministic for a seed and equal the offline simulation of the same
+scenario; real-time runs go at the wall-clock rate.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from adl_slew.core.estimators import ESTIMATORS
+from adl_slew.core.params import CONTROLLERS, default_config_path, load_config
+
+MODES = ('lockstep', 'realtime')
+#: Deadlines [s] (wall clock).
+READY_TIMEOUT_S = 60.0
+START_TIMEOUT_S = 15.0
+STALL_TIMEOUT_S = 30.0
+FLUSH_TIMEOUT_S = 30.0
+STOP_DEADLINES_S = (10.0, 5.0, 5.0)  # after SIGINT, after SIGTERM, after SIGKILL
+
+
+class BringupError(RuntimeError):
+    """A failure of the graph; the message names the node."""
+
+
+def package_paths() -> tuple:
+    """(directory holding the ``adl_slew`` package, ``testbed.yaml``)."""
+    root = Path(__file__).resolve().parent.parent
+    for candidate in [root / 'config' / 'testbed.yaml', default_config_path().parent /
+                      'testbed.yaml', Path(sys.prefix) / 'share' / 'adl_slew' / 'config' /
+                      'testbed.yaml']:
+        if candidate.is_file():
+            return root, candidate
+    raise FileNotFoundError('config: cannot find testbed.yaml')
+
+
+def ros_environment(base: dict | None = None, domain_id: int | None = None) -> dict:
+    """Environment for a testbed process: loopback discovery, the ament index, the package.
+
+    Keeps everything else (the wheels' re-exec needs ``LD_LIBRARY_PATH`` and its guard
+    together), sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, puts ``sys.prefix`` on
+    ``AMENT_PREFIX_PATH`` and this package on ``PYTHONPATH`` (so a source checkout runs
+    without installing), and ``ROS_DOMAIN_ID`` if given.
+    """
+    env = dict(os.environ if base is None else base)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    if sys.prefix not in prefixes:
+        prefixes.insert(0, sys.prefix)
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
+    root = str(package_paths()[0])
+    paths = [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p]
+    if root not in paths:
+        env['PYTHONPATH'] = os.pathsep.join([root] + paths)
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return env
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM if the bringup dies, even by SIGKILL (Linux)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+@dataclass
+class NodeProcess:
+    """A node process in its own session, with its log file."""
+
+    name: str
+    argv: list
+    log_path: Path
+    popen: subprocess.Popen | None = None
+
+    def start(self, env: dict) -> None:
+        with open(self.log_path, 'wb') as log:
+            self.popen = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL,
+                                          stdout=log, stderr=subprocess.STDOUT,
+                                          start_new_session=True,
+                                          preexec_fn=_die_with_parent)
+
+    def exit_code(self) -> int | None:
+        return None if self.popen is None else self.popen.poll()
+
+    def signal_group(self, sig: int) -> None:
+        if self.popen is not None and self.popen.poll() is None:
+            try:
+                os.killpg(self.popen.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def log_tail(self, lines: int = 15) -> str:
+        try:
+            text = self.log_path.read_text(errors='replace').splitlines()
+        except OSError:
+            return ''
+        return '\n'.join('    ' + line for line in text[-lines:])
+
+
+def stop_all(processes: list, deadlines=STOP_DEADLINES_S) -> dict:
+    """SIGINT every process group, then SIGTERM, then SIGKILL, each after a deadline.
+
+    Returns ``{name: exit code}``. The whole group of each node is signalled, not only its
+    leader, while the leader runs (its process group id cannot have been reused then).
+    """
+    for sig, deadline in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), deadlines):
+        for proc in processes:
+            proc.signal_group(sig)
+        end = time.monotonic() + deadline
+        while time.monotonic() < end and any(p.exit_code() is None for p in processes):
+            time.sleep(0.02)
+        if all(p.exit_code() is not None for p in processes):
+            break
+    return {p.name: p.exit_code() for p in processes}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of ``adl-slew bringup`` (shared by :func:`build_parser` and the CLI)."""
+    parser.add_argument('--controller', choices=CONTROLLERS, required=True)
+    parser.add_argument('--estimator', choices=sorted(ESTIMATORS), default=None,
+                        help='estimator.name for the estimator (default: the config)')
+    parser.add_argument('--mode', choices=MODES, default='lockstep',
+                        help='lockstep (simulation time, deterministic, equals the offline '
+                        'simulation) or realtime (wall clock)')
+    parser.add_argument('--record', metavar='FILE.mcap',
+                        help='keep the recording here (default: a temporary file)')
+    parser.add_argument('--config', help='parameter YAML (default: config/table1.yaml)')
+    parser.add_argument('--params-file', action='append', default=[], metavar='FILE',
+                        help='extra ROS 2 parameter file for the nodes, applied last '
+                        '(repeatable)')
+    parser.add_argument('--plant-ei-scale', type=float, default=1.0,
+                        help='scale the simulated plant EI (not the model) [-]')
+    parser.add_argument('--plant-tip-mass-kg', type=float, default=None,
+                        help='tip mass of the simulated plant (not the model) [kg]')
+    parser.add_argument('--seed', type=int, default=0, help='sensor noise seed')
+    parser.add_argument('--namespace', default='', help='ROS namespace of the testbed')
+    parser.add_argument('--json', action='store_true')
+    parser.add_argument('--keep-logs', metavar='DIR', help='write the node logs here')
+    return parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``adl-slew bringup`` run on its own."""
+    return add_arguments(argparse.ArgumentParser(
+        prog='adl-slew bringup', description=__doc__.splitlines()[0]))
+
+
+def add_subcommand(subparsers) -> None:
+    """Register ``bringup`` on the ``adl-slew`` command line (``cli.build_parser``)."""
+    parser = subparsers.add_parser('bringup', help='one maneuver on the ROS 2 node graph',
+                                   description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    parser.set_defaults(func=cmd_bringup)
+
+
+def node_overrides(args, plant, record: Path) -> dict:
+    """Per-node parameters of this run, as a ROS 2 parameter file's document.
+
+    Given per node rather than with ``-p``: a node-specific entry of an earlier file
+    (``testbed.yaml``) wins over a ``-p`` (wildcard) value, but a later file's entry for the
+    same node overrides it.
+    """
+    lockstep = args.mode == 'lockstep'
+    estimator = {'estimator': {'name': args.estimator}} if args.estimator else {}
+    nodes = {
+        'plant_sim': {'use_sim_time': False, 'mode': args.mode, 'seed': args.seed,
+                      'plant': {'flexural_rigidity_n_m2': plant.flexural_rigidity_n_m2,
+                                'tip_mass_kg': plant.tip_mass_kg}},
+        'sensor_publisher': {},
+        'etfe_estimator': dict(estimator),
+        'adl_controller': dict(estimator, controller_name=args.controller, mode=args.mode),
+        'recorder': {'output_path': str(record)},
+    }
+    for name, values in nodes.items():
+        if name != 'plant_sim':
+            values['use_sim_time'] = lockstep
+    # '/**/<node>' so that the entries apply in any namespace (``--namespace``).
+    return {f'/**/{name}': {'ros__parameters': values} for name, values in nodes.items()}
+
+
+def _node_commands(args, config_path: Path, testbed_yaml: Path, overrides: Path,
+                   log_dir: Path) -> list:
+    base = ['--ros-args', '--params-file', str(config_path), '--params-file', str(testbed_yaml),
+            '--params-file', str(overrides)]
+    for extra in args.params_file:
+        base += ['--params-file', str(Path(extra).resolve())]
+    if args.namespace:
+        base += ['-r', f'__ns:={args.namespace}']
+    return [NodeProcess(name, [sys.executable, '-m', f'adl_slew.nodes.{name}'] + base,
+                        log_dir / f'{name}.log')
+            for name in ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controller',
+                         'recorder')]
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+class _Monitor:
+    """The bringup's own rclpy node: diagnostics, controller status and ``~/start``."""
+
+    def __init__(self, namespace: str):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from std_srvs.srv import Trigger
+
+        from adl_slew.nodes import contract, conversions
+
+        self.rclpy, self.contract, self.conversions = rclpy, contract, conversions
+        self.Trigger = Trigger
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(f'bringup_{os.getpid()}', namespace=namespace or '/',
+                                      context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                             depth=contract.LATCHED_READER_DEPTH,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.diagnostics: dict = {}
+        self.status: dict = {}
+        self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
+                                      self._on_diagnostics, latched)
+        self.node.create_subscription(DiagnosticArray, contract.STATUS.name, self._on_status,
+                                      latched)
+        self.start_client = self.node.create_client(
+            Trigger, f'{contract.CONTROLLER}/{contract.START_SERVICE}')
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            self.diagnostics[status.name.rsplit('/', 1)[-1]] = {
+                kv.key: json.loads(kv.value) for kv in status.values}
+
+    def _on_status(self, msg) -> None:
+        self.status = self.conversions.diagnostic_values(msg)
+
+    def spin(self, seconds: float = 0.05) -> None:
+        self.executor.spin_once(timeout_sec=seconds)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+def _check_alive(processes: list, what: str) -> None:
+    for proc in processes:
+        code = proc.exit_code()
+        if code is not None:
+            raise BringupError(f'{proc.name} exited with code {code} {what}:\n'
+                               f'{proc.log_tail()}')
+
+
+def _unmatched(monitor: _Monitor, expected: dict) -> list:
+    missing = []
+    for node, counts in expected.items():
+        report = monitor.diagnostics.get(node)
+        if report is None:
+            missing.append(f'{node}: no diagnostics yet')
+            continue
+        for key, want in counts.items():
+            if (report.get(key) or 0) < want:
+                missing.append(f'{node}: {key} matched {report.get(key)} of {want}')
+    return missing
+
+
+def _stall_suspect(monitor: _Monitor) -> str:
+    """Which node a stalled lockstep loop waits for, from the recorder's counts."""
+    counts = monitor.diagnostics.get('recorder', {})
+    raw = counts.get('count daq/raw') or 0
+    meas = counts.get('count sensors/joint_states') or 0
+    cmd = counts.get('count torque_command') or 0
+    if monitor.status.get('state') == 'waiting_for_estimate':
+        return 'etfe_estimator'
+    if meas < raw:
+        return 'sensor_publisher'
+    if cmd < meas + 1:
+        return 'adl_controller'
+    return 'plant_sim'
+
+
+def run_bringup(args, out=sys.stdout) -> int:
+    """Run one maneuver as described by ``args`` (see :func:`build_parser`)."""
+    cfg = load_config(args.config)
+    config_path = Path(args.config) if args.config else default_config_path()
+    plant = cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
+                                   tip_mass_kg=args.plant_tip_mass_kg)
+    if args.seed < 0:
+        raise ValueError(f'seed = {args.seed!r} is not allowed; use an integer in [0, inf)')
+    _, testbed_yaml = package_paths()
+    work = Path(tempfile.mkdtemp(prefix='adl_slew_bringup_'))
+    log_dir = Path(args.keep_logs) if args.keep_logs else work
+    log_dir.mkdir(parents=True, exist_ok=True)
+    record = Path(args.record).resolve() if args.record else work / 'testbed.mcap'
+    overrides = work / 'overrides.yaml'
+    overrides.write_text(yaml.safe_dump(node_overrides(args, plant, record)))
+    processes = _node_commands(args, config_path, testbed_yaml, overrides, log_dir)
+    env = ros_environment()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    monitor = None
+    try:
+        for proc in processes:
+            proc.start(env)
+        monitor = _Monitor(args.namespace)
+        wall = _run_maneuver(monitor, processes, args)
+        codes = stop_all(processes)
+        monitor.close()
+        monitor = None
+        bad = [p for p in processes if codes[p.name] not in (0, -signal.SIGINT)]
+        if bad:
+            raise BringupError('; '.join(f'{p.name} exited with code {codes[p.name]} on '
+                                         f'shutdown:\n{p.log_tail()}' for p in bad))
+        from adl_slew.recorder import maneuver_result, read_recording
+
+        result = maneuver_result(read_recording(record, args.namespace or '/'), cfg, plant,
+                                 args.controller, args.seed)
+        summary = result.summary()
+        summary['wall_time_s'] = wall
+        _print(summary, args.json, out)
+        return 0
+    finally:
+        stop_all(processes)
+        if monitor is not None:
+            monitor.close()
+        signal.signal(signal.SIGTERM, previous)
+        if not args.record:
+            record.unlink(missing_ok=True)
+        overrides.unlink(missing_ok=True)
+        if not args.keep_logs:
+            for path in work.glob('*.log'):
+                path.unlink(missing_ok=True)
+        try:
+            work.rmdir()
+        except OSError:
+            pass
+
+
+def _run_maneuver(monitor: _Monitor, processes: list, args) -> float:
+    """Wait for readiness, start, wait for done and for the recording; the wall time [s]."""
+    contract = monitor.contract
+    expected = contract.expected_matches(contract.NODES, recording=True)
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while True:
+        monitor.spin()
+        _check_alive(processes, 'while starting up')
+        missing = _unmatched(monitor, expected)
+        if not missing and monitor.start_client.service_is_ready():
+            break
+        if time.monotonic() > deadline:
+            raise BringupError('the graph did not connect within '
+                               f'{READY_TIMEOUT_S:g} s: ' + '; '.join(missing or ['~/start']))
+    t0 = time.monotonic()
+    future = monitor.start_client.call_async(monitor.Trigger.Request())
+    while not future.done():
+        monitor.spin()
+        _check_alive(processes, 'before the maneuver started')
+        if time.monotonic() > t0 + START_TIMEOUT_S:
+            raise BringupError('adl_controller did not answer ~/start')
+    if not future.result().success:
+        raise BringupError(f'adl_controller refused to start: {future.result().message}')
+    progress, last_change = None, time.monotonic()
+    while monitor.status.get('state') != 'done':
+        monitor.spin()
+        _check_alive(processes, 'during the maneuver')
+        counts = monitor.diagnostics.get('recorder', {})
+        now_progress = (counts.get('count torque_command'), monitor.status.get('state'))
+        if now_progress != progress:
+            progress, last_change = now_progress, time.monotonic()
+        elif time.monotonic() - last_change > STALL_TIMEOUT_S:
+            raise BringupError(f'the graph stalled for {STALL_TIMEOUT_S:g} s; waiting for '
+                               f'{_stall_suspect(monitor)} (recorded: {counts})')
+    wall = time.monotonic() - t0
+    samples = monitor.status.get('samples')
+    deadline = time.monotonic() + FLUSH_TIMEOUT_S
+    while True:
+        monitor.spin()
+        _check_alive(processes, 'after the maneuver')
+        counts = monitor.diagnostics.get('recorder', {})
+        if (counts.get('last_status_state') == 'done'
+                and all((counts.get('count ' + t) or 0) >= samples
+                        for t in ('ground_truth/joint_states', 'sensors/joint_states',
+                                  'torque_command'))):
+            return wall
+        if time.monotonic() > deadline:
+            raise BringupError(f'recorder did not record the whole maneuver: {counts}')
+
+
+def _print(summary: dict, as_json: bool, out) -> None:
+    if as_json:
+        print(json.dumps(summary), file=out)
+        return
+    for key, value in summary.items():
+        print(f'{key:28s} {value}', file=out)
+
+
+def cmd_bringup(args) -> int:
+    """Run :func:`run_bringup`; exit status 2 for bad input, 1 if a node fails, 130 if
+    interrupted (every node is stopped in all cases)."""
+    try:
+        return run_bringup(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f'adl-slew bringup: error: {exc}', file=sys.stderr)
+        return 2
+    except BringupError as exc:
+        print(f'adl-slew bringup: {exc}', file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, _Terminated):
+        print('adl-slew bringup: interrupted; all nodes stopped', file=sys.stderr)
+        return 130
+
+
+def main(argv=None) -> int:
+    """Entry point of ``adl-slew bringup`` (``argv`` without the word ``bringup``)."""
+    return cmd_bringup(build_parser().parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

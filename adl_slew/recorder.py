@@ -1,0 +1,402 @@
+"""MCAP recording of the testbed, rosbag2-compatible, and reading it back (no ROS needed).
+
+Writing (:class:`McapRecordingWriter`, used by the ``recorder`` node): profile ``ros2``, one
+schema per type named ``pkg/msg/Type`` with encoding ``ros2msg`` and the full definition text
+(the root ``.msg``, then each dependency once after a line of 80 ``=`` and ``MSG: pkg/Type``),
+messages in CDR exactly as received (raw subscriptions), channel metadata
+``topic_type_hash`` (RIHS01) and ``offered_qos_profiles``, a summary with statistics. Chunks
+are small and flushed periodically, so a killed recorder loses only the last moments (a file
+without footer is recovered by :func:`recover`). ``log_time`` is the recorder's receive time on
+its clock (simulation time in lockstep), ``publish_time`` the message's header stamp.
+
+Reading (:func:`read_recording`): the testbed's signals as numpy arrays, sorted by stamp,
+and the latched status and estimates, decoded with ``mcap_ros2``; :func:`recording_summary`
+turns a recording into the same summary as ``adl-slew simulate --json``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import struct
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+#: Chunk size of the MCAP writer [bytes]; small, so that little is lost if the process dies.
+CHUNK_SIZE_BYTES = 64 * 1024
+SEPARATOR = '=' * 80
+_PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
+               'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
+
+
+# ----------------------------------------------------------------------------- schemas
+def _share_dirs() -> list:
+    prefixes = [sys.prefix] + os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+    return [Path(p) / 'share' for p in dict.fromkeys(prefixes) if p]
+
+
+def _interface_file(type_name: str, suffix: str) -> Path:
+    package, kind, name = type_name.split('/')
+    for share in _share_dirs():
+        path = share / package / kind / f'{name}{suffix}'
+        if path.is_file():
+            return path
+    raise FileNotFoundError(f'{type_name}: {package}/{kind}/{name}{suffix} not found under '
+                            f'{[str(s) for s in _share_dirs()]} (is AMENT_PREFIX_PATH set?)')
+
+
+def _dependencies(type_name: str, text: str) -> list:
+    """Message types a ``.msg`` text uses, in order of first use, as ``pkg/msg/Type``.
+
+    Each field line is ``type name [default]`` and each constant ``type NAME=value``, the
+    type possibly with an array or bound suffix; constants are always primitive.
+    """
+    package = type_name.split('/')[0]
+    out = []
+    for line in text.splitlines():
+        line = line.split('#')[0].strip()
+        if not line:
+            continue
+        base = re.split(r'[\[<]', line.split()[0])[0]
+        if base in _PRIMITIVES:
+            continue
+        pkg, _, name = base.rpartition('/')
+        dep = f'{pkg or package}/msg/{name}'
+        if dep not in out:
+            out.append(dep)
+    return out
+
+
+def message_definition(type_name: str) -> str:
+    """Full ``ros2msg`` definition of ``pkg/msg/Type`` as rosbag2 stores it."""
+    root = _interface_file(type_name, '.msg').read_text()
+    parts = [root.rstrip('\n')]
+    seen = {type_name}
+    queue = _dependencies(type_name, root)
+    while queue:
+        dep = queue.pop(0)
+        if dep in seen:
+            continue
+        seen.add(dep)
+        text = _interface_file(dep, '.msg').read_text()
+        package, _, name = dep.split('/')
+        parts.append(f'{SEPARATOR}\nMSG: {package}/{name}\n{text.rstrip(chr(10))}')
+        queue.extend(d for d in _dependencies(dep, text) if d not in seen)
+    return '\n'.join(parts) + '\n'
+
+
+def type_hash(type_name: str) -> str | None:
+    """The RIHS01 type hash of ``pkg/msg/Type`` from its ``.json`` description, if present."""
+    try:
+        document = json.loads(_interface_file(type_name, '.json').read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+    for entry in document.get('type_hashes', ()):
+        if entry.get('type_name') == type_name:
+            return entry.get('hash_string')
+    return None
+
+
+def qos_metadata(reliable: bool, transient_local: bool, depth: int) -> str:
+    """``offered_qos_profiles`` channel metadata in rosbag2's (Jazzy) YAML layout."""
+    infinite = '{sec: 9223372036, nsec: 854775807}'
+    return (f'- history: keep_last\n  depth: {depth}\n'
+            f'  reliability: {"reliable" if reliable else "best_effort"}\n'
+            f'  durability: {"transient_local" if transient_local else "volatile"}\n'
+            f'  deadline: {infinite}\n  lifespan: {infinite}\n  liveliness: automatic\n'
+            f'  liveliness_lease_duration: {infinite}\n'
+            '  avoid_ros_namespace_conventions: false\n')
+
+
+def header_stamp_ns(cdr: bytes) -> int | None:
+    """The ``header.stamp`` of a CDR message whose first field is a ``std_msgs/Header``."""
+    if len(cdr) < 12:
+        return None
+    little = cdr[1] & 1
+    sec, nanosec = struct.unpack_from('<iI' if little else '>iI', cdr, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+# ----------------------------------------------------------------------------- writing
+class McapRecordingWriter:
+    """Writes raw CDR messages to an MCAP file that rosbag2 and rosbags read.
+
+    Parameters
+    ----------
+    path : path-like
+        Output ``.mcap`` file (overwritten).
+    chunk_size_bytes : int
+        Largest chunk; a chunk is also closed by :meth:`flush`.
+    """
+
+    def __init__(self, path, chunk_size_bytes: int = CHUNK_SIZE_BYTES):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self._stream: BinaryIO = open(self.path, 'wb')
+        self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
+                              compression=CompressionType.ZSTD)
+        self._writer.start(profile='ros2', library='adl_slew')
+        self._schemas: dict = {}
+        self._channels: dict = {}
+        self._sequence: dict = {}
+        self.counts: dict = {}
+        self._closed = False
+
+    def add_channel(self, topic: str, type_name: str, qos_yaml: str = '') -> None:
+        """Register a topic (once) with its type and offered QoS."""
+        if topic in self._channels:
+            return
+        metadata = {'offered_qos_profiles': qos_yaml}
+        digest = type_hash(type_name)
+        if digest:
+            metadata['topic_type_hash'] = digest
+        self.add_raw_channel(topic, type_name, message_definition(type_name).encode(),
+                             metadata)
+
+    def add_raw_channel(self, topic: str, schema_name: str, schema_data: bytes,
+                        metadata: dict) -> None:
+        """Register a topic with a given ``ros2msg`` schema text and channel metadata."""
+        if schema_name not in self._schemas:
+            self._schemas[schema_name] = self._writer.register_schema(
+                name=schema_name, encoding='ros2msg', data=schema_data)
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding='cdr', schema_id=self._schemas[schema_name],
+            metadata=dict(metadata))
+        self._sequence[topic] = 0
+        self.counts[topic] = 0
+
+    def has_channel(self, topic: str) -> bool:
+        """Whether ``topic`` is registered."""
+        return topic in self._channels
+
+    def write(self, topic: str, cdr: bytes, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        """Append one serialized message."""
+        self._sequence[topic] += 1
+        self.counts[topic] += 1
+        self._writer.add_message(
+            channel_id=self._channels[topic], log_time=int(log_time_ns), data=bytes(cdr),
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+            sequence=self._sequence[topic])
+
+    def flush(self) -> None:
+        """Close the current chunk and push everything to the file."""
+        if not self._closed:
+            self._writer.flush()
+
+    def close(self) -> None:
+        """Write the summary (statistics, indexes) and the footer."""
+        if not self._closed:
+            self._closed = True
+            self._writer.finish()
+            self._stream.close()
+
+
+def recover(damaged, repaired) -> int:
+    """Rewrite the messages of an MCAP file without footer (killed recorder) into a new one.
+
+    Returns the number of messages recovered.
+    """
+    from mcap.reader import NonSeekingReader
+
+    count = 0
+    with open(damaged, 'rb') as stream:
+        reader = NonSeekingReader(stream)
+        writer = None
+        try:
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                if writer is None:
+                    writer = McapRecordingWriter(repaired)
+                if not writer.has_channel(channel.topic):
+                    writer.add_raw_channel(channel.topic, schema.name, schema.data,
+                                           channel.metadata)
+                writer.write(channel.topic, message.data, message.log_time,
+                             message.publish_time)
+                count += 1
+        except Exception:  # noqa: BLE001 - a torn last record ends the readable part
+            pass
+        finally:
+            if writer is not None:
+                writer.close()
+    return count
+
+
+# ----------------------------------------------------------------------------- reading
+@dataclass
+class Recording:
+    """The signals of a recording, per topic, sorted by header stamp.
+
+    Attributes
+    ----------
+    ground_truth : dict
+        ``stamp_ns``, ``hub_angle_rad``, ``hub_rate_rad_s``, ``root_moment_n_m``,
+        ``torque_n_m`` (applied) arrays.
+    measurement : dict
+        ``stamp_ns``, ``hub_angle_rad``, ``hub_rate_rad_s``, ``root_moment_n_m``.
+    command : dict
+        ``stamp_ns``, ``torque_n_m``.
+    daq : dict
+        ``stamp_ns``, ``encoder_counts``, ``gauge_v``.
+    status : list of dict
+        Decoded ``controller/status`` values, in order.
+    estimates : list of dict
+        Decoded ``estimate`` values (with ``level`` and ``message``), in order.
+    counts : dict
+        Messages per topic.
+    """
+
+    ground_truth: dict = field(default_factory=dict)
+    measurement: dict = field(default_factory=dict)
+    command: dict = field(default_factory=dict)
+    daq: dict = field(default_factory=dict)
+    status: list = field(default_factory=list)
+    estimates: list = field(default_factory=list)
+    estimate_diagnostics: list = field(default_factory=list)
+    counts: dict = field(default_factory=dict)
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _columns(rows: list, names: tuple) -> dict:
+    rows.sort(key=lambda r: r[0])
+    array = np.array(rows, dtype=float).reshape(-1, len(names))
+    out = {name: array[:, i] for i, name in enumerate(names)}
+    out['stamp_ns'] = np.array([r[0] for r in rows], dtype=np.int64)
+    return out
+
+
+def _values(msg) -> dict:
+    status = msg.status[0]
+    out = {kv.key: json.loads(kv.value) for kv in status.values}
+    out['level'] = status.level if isinstance(status.level, int) else ord(status.level)
+    out['message'] = status.message
+    return out
+
+
+def read_recording(path, namespace: str = '/') -> Recording:
+    """Read a testbed recording (see :class:`Recording`).
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.mcap`` file.
+    namespace : str
+        Namespace the testbed ran in (topic prefix).
+    """
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    prefix = namespace.rstrip('/') + '/'
+    rows: dict = {'ground_truth': [], 'measurement': [], 'command': [], 'daq': []}
+    rec = Recording()
+    topics = {prefix + 'ground_truth/joint_states': 'ground_truth',
+              prefix + 'sensors/joint_states': 'measurement',
+              prefix + 'torque_command': 'command', prefix + 'daq/raw': 'daq',
+              prefix + 'controller/status': 'status', prefix + 'estimate': 'estimates',
+              prefix + 'estimate/diagnostics': 'estimate_diagnostics'}
+    with open(path, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=list(topics)):
+            kind = topics[channel.topic]
+            rec.counts[channel.topic] = rec.counts.get(channel.topic, 0) + 1
+            if kind in ('ground_truth', 'measurement'):
+                rows[kind].append((_stamp(msg), msg.position[0], msg.velocity[0],
+                                   msg.effort[1], msg.effort[0]))
+            elif kind == 'command':
+                rows[kind].append((_stamp(msg), msg.wrench.torque.z))
+            elif kind == 'daq':
+                rows[kind].append((_stamp(msg), msg.position[0], msg.position[1]))
+            else:
+                getattr(rec, kind).append(dict(_values(msg), stamp_ns=_stamp(msg)))
+    joint = ('stamp', 'hub_angle_rad', 'hub_rate_rad_s', 'root_moment_n_m', 'torque_n_m')
+    rec.ground_truth = _columns(rows['ground_truth'], joint)
+    rec.measurement = _columns(rows['measurement'], joint)
+    del rec.measurement['torque_n_m']
+    rec.command = _columns(rows['command'], ('stamp', 'torque_n_m'))
+    rec.daq = _columns(rows['daq'], ('stamp', 'encoder_counts', 'gauge_v'))
+    for part in (rec.ground_truth, rec.measurement, rec.command, rec.daq):
+        part.pop('stamp', None)
+    return rec
+
+
+# ----------------------------------------------------------------------------- results
+def maneuver_result(rec: Recording, cfg, plant, controller: str, seed: int):
+    """The maneuver of a recording as a core ``SimulationResult`` (same summary as offline).
+
+    The last ``done`` controller status gives the maneuver's start, length, switch times and
+    flags; the ground truth over those samples gives the metrics (with
+    :func:`adl_slew.core.metrics.maneuver_metrics`, as offline); the estimates of that
+    maneuver give the initial and refined estimate.
+
+    Parameters
+    ----------
+    rec : Recording
+        From :func:`read_recording`.
+    cfg : TestbedConfig
+        The scenario (allowable moment, slew angle, residual window, sample rate).
+    plant : PlantParams
+        The simulated plant (for the true omega_1).
+    controller : str
+        Generator name.
+    seed : int
+        Noise seed of the run.
+
+    Raises
+    ------
+    ValueError
+        If the recording holds no finished maneuver or its ground truth has gaps.
+    """
+    import dataclasses
+
+    from adl_slew.core.controllers import ControllerStatus
+    from adl_slew.core.estimators import FrequencyEstimate
+    from adl_slew.core.metrics import maneuver_metrics
+    from adl_slew.core.plant import modal_model
+    from adl_slew.core.sensors import Measurement
+    from adl_slew.core.simulate import SimulationResult
+
+    done = [s for s in rec.status if s.get('state') == 'done']
+    if not done:
+        raise ValueError('the recording holds no finished maneuver (no "done" status)')
+    last = done[-1]
+    start, n = int(last['maneuver_start_ns']), int(last['samples'])
+    rate = cfg.maneuver.sample_rate_hz
+
+    def window(part: dict, names) -> dict:
+        index = np.round((part['stamp_ns'] - start) * rate / 1e9).astype(np.int64)
+        keep = (index >= 0) & (index < n)
+        if keep.sum() != n or np.any(index[keep] != np.arange(n)):
+            raise ValueError(f'the recording lacks samples of the maneuver: {keep.sum()} of {n}')
+        return {name: part[name][keep] for name in names}
+
+    truth = window(rec.ground_truth, ('hub_angle_rad', 'root_moment_n_m', 'torque_n_m'))
+    meas = window(rec.measurement, ('hub_angle_rad', 'hub_rate_rad_s', 'root_moment_n_m'))
+    t = np.arange(n) * cfg.maneuver.dt_s  # as offline
+    status = ControllerStatus(**{
+        f.name: tuple(last[f.name]) if isinstance(last[f.name], list) else last[f.name]
+        for f in dataclasses.fields(ControllerStatus)})
+    estimates = [FrequencyEstimate(e['estimator'], e['omega_1_rad_s'], e['omega_2_rad_s'],
+                                   e['static_gain_n_m_per_n_m'], e['n_samples'])
+                 for e in rec.estimates
+                 if e.get('maneuver_start_ns') == start and e['level'] == 0]
+    is_adl = controller == 'adl'
+    metrics = maneuver_metrics(t, truth['torque_n_m'], truth['root_moment_n_m'],
+                               truth['hub_angle_rad'], cfg.maneuver.slew_angle_rad,
+                               cfg.controller.allowable_root_moment_n_m,
+                               cfg.maneuver.residual_window_s)
+    measured = Measurement(gauge_v=np.full(n, np.nan), **meas)
+    return SimulationResult(
+        controller=controller, estimator=last.get('estimator') if is_adl else None, seed=seed,
+        t_s=t, torque_n_m=truth['torque_n_m'], root_moment_n_m=truth['root_moment_n_m'],
+        hub_angle_rad=truth['hub_angle_rad'], measured=measured, status=status,
+        estimate=estimates[0] if is_adl and estimates else None, metrics=metrics,
+        refined_estimate=estimates[-1] if is_adl and len(estimates) > 1 else None,
+        omega_1_true_rad_s=float(modal_model(plant).flexible_omega_rad_s[0]), plant=plant,
+        extra={'maneuver_start_ns': start})

@@ -1,0 +1,242 @@
+"""The real node processes in lockstep, through ``adl-slew bringup``: bang_bang, dl and adl
+equal the offline simulation of the same scenario and seed; the MCAP they record reads with
+rosbags and mcap; a failing node is named; Ctrl-C, SIGTERM or a killed bringup leave no
+process behind. Each test session runs on its own DDS domain."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+pytest.importorskip('mcap_ros2')
+rosbag2 = pytest.importorskip('rosbags.rosbag2')
+
+from adl_slew.bringup import ros_environment  # noqa: E402
+from adl_slew.core.params import load_config  # noqa: E402
+from adl_slew.core.simulate import simulate  # noqa: E402
+from adl_slew.recorder import read_recording  # noqa: E402
+
+DOMAIN_ID = int(os.environ.get('ADL_SLEW_TEST_DOMAIN_ID', 1 + os.getpid() % 100))
+ENV = ros_environment(domain_id=DOMAIN_ID)
+CFG = load_config()
+SEED = 3
+CONTROLLERS = ('bang_bang', 'dl', 'adl')
+RUN_TIMEOUT_S = 600
+
+
+def bringup_cmd(*args) -> list:
+    return [sys.executable, '-m', 'adl_slew.bringup', *args]
+
+
+def node_processes() -> list:
+    """PIDs of this session's node processes (by their DDS domain and command line)."""
+    marker = f'ROS_DOMAIN_ID={DOMAIN_ID}'.encode()
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes()
+            environ = (entry / 'environ').read_bytes()
+        except OSError:
+            continue
+        if b'adl_slew.nodes.' in cmdline and marker in environ.split(b'\0'):
+            found.append(int(entry.name))
+    return found
+
+
+def wait_for(condition, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f'timed out waiting for {what}'
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+    """One lockstep bringup per controller, recorded: {name: (completed process, mcap)}."""
+    out = {}
+    for name in CONTROLLERS:
+        path = tmp_path_factory.mktemp(name) / f'{name}.mcap'
+        done = subprocess.run(bringup_cmd('--controller', name, '--seed', str(SEED), '--json',
+                                          '--record', str(path)),
+                              env=ENV, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+        out[name] = (done, path)
+    return out
+
+
+@pytest.fixture(scope='module')
+def offline():
+    return {name: simulate(CFG, name, seed=SEED) for name in CONTROLLERS}
+
+
+def same(value, ref) -> bool:
+    """Equal, floats to 1e-12 (JSON and a different summation order may differ in ulps)."""
+    if isinstance(ref, float):
+        return isinstance(value, float) and value == pytest.approx(ref, rel=1e-12, abs=1e-12)
+    if isinstance(ref, (list, tuple)):
+        return len(value) == len(ref) and all(same(v, r) for v, r in zip(value, ref))
+    return value == ref
+
+
+def summary_of(runs, name) -> dict:
+    done, _ = runs[name]
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+@pytest.mark.parametrize('name', CONTROLLERS)
+def test_bringup_prints_the_offline_summary(runs, offline, name):
+    graph = summary_of(runs, name)
+    ref = offline[name].summary()
+    assert set(graph) == set(ref) | {'wall_time_s'}
+    # Decisions are identical, sample for sample.
+    for key in ('switch_times_s', 'flags', 't_star_s', 'controller', 'estimator', 'seed',
+                'maneuver_time_s', 'dl_ratio', 'a3_ratio'):
+        assert same(graph[key], ref[key]), (key, graph[key], ref[key])
+    # Moments within 1 % (the per-sample plant and the chunked one differ by rounding only).
+    for key in ('max_root_moment_n_m', 'max_root_moment_accel_n_m',
+                'residual_root_moment_n_m', 'final_angle_error_rad', 'overshoot_rad'):
+        assert graph[key] == pytest.approx(ref[key], rel=0.01, abs=1e-9), key
+    for key in ('omega_1_estimate_rad_s', 'omega_2_estimate_rad_s', 'omega_1_refined_rad_s',
+                'omega_1_used_rad_s'):
+        assert (graph[key] is None) == (ref[key] is None), key
+        if ref[key] is not None:
+            assert graph[key] == pytest.approx(ref[key], rel=1e-9), key
+
+
+@pytest.mark.parametrize('name', CONTROLLERS)
+def test_recorded_ground_truth_equals_the_offline_run(runs, offline, name):
+    summary_of(runs, name)
+    rec = read_recording(runs[name][1])
+    ref = offline[name]
+    n = ref.t_s.size
+    truth = rec.ground_truth
+    assert truth['stamp_ns'].size == n
+    np.testing.assert_array_equal(truth['stamp_ns'], np.arange(n) * 1_000_000)
+    np.testing.assert_array_equal(truth['torque_n_m'], ref.torque_n_m)
+    peak = np.abs(ref.root_moment_n_m).max()
+    assert np.abs(truth['root_moment_n_m'] - ref.root_moment_n_m).max() <= 0.01 * peak
+    np.testing.assert_allclose(truth['hub_angle_rad'], ref.hub_angle_rad, rtol=0, atol=1e-9)
+    # The measurements (DAQ noise from the same seed) match too.
+    meas = rec.measurement['root_moment_n_m'][:n]
+    lsb_n_m = 10.0 / 4096 / CFG.sensors.gauge_gain_v_per_n_m
+    assert np.abs(meas - ref.measured.root_moment_n_m).max() <= lsb_n_m
+    np.testing.assert_array_equal(rec.command['torque_n_m'], ref.torque_n_m)
+    assert rec.status[-1]['state'] == 'done' and rec.status[-1]['samples'] == n
+
+
+@pytest.mark.parametrize('name', CONTROLLERS)
+def test_recording_reads_with_rosbags(runs, name):
+    summary_of(runs, name)
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with rosbag2.Reader(runs[name][1]) as bag:
+        types = {c.topic: c.msgtype for c in bag.connections}
+        assert types == {
+            '/daq/raw': 'sensor_msgs/msg/JointState',
+            '/ground_truth/joint_states': 'sensor_msgs/msg/JointState',
+            '/sensors/joint_states': 'sensor_msgs/msg/JointState',
+            '/torque_command': 'geometry_msgs/msg/WrenchStamped',
+            '/estimate': 'diagnostic_msgs/msg/DiagnosticArray',
+            '/estimate/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+            '/controller/status': 'diagnostic_msgs/msg/DiagnosticArray',
+            '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+        counts = {c.topic: c.msgcount for c in bag.connections}
+        samples = round((summary_of(runs, name)['maneuver_time_s']
+                         + CFG.maneuver.residual_window_s) * CFG.maneuver.sample_rate_hz)
+        assert counts['/torque_command'] == samples
+        assert counts['/ground_truth/joint_states'] == samples
+        assert counts['/daq/raw'] >= samples
+        connection = next(c for c in bag.connections if c.topic == '/sensors/joint_states')
+        first = next(bag.messages(connections=[connection]))
+        msg = store.deserialize_cdr(first[2], connection.msgtype)
+        assert list(msg.name) == ['hub_joint', 'beam_root_joint']
+        assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0
+
+
+def test_no_node_process_is_left_behind(runs):
+    for name in CONTROLLERS:
+        summary_of(runs, name)
+    assert node_processes() == []
+
+
+def _start_and_wait_for_maneuver(tmp_path) -> subprocess.Popen:
+    logs = tmp_path / 'logs'
+    proc = subprocess.Popen(bringup_cmd('--controller', 'adl', '--json', '--keep-logs',
+                                        str(logs)),
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    log = logs / 'adl_controller.log'
+    wait_for(lambda: log.is_file() and 'maneuver started' in log.read_text()
+             or proc.poll() is not None, RUN_TIMEOUT_S, 'the maneuver to start')
+    assert proc.poll() is None, proc.communicate()
+    return proc
+
+
+@pytest.mark.parametrize('sig, code', [(signal.SIGINT, 130), (signal.SIGTERM, 130)])
+def test_interrupted_bringup_stops_every_node(tmp_path, sig, code):
+    proc = _start_and_wait_for_maneuver(tmp_path)
+    assert len(node_processes()) == 5
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert 'interrupted' in err
+    assert node_processes() == []
+
+
+def test_killed_bringup_takes_its_nodes_along(tmp_path):
+    proc = _start_and_wait_for_maneuver(tmp_path)
+    proc.kill()
+    proc.communicate(timeout=30)
+    try:
+        # The nodes get SIGTERM when their parent dies (PR_SET_PDEATHSIG).
+        wait_for(lambda: node_processes() == [], 60, 'the nodes to exit')
+    finally:
+        for pid in node_processes():  # so that a failure here does not spoil other tests
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_failing_node_is_named(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('plant_sim:\n  ros__parameters:\n    command_timeout_s: -1.0\n')
+    done = subprocess.run(bringup_cmd('--controller', 'bang_bang', '--params-file', str(bad)),
+                          env=ENV, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 1, done.stderr
+    assert 'plant_sim exited with code 2' in done.stderr
+    assert 'command_timeout_s = -1.0 is out of range' in done.stderr
+    assert node_processes() == []
+
+
+def test_bad_input_is_refused_before_any_node_starts():
+    done = subprocess.run(bringup_cmd('--controller', 'adl', '--plant-ei-scale', '-1'),
+                          env=ENV, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and 'plant_ei_scale' in done.stderr, done.stderr
+    assert node_processes() == []
+
+
+def test_realtime_mode_runs_a_maneuver_at_the_wall_clock_rate(tmp_path):
+    path = tmp_path / 'rt.mcap'
+    start = time.monotonic()
+    done = subprocess.run(bringup_cmd('--controller', 'bang_bang', '--mode', 'realtime',
+                                      '--json', '--record', str(path)),
+                          env=ENV, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    samples = round((summary['maneuver_time_s'] + CFG.maneuver.residual_window_s)
+                    * CFG.maneuver.sample_rate_hz)
+    # Wall-clock paced: the maneuver cannot have taken less than its simulated duration.
+    assert summary['wall_time_s'] >= 0.95 * samples / CFG.maneuver.sample_rate_hz
+    assert time.monotonic() - start >= summary['wall_time_s']
+    rec = read_recording(path)
+    # The plant streamed before the start and the stamps follow the sample grid.
+    assert rec.daq['stamp_ns'].size > samples
+    assert set(np.diff(rec.daq['stamp_ns'])) == {1_000_000}
+    assert node_processes() == []

@@ -1,0 +1,246 @@
+"""The nodes in one process (private rclpy context, isolated domain): plant_sim and
+sensor_publisher reproduce the core DAQ and calibration sample for sample; the controller
+runs the core generator in lockstep; the recorder writes an MCAP that rosbags and mcap read."""
+import dataclasses
+import os
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+pytest.importorskip('mcap_ros2')
+
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from adl_slew.core.controllers import make_controller  # noqa: E402
+from adl_slew.core.params import load_config  # noqa: E402
+from adl_slew.core.plant import Plant, modal_model  # noqa: E402
+from adl_slew.core.sensors import Daq, SensorProcessor  # noqa: E402
+from adl_slew.core.simulate import simulate  # noqa: E402
+from adl_slew.nodes import contract, conversions  # noqa: E402
+from adl_slew.nodes.adl_controller import AdlControllerNode  # noqa: E402
+from adl_slew.nodes.etfe_estimator import EtfeEstimator  # noqa: E402
+from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
+from adl_slew.nodes.recorder import Recorder  # noqa: E402
+from adl_slew.nodes.sensor_publisher import SensorPublisher  # noqa: E402
+from adl_slew.recorder import read_recording, recover  # noqa: E402
+
+DOMAIN_ID = int(os.environ.get('ADL_SLEW_TEST_DOMAIN_ID', 1 + os.getpid() % 100))
+CFG = load_config()
+SEED = 5
+
+
+@pytest.fixture
+def context():
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+class Graph:
+    """Nodes in one executor, spun in this thread until a condition holds."""
+
+    def __init__(self, context):
+        from rclpy.experimental import EventsExecutor
+
+        self.context = context
+        self.executor = EventsExecutor(context=context)
+        self.nodes = []
+
+    def add(self, cls, **params):
+        values = {f'{g}.{k}': v for g, d in CFG.to_dict().items() if g in cls.groups
+                  for k, v in d.items()}
+        values.update(params)
+        node = cls(context=self.context, parameter_overrides=[
+            Parameter(name, value=value) for name, value in values.items()])
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def plain_node(self, name):
+        node = rclpy.create_node(name, context=self.context)
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, condition, timeout_s=60.0):
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            assert time.monotonic() < deadline, 'condition not reached in time'
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        for node in self.nodes:
+            self.executor.remove_node(node)
+            node.destroy_node()
+
+
+@pytest.fixture
+def graph(context):
+    g = Graph(context)
+    yield g
+    g.close()
+
+
+def test_plant_and_sensors_reproduce_the_core_sample_for_sample(graph):
+    plant = graph.add(PlantSim, mode='lockstep', seed=SEED)
+    graph.add(SensorPublisher)
+    probe = graph.plain_node('probe')
+    n = 300
+    torque = np.where(np.arange(n) < n // 2, 0.15, -0.15)
+    got = {'raw': [], 'truth': [], 'meas': []}
+    cmd = probe.create_publisher(contract.TORQUE_COMMAND.msg_type, 'torque_command',
+                                 contract.STREAM)
+
+    def command(k):
+        if k < n:
+            cmd.publish(conversions.command_cdr(k * 1_000_000, float(torque[k])))
+
+    def on_meas(data):
+        got['meas'].append(conversions.read_joint_state_values_cdr(data))
+        command(len(got['meas']))  # the command of k + 1 follows measurement k
+
+    for key, name, callback in [
+            ('raw', 'daq/raw', lambda d: got['raw'].append(conversions.read_daq_raw_cdr(d))),
+            ('truth', 'ground_truth/joint_states',
+             lambda d: got['truth'].append(conversions.read_joint_state_values_cdr(d))),
+            ('meas', 'sensors/joint_states', on_meas)]:
+        probe.create_subscription(JointState, name, callback, contract.STREAM, raw=True)
+    graph.spin_until(lambda: cmd.get_subscription_count() >= 1
+                     and plant._raw_pub.get_subscription_count() >= 2)
+    command(0)
+    graph.spin_until(lambda: len(got['truth']) >= n and len(got['meas']) >= n)
+
+    sim = Plant(CFG.plant, CFG.maneuver.dt_s)
+    daq = Daq(CFG.sensors, SEED)
+    processor = SensorProcessor(CFG.sensors, CFG.maneuver.dt_s)
+    for k in range(n):
+        out = sim.outputs(sim.state)
+        raw = daq.sample(np.array([out.root_moment_n_m]), np.array([out.hub_angle_rad]))
+        meas = processor.process(raw.adc_code, raw.encoder_counts)
+        stamp = k * 1_000_000
+        assert got['raw'][k] == (stamp, int(raw.encoder_counts[0]), float(raw.gauge_v[0]))
+        assert got['meas'][k] == (stamp, float(meas.hub_angle_rad[0]),
+                                  float(meas.hub_rate_rad_s[0]),
+                                  float(meas.root_moment_n_m[0]), got['meas'][k][4])
+        assert np.isnan(got['meas'][k][4])
+        assert got['truth'][k][0] == stamp and got['truth'][k][4] == torque[k]
+        np.testing.assert_allclose(got['truth'][k][1:4], [out.hub_angle_rad,
+                                                          out.hub_rate_rad_s,
+                                                          out.root_moment_n_m],
+                                   rtol=0, atol=1e-12)
+        sim.advance(float(torque[k]), 1)
+
+
+def _run_loop(graph, controller, **extra):
+    """plant_sim, sensor_publisher, etfe_estimator and adl_controller in lockstep."""
+    params = {'maneuver.residual_window_s': 0.05}
+    graph.add(PlantSim, mode='lockstep', seed=SEED, **params)
+    params['use_sim_time'] = True
+    graph.add(SensorPublisher, **params)
+    graph.add(EtfeEstimator, **params)
+    ctl = graph.add(AdlControllerNode, mode='lockstep', controller_name=controller,
+                    **params, **extra)
+    probe = graph.plain_node('probe')
+    torques = []
+    probe.create_subscription(contract.TORQUE_COMMAND.msg_type, 'torque_command',
+                              lambda d: torques.append(conversions.read_command_cdr(d)),
+                              contract.STREAM, raw=True)
+    client = probe.create_client(Trigger, 'adl_controller/start')
+    expected = contract.expected_matches(contract.NODES, recording=False)
+    graph.spin_until(lambda: client.service_is_ready() and all(
+        node._endpoints[key]() >= want for node in graph.nodes[:4]
+        for key, want in expected[node.get_name()].items()))
+    reply = client.call_async(Trigger.Request())
+    graph.spin_until(reply.done)
+    assert reply.result().success, reply.result().message
+    again = client.call_async(Trigger.Request())
+    graph.spin_until(again.done)
+    assert not again.result().success and 'already' in again.result().message
+    graph.spin_until(lambda: ctl.state == 'done')
+    graph.spin_until(lambda: len(torques) >= ctl.run.k_stop)
+    return ctl, np.array([t for _, t in sorted(torques)])
+
+
+def test_controller_commands_the_core_generator_in_lockstep(graph):
+    ctl, torque = _run_loop(graph, 'dl')
+    expected = make_controller('dl', CFG, modal_model(CFG.plant)).torque_n_m
+    residual = int(round(0.05 * CFG.maneuver.sample_rate_hz))
+    assert ctl.run.k_stop == expected.size + residual
+    np.testing.assert_array_equal(torque, np.concatenate([expected, np.zeros(residual)]))
+    assert ctl.run.status().finished
+
+
+def test_adl_loop_in_one_process_equals_the_offline_simulation(graph):
+    ctl, torque = _run_loop(graph, 'adl')
+    cfg = dataclasses.replace(CFG, maneuver=dataclasses.replace(CFG.maneuver,
+                                                                residual_window_s=0.05))
+    offline = simulate(cfg, 'adl', seed=SEED)
+    status = ctl.run.status()
+    assert status.switch_times_s == offline.status.switch_times_s
+    assert status.flags == offline.status.flags
+    np.testing.assert_array_equal(torque, offline.torque_n_m)
+    assert [e.omega_1_rad_s for e in ctl.run.applied][0] == offline.estimate.omega_1_rad_s
+
+
+def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
+    path = tmp_path / 'rec.mcap'
+    recorder = graph.add(Recorder, output_path=str(path))
+    probe = graph.plain_node('probe')
+    pubs = {e.name: probe.create_publisher(e.msg_type, e.name, e.profile)
+            for e in (contract.GROUND_TRUTH, contract.TORQUE_COMMAND, contract.STATUS)}
+    graph.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()))
+    n = 50
+    for k in range(n):
+        pubs[contract.GROUND_TRUTH.name].publish(conversions.joint_state_values_cdr(
+            k * 1_000_000, 0.01 * k, 0.1, 0.001 * k, 0.15))
+        pubs[contract.TORQUE_COMMAND.name].publish(conversions.command_cdr(k * 1_000_000,
+                                                                           0.15))
+    pubs[contract.STATUS.name].publish(conversions.diagnostic_array(
+        0, 'controller/status', {'state': 'done', 'samples': n}))
+    graph.spin_until(lambda: recorder.node_status.get('count torque_command') == n
+                     and recorder.node_status.get('count ground_truth/joint_states') == n
+                     and recorder.node_status['last_status_state'] == 'done')
+    graph.executor.remove_node(recorder)
+    graph.nodes.remove(recorder)
+    recorder.destroy_node()
+
+    rec = read_recording(path)
+    np.testing.assert_array_equal(rec.ground_truth['stamp_ns'], np.arange(n) * 1_000_000)
+    np.testing.assert_allclose(rec.ground_truth['root_moment_n_m'], 0.001 * np.arange(n))
+    assert rec.status[-1]['state'] == 'done'
+
+    from mcap.reader import make_reader
+    with open(path, 'rb') as stream:
+        reader = make_reader(stream)
+        assert reader.get_header().profile == 'ros2'
+        summary = reader.get_summary()
+        assert summary.statistics.message_count >= 2 * n + 1
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert schemas['sensor_msgs/msg/JointState'].encoding == 'ros2msg'
+        assert b'MSG: std_msgs/Header' in schemas['sensor_msgs/msg/JointState'].data
+        for channel in summary.channels.values():
+            assert channel.message_encoding == 'cdr'
+            assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
+            assert 'reliability: reliable' in channel.metadata['offered_qos_profiles']
+
+    rosbags_reader = pytest.importorskip('rosbags.rosbag2')
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with rosbags_reader.Reader(path) as bag:
+        topics = {c.topic: c.msgtype for c in bag.connections}
+        assert topics['/torque_command'] == 'geometry_msgs/msg/WrenchStamped'
+        torques = [store.deserialize_cdr(raw, c.msgtype).wrench.torque.z
+                   for c, _, raw in bag.messages() if c.topic == '/torque_command']
+        assert torques == [0.15] * n
+
+    # A recorder killed before it finishes leaves no footer; the flushed chunks are kept.
+    truncated = tmp_path / 'killed.mcap'
+    truncated.write_bytes(path.read_bytes()[:-200])
+    assert recover(truncated, tmp_path / 'repaired.mcap') > 0
+    assert read_recording(tmp_path / 'repaired.mcap').ground_truth['stamp_ns'].size > 0
