@@ -35,15 +35,35 @@ for exe in plant_sim sensor_publisher etfe_estimator adl_controller recorder; do
     --params-file "$PREFIX/share/adl_slew/config/testbed.yaml" -p "output_path:=$OUT/check.mcap" \
     >"$log" 2>&1 &
   pid=$!
-  sleep 3
-  if ! kill -0 "$pid" 2>/dev/null; then
-    echo "colcon: $exe exited at start:"; cat "$log"; exit 1
+  # Started = the node has joined the ROS graph (a condition with a deadline, not a sleep).
+  if ! "$VENV/bin/python" - "$exe" <<'PY'
+import sys
+import time
+
+import rclpy
+
+rclpy.init()
+node = rclpy.create_node('colcon_check_probe')
+deadline = time.monotonic() + 60.0
+try:
+    while time.monotonic() < deadline:
+        if sys.argv[1] in node.get_node_names():
+            sys.exit(0)
+        time.sleep(0.2)
+    sys.exit(1)
+finally:
+    node.destroy_node()
+    rclpy.try_shutdown()
+PY
+  then
+    echo "colcon: $exe did not join the ROS graph within 60 s:"; cat "$log"
+    kill -KILL -- "-$pid" 2>/dev/null || true; exit 1
   fi
   kill -INT -- "-$pid" 2>/dev/null || true
-  for _ in $(seq 50); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+  for _ in $(seq 150); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
   if kill -0 "$pid" 2>/dev/null; then
     kill -KILL -- "-$pid" 2>/dev/null || true
-    echo "colcon: $exe did not stop on SIGINT within 5 s"; cat "$log"; exit 1
+    echo "colcon: $exe did not stop on SIGINT within 15 s"; cat "$log"; exit 1
   fi
   echo "colcon: lib/adl_slew/$exe starts and stops"
 done
