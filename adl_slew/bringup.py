@@ -34,10 +34,12 @@ from adl_slew.core.params import CONTROLLERS, default_config_path, load_config
 
 MODES = ('lockstep', 'realtime')
 #: Deadlines [s] (wall clock).
-READY_TIMEOUT_S = 60.0
-START_TIMEOUT_S = 15.0
-STALL_TIMEOUT_S = 30.0
-FLUSH_TIMEOUT_S = 30.0
+READY_TIMEOUT_S = 120.0
+START_TIMEOUT_S = 30.0
+#: Longer than the controller's lockstep wait for an estimate (estimate_timeout_s), after
+#: which it goes on by itself.
+STALL_TIMEOUT_S = 60.0
+FLUSH_TIMEOUT_S = 60.0
 STOP_DEADLINES_S = (10.0, 5.0, 5.0)  # after SIGINT, after SIGTERM, after SIGKILL
 
 
@@ -217,12 +219,17 @@ def _node_commands(args, config_path: Path, testbed_yaml: Path, overrides: Path,
                          'recorder')]
 
 
-class _Terminated(Exception):
-    pass
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM arrived; raised from the bringup's own loop, never from inside rclpy."""
 
 
-def _on_sigterm(signum, frame):
-    raise _Terminated()
+_SIGNALS: list = []
+
+
+def _on_signal(signum, frame) -> None:
+    # Only note it: an exception raised asynchronously inside an rclpy call comes out as a
+    # SystemError. The wait loops check the note after each spin.
+    _SIGNALS.append(signum)
 
 
 class _Monitor:
@@ -269,6 +276,8 @@ class _Monitor:
 
     def spin(self, seconds: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=seconds)
+        if _SIGNALS:
+            raise _Interrupted()
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
@@ -329,7 +338,8 @@ def run_bringup(args, out=sys.stdout) -> int:
     overrides.write_text(yaml.safe_dump(node_overrides(args, plant, record)))
     processes = _node_commands(args, config_path, testbed_yaml, overrides, log_dir)
     env = ros_environment()
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    _SIGNALS.clear()
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     monitor = None
     try:
         for proc in processes:
@@ -355,7 +365,8 @@ def run_bringup(args, out=sys.stdout) -> int:
         stop_all(processes)
         if monitor is not None:
             monitor.close()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if not args.record:
             record.unlink(missing_ok=True)
         overrides.unlink(missing_ok=True)
@@ -437,7 +448,7 @@ def cmd_bringup(args) -> int:
     except BringupError as exc:
         print(f'adl-slew bringup: {exc}', file=sys.stderr)
         return 1
-    except (KeyboardInterrupt, _Terminated):
+    except (KeyboardInterrupt, _Interrupted):
         print('adl-slew bringup: interrupted; all nodes stopped', file=sys.stderr)
         return 130
 

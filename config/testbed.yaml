@@ -11,7 +11,7 @@
     clock_period_s: 0.01          # lockstep: /clock every 10 ms of simulation time
 /**/adl_controller:
   ros__parameters:
-    estimate_timeout_s: 10.0      # lockstep: longest wall-clock wait for an estimate
+    estimate_timeout_s: 30.0      # lockstep: longest wall-clock wait for an estimate
 /**/recorder:
   ros__parameters:
     flush_period_s: 0.5           # MCAP chunks reach the file at least this often

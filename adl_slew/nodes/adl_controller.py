@@ -63,7 +63,7 @@ class AdlControllerNode(TestbedNode):
                          'lockstep: first command at once and wait for estimates '
                          '(simulation only, the run equals the offline one); realtime: '
                          'start on the next fresh measurement, never wait (hardware)', MODES),
-        range_parameter('estimate_timeout_s', 10.0,
+        range_parameter('estimate_timeout_s', 30.0,
                         'Lockstep mode: longest wait for an estimate, in wall-clock time; '
                         'then the controller goes on without it (flag estimator_failed) '
                         '[s]', 0.0, 3600.0, low_open=True, read_only=False),
