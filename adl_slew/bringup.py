@@ -142,7 +142,7 @@ def stop_all(processes: list, deadlines=STOP_DEADLINES_S) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The options of ``adl-slew bringup`` (shared by :func:`build_parser` and the CLI)."""
+    """Add the options of ``adl-slew bringup`` to ``parser``."""
     parser.add_argument('--controller', choices=CONTROLLERS, required=True)
     parser.add_argument('--estimator', choices=sorted(ESTIMATORS), default=None,
                         help='estimator.name for the estimator (default: the config)')
@@ -170,14 +170,6 @@ def build_parser() -> argparse.ArgumentParser:
     """The parser of ``adl-slew bringup`` run on its own."""
     return add_arguments(argparse.ArgumentParser(
         prog='adl-slew bringup', description=__doc__.splitlines()[0]))
-
-
-def add_subcommand(subparsers) -> None:
-    """Register ``bringup`` on the ``adl-slew`` command line (``cli.build_parser``)."""
-    parser = subparsers.add_parser('bringup', help='one maneuver on the ROS 2 node graph',
-                                   description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    parser.set_defaults(func=cmd_bringup)
 
 
 def node_overrides(args, plant, record: Path) -> dict:
@@ -349,7 +341,7 @@ def run_bringup(args, out=sys.stdout) -> int:
         codes = stop_all(processes)
         monitor.close()
         monitor = None
-        bad = [p for p in processes if codes[p.name] not in (0, -signal.SIGINT)]
+        bad = [p for p in processes if codes[p.name] != 0]
         if bad:
             raise BringupError('; '.join(f'{p.name} exited with code {codes[p.name]} on '
                                          f'shutdown:\n{p.log_tail()}' for p in bad))

@@ -1,6 +1,8 @@
-"""``adl-slew``: the offline command line (modes, feasibility, simulate, sweep, table2).
+"""adl-slew: the command line of the slewing testbed.
 
-Works without ROS: only numpy, scipy, PyYAML and (for plots) matplotlib.
+The offline commands (modes, feasibility, simulate, table2, sweep) work without ROS: only
+numpy, scipy, PyYAML and (for plots) matplotlib. The others are delegated to their own modules
+(:data:`DELEGATED`), imported only when used, so that the offline ones never import rclpy.
 """
 from __future__ import annotations
 
@@ -24,6 +26,17 @@ from .core.simulate import SimulationResult, simulate
 #: The paper's Table 2 (volts at 1 V = allowable), for the side-by-side comparison.
 PAPER_TABLE2 = {'bang_bang': (2.9, 1.5), 'dl': (1.8, 0.6), 'adl_paper': (1.4, 0.4)}
 EI_SCALES = tuple(round(0.6 + 0.1 * i, 1) for i in range(9))
+#: Subcommands with their own module and parser: name -> (module, one-line help). Each
+#: module has ``main(argv) -> int`` taking the arguments after the subcommand's name.
+DELEGATED = {
+    'bringup': ('adl_slew.bringup', 'run one maneuver on the ROS 2 node graph'),
+    'bench': ('adl_slew.bench', 'real-time and lockstep benchmark of the node graph'),
+    'replay': ('adl_slew.replay', 'republish a recorded run onto the graph'),
+    'estimate': ('adl_slew.offline', 're-run an estimator on a recorded run'),
+    'compare': ('adl_slew.compare', "Table 2 and the paper's figures from recorded runs"),
+    'bag': ('adl_slew.bag', 'recording tools: bag recover IN OUT, bag info FILE'),
+    'faults': ('adl_slew.faults', 'run the fault matrix through the node graph'),
+}
 
 
 def _config(args) -> TestbedConfig:
@@ -349,8 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', help='directory for table2.json and runs.png')
     p.set_defaults(func=cmd_table2)
 
-    sub.add_parser('bringup', add_help=False,
-                   help='run one maneuver on the ROS 2 node graph (see adl-slew bringup -h)')
+    for name, (_, text) in DELEGATED.items():
+        sub.add_parser(name, add_help=False, help=f'{text} (see adl-slew {name} -h)')
 
     p = sub.add_parser('sweep', help='every controller over plant EI 0.6..1.4 and seeds')
     common(p, plant=False)
@@ -364,11 +377,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Entry point of ``adl-slew``."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ['bringup']:
-        # The node graph needs rclpy; import it only for this subcommand so that the offline
-        # tools keep working without ROS.
-        from .bringup import main as bringup_main
-        return bringup_main(argv[1:])
+    if argv[:1] and argv[0] in DELEGATED:
+        import importlib
+
+        module = importlib.import_module(DELEGATED[argv[0]][0])
+        return module.main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

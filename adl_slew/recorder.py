@@ -29,6 +29,9 @@ import numpy as np
 #: Chunk size of the MCAP writer [bytes]; small, so that little is lost if the process dies.
 CHUNK_SIZE_BYTES = 64 * 1024
 SEPARATOR = '=' * 80
+#: Name of the MCAP metadata record that says what produced a recording (see
+#: :func:`run_metadata`).
+RUN_METADATA_NAME = 'adl_slew.run'
 _PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
                'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
 
@@ -170,6 +173,11 @@ class McapRecordingWriter:
         self._sequence[topic] = 0
         self.counts[topic] = 0
 
+    def add_metadata(self, name: str, data: dict) -> None:
+        """Write an MCAP metadata record (string keys and values), flushed at once."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self.flush()
+
     def has_channel(self, topic: str) -> bool:
         """Whether ``topic`` is registered."""
         return topic in self._channels
@@ -224,6 +232,84 @@ def recover(damaged, repaired) -> int:
             if writer is not None:
                 writer.close()
     return count
+
+
+# ----------------------------------------------------------------------------- run metadata
+def run_metadata(cfg, plant, controller: str, estimator: str | None, seed: int, mode: str,
+                 source: str) -> dict:
+    """What produced a run, as the string map of the ``adl_slew.run`` metadata record.
+
+    Parameters
+    ----------
+    cfg : TestbedConfig
+        The scenario and the model the controller and estimator use.
+    plant : PlantParams
+        The simulated plant (differs from ``cfg.plant`` in robustness runs).
+    controller, estimator : str
+        Generator and estimator names (``estimator`` None: the config's).
+    seed : int
+        Noise seed.
+    mode : str
+        ``lockstep``, ``realtime`` (graph) or ``offline`` (core simulation).
+    source : str
+        What wrote the file, e.g. ``adl-slew bringup``.
+    """
+    import dataclasses
+    import datetime
+
+    from adl_slew import __version__
+
+    return {
+        'config': json.dumps(cfg.to_dict()), 'plant': json.dumps(dataclasses.asdict(plant)),
+        'controller': controller, 'estimator': estimator or cfg.estimator.name,
+        'seed': str(int(seed)), 'mode': mode, 'source': source,
+        'package': 'adl_slew', 'package_version': __version__,
+        'created_utc': datetime.datetime.now(datetime.timezone.utc).isoformat(),
+    }
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """The ``adl_slew.run`` record of a recording, decoded (see :func:`run_metadata`)."""
+
+    config: object
+    plant: object
+    controller: str
+    estimator: str
+    seed: int
+    mode: str
+    source: str
+    package_version: str
+    created_utc: str
+
+
+def decode_run_metadata(data: dict) -> RunInfo:
+    """A :class:`RunInfo` from the string map written by :func:`run_metadata`."""
+    from adl_slew.core.params import PlantParams, config_from_dict
+
+    try:
+        return RunInfo(
+            config=config_from_dict(json.loads(data['config']), 'recorded config'),
+            plant=PlantParams(**json.loads(data['plant'])), controller=data['controller'],
+            estimator=data['estimator'], seed=int(data['seed']), mode=data['mode'],
+            source=data['source'], package_version=data['package_version'],
+            created_utc=data['created_utc'])
+    except KeyError as exc:
+        raise ValueError(f'{RUN_METADATA_NAME} metadata lacks {exc}') from None
+
+
+def read_run_info(path) -> RunInfo | None:
+    """The run record of an MCAP file (None if it has none); reads a file without footer."""
+    from mcap.reader import NonSeekingReader
+
+    with open(path, 'rb') as stream:
+        try:
+            for record in NonSeekingReader(stream).iter_metadata():
+                if record.name == RUN_METADATA_NAME:
+                    return decode_run_metadata(record.metadata)
+        except Exception:  # noqa: BLE001 - a torn last record ends the readable part
+            pass
+    return None
 
 
 # ----------------------------------------------------------------------------- reading

@@ -21,8 +21,8 @@ from adl_slew.bringup import ros_environment  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
 from adl_slew.recorder import read_recording  # noqa: E402
+from conftest import DOMAIN_ID  # noqa: E402
 
-DOMAIN_ID = int(os.environ.get('ADL_SLEW_TEST_DOMAIN_ID', 1 + os.getpid() % 100))
 ENV = ros_environment(domain_id=DOMAIN_ID)
 CFG = load_config()
 SEED = 3
@@ -237,12 +237,18 @@ def test_realtime_mode_runs_a_maneuver_at_the_wall_clock_rate(tmp_path):
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
     duration = summary['maneuver_time_s'] + CFG.maneuver.residual_window_s
-    # Paced by the wall clock: the run cannot take less than its duration.
-    assert summary['wall_time_s'] >= 0.95 * duration
     rec = read_recording(path)
-    # The plant streamed before the start, on the sample grid.
+    # The plant streamed before the start, on the sample grid ...
     step = int(1e9 / rate)
     assert rec.daq['stamp_ns'].size > duration * rate
     assert set(np.diff(rec.daq['stamp_ns']) % step) == {0}
+    # ... paced by the wall clock: no sample is stamped later than it was received.
+    from mcap.reader import make_reader
+
+    from adl_slew.recorder import header_stamp_ns
+    with open(path, 'rb') as stream:
+        lags = [message.log_time - header_stamp_ns(message.data)
+                for _, _, message in make_reader(stream).iter_messages(topics=['/daq/raw'])]
+    assert min(lags) >= 0
     assert summary['max_root_moment_ratio'] > 1.0  # bang-bang exceeds the allowable moment
     assert node_processes() == []

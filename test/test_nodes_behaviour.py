@@ -27,8 +27,8 @@ from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
 from adl_slew.nodes.recorder import Recorder  # noqa: E402
 from adl_slew.nodes.sensor_publisher import SensorPublisher  # noqa: E402
 from adl_slew.recorder import read_recording, recover  # noqa: E402
+from conftest import DOMAIN_ID  # noqa: E402
 
-DOMAIN_ID = int(os.environ.get('ADL_SLEW_TEST_DOMAIN_ID', 1 + os.getpid() % 100))
 CFG = load_config()
 SEED = 5
 

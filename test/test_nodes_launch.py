@@ -22,16 +22,12 @@ def test_launch_file_starts_the_bringup_nodes_with_its_overrides():
     assert 'node_overrides' in text and 'testbed.yaml' in text and 'table1.yaml' in text
 
 
-def test_bringup_registers_as_an_adl_slew_subcommand():
-    import argparse
-
+def test_bringup_command_line():
     from adl_slew import bringup
 
-    parser = argparse.ArgumentParser(prog='adl-slew')
-    bringup.add_subcommand(parser.add_subparsers(dest='command', required=True))
-    args = parser.parse_args(['bringup', '--controller', 'dl', '--mode', 'realtime',
-                              '--params-file', 'a.yaml', '--params-file', 'b.yaml', '--json'])
-    assert args.func is bringup.cmd_bringup
+    args = bringup.build_parser().parse_args([
+        '--controller', 'dl', '--mode', 'realtime', '--params-file', 'a.yaml',
+        '--params-file', 'b.yaml', '--json'])
     assert (args.controller, args.mode, args.params_file, args.json) == (
         'dl', 'realtime', ['a.yaml', 'b.yaml'], True)
     assert bringup.build_parser().parse_args(['--controller', 'adl']).mode == 'lockstep'

@@ -18,8 +18,8 @@ from adl_slew.nodes.adl_controller import AdlControllerNode  # noqa: E402
 from adl_slew.nodes.base import LIVE_GROUPS, LIVE_PARAMETERS  # noqa: E402
 from adl_slew.nodes.docs import NODE_CLASSES  # noqa: E402
 from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
+from conftest import DOMAIN_ID  # noqa: E402
 
-DOMAIN_ID = int(os.environ.get('ADL_SLEW_TEST_DOMAIN_ID', 1 + os.getpid() % 100))
 CFG = load_config()
 ROOT = Path(__file__).resolve().parents[1]
 

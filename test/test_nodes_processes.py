@@ -1,6 +1,5 @@
 """Each executable, given a bad parameter, logs the core's message naming it and exits with
 status 2 (as ``adl-slew`` does for bad input)."""
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,8 +9,8 @@ import pytest
 pytest.importorskip('rclpy')
 
 from adl_slew.bringup import ros_environment  # noqa: E402
+from conftest import DOMAIN_ID  # noqa: E402
 
-DOMAIN_ID = int(os.environ.get('ADL_SLEW_TEST_DOMAIN_ID', 1 + os.getpid() % 100))
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'table1.yaml'
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import re
+import signal
 import sys
 import traceback
 from contextlib import contextmanager
@@ -299,10 +300,20 @@ def run(node_class: type, args=None) -> int:
 
     Spins an ``EventsExecutor`` (the fast one at 1 kHz) in the main thread, always with a
     finite timeout (without one it never runs a callback in this rclpy).
+
+    SIGINT and SIGTERM only set a flag that the spin loop checks (at most 0.1 s later), and
+    the node is then shut down in order. rclpy's own handlers would also raise
+    ``KeyboardInterrupt``, at whatever bytecode the main thread is at: when that was inside
+    the ``finally`` block, it cut ``destroy_node`` short (the recorder's file lost its last
+    chunk and its summary) and the process died of SIGINT.
     """
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args)
+    stop: list = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     logger = rclpy.logging.get_logger(getattr(node_class, 'node_name', node_class.__name__))
     try:
         node = node_class()
@@ -314,20 +325,19 @@ def run(node_class: type, args=None) -> int:
     executor.add_node(node)
     code = 0
     try:
-        while rclpy.ok():
+        while rclpy.ok() and not stop:
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # noqa: BLE001 - a callback failed
-        # A callback that was running when a signal shut the context down fails to publish;
-        # that is the shutdown, not an error. Anything else is.
-        if rclpy.ok():
-            logger.fatal('a callback failed:\n' + traceback.format_exc())
-            code = 1
+        logger.fatal('a callback failed:\n' + traceback.format_exc())
+        code = 1
     finally:
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
 
 

@@ -73,22 +73,29 @@ class Recorder(TestbedNode):
         return entry, topic, sub
 
     def _drain(self) -> None:
-        """Write every message received since the last call (log time: now)."""
-        now = self.get_clock().now().nanoseconds
+        """Write every message received since the last call.
+
+        Each topic's queue is taken first and its messages logged at the time after the
+        take, so that no log time precedes a message's reception.
+        """
         for entry, topic, sub in self._inputs:
-            taken = 0
+            taken = []
             with sub.handle:
                 while True:
                     # The call rclpy's own executors make to take a message.
                     received = sub.handle.take_message(sub.msg_type, True)
                     if received is None:
                         break
-                    data, info = received
-                    self.writer.write(topic, data, now, header_stamp_ns(data))
-                    taken += 1
-                    if entry is contract.STATUS:
-                        self._note_status(data)
-            if taken and entry is not contract.DIAGNOSTICS:
+                    taken.append(received[0])
+            if not taken:
+                continue
+            now = self.get_clock().now().nanoseconds
+            for data in taken:
+                self.writer.write(topic, data, now, header_stamp_ns(data))
+            if entry is contract.STATUS:
+                for data in taken:
+                    self._note_status(data)
+            if entry is not contract.DIAGNOSTICS:
                 self.node_status['count ' + entry.name] = self.writer.counts[topic]
 
     def _note_status(self, data: bytes) -> None:
