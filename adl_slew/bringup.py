@@ -47,6 +47,29 @@ class BringupError(RuntimeError):
     """A failure of the graph; the message names the node."""
 
 
+class BringupHooks:
+    """Callbacks into a bringup run, for benchmarks and fault injection; all optional.
+
+    Subclass and override what you need; :func:`run_bringup` takes an instance.
+    """
+
+    def on_ready(self, processes: list, monitor) -> None:
+        """The graph is connected; the maneuver has not been started yet."""
+
+    def on_spin(self, processes: list, monitor) -> None:
+        """Called after every spin of the bringup's node while the maneuver runs."""
+
+    def may_exit(self, name: str) -> bool:
+        """Whether node ``name`` is allowed to have exited (e.g. killed by a fault)."""
+        return False
+
+    def on_maneuver_done(self, processes: list, monitor) -> None:
+        """The maneuver is done and recorded; the nodes still run."""
+
+    def on_summary(self, summary: dict) -> None:
+        """The run's summary (as printed), after every node has stopped."""
+
+
 def package_paths() -> tuple:
     """(directory holding the ``adl_slew`` package, ``testbed.yaml``)."""
     root = Path(__file__).resolve().parent.parent
@@ -277,10 +300,10 @@ class _Monitor:
         self.rclpy.try_shutdown(context=self.context)
 
 
-def _check_alive(processes: list, what: str) -> None:
+def _check_alive(processes: list, what: str, hooks: BringupHooks | None = None) -> None:
     for proc in processes:
         code = proc.exit_code()
-        if code is not None:
+        if code is not None and not (hooks is not None and hooks.may_exit(proc.name)):
             raise BringupError(f'{proc.name} exited with code {code} {what}:\n'
                                f'{proc.log_tail()}')
 
@@ -313,8 +336,12 @@ def _stall_suspect(monitor: _Monitor) -> str:
     return 'plant_sim'
 
 
-def run_bringup(args, out=sys.stdout) -> int:
-    """Run one maneuver as described by ``args`` (see :func:`build_parser`)."""
+def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
+    """Run one maneuver as described by ``args`` (see :func:`build_parser`).
+
+    ``hooks`` (a :class:`BringupHooks`) is called at the stages of the run.
+    """
+    hooks = hooks or BringupHooks()
     cfg = load_config(args.config)
     config_path = Path(args.config) if args.config else default_config_path()
     plant = cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
@@ -337,11 +364,12 @@ def run_bringup(args, out=sys.stdout) -> int:
         for proc in processes:
             proc.start(env)
         monitor = _Monitor(args.namespace)
-        wall = _run_maneuver(monitor, processes, args)
+        wall = _run_maneuver(monitor, processes, args, hooks)
+        hooks.on_maneuver_done(processes, monitor)
         codes = stop_all(processes)
         monitor.close()
         monitor = None
-        bad = [p for p in processes if codes[p.name] != 0]
+        bad = [p for p in processes if codes[p.name] != 0 and not hooks.may_exit(p.name)]
         if bad:
             raise BringupError('; '.join(f'{p.name} exited with code {codes[p.name]} on '
                                          f'shutdown:\n{p.log_tail()}' for p in bad))
@@ -351,6 +379,7 @@ def run_bringup(args, out=sys.stdout) -> int:
                                  args.controller, args.seed)
         summary = result.summary()
         summary['wall_time_s'] = wall
+        hooks.on_summary(summary)
         _print(summary, args.json, out)
         return 0
     finally:
@@ -371,7 +400,7 @@ def run_bringup(args, out=sys.stdout) -> int:
             pass
 
 
-def _run_maneuver(monitor: _Monitor, processes: list, args) -> float:
+def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks) -> float:
     """Wait for readiness, start, wait for done and for the recording; the wall time [s]."""
     contract = monitor.contract
     expected = contract.expected_matches(contract.NODES, recording=True)
@@ -385,6 +414,7 @@ def _run_maneuver(monitor: _Monitor, processes: list, args) -> float:
         if time.monotonic() > deadline:
             raise BringupError('the graph did not connect within '
                                f'{READY_TIMEOUT_S:g} s: ' + '; '.join(missing or ['~/start']))
+    hooks.on_ready(processes, monitor)
     t0 = time.monotonic()
     future = monitor.start_client.call_async(monitor.Trigger.Request())
     while not future.done():
@@ -397,7 +427,8 @@ def _run_maneuver(monitor: _Monitor, processes: list, args) -> float:
     progress, last_change = None, time.monotonic()
     while monitor.status.get('state') != 'done':
         monitor.spin()
-        _check_alive(processes, 'during the maneuver')
+        hooks.on_spin(processes, monitor)
+        _check_alive(processes, 'during the maneuver', hooks)
         counts = monitor.diagnostics.get('recorder', {})
         now_progress = (counts.get('count torque_command'), monitor.status.get('state'))
         if now_progress != progress:
@@ -410,7 +441,7 @@ def _run_maneuver(monitor: _Monitor, processes: list, args) -> float:
     deadline = time.monotonic() + FLUSH_TIMEOUT_S
     while True:
         monitor.spin()
-        _check_alive(processes, 'after the maneuver')
+        _check_alive(processes, 'after the maneuver', hooks)
         counts = monitor.diagnostics.get('recorder', {})
         if (counts.get('last_status_state') == 'done'
                 and all((counts.get('count ' + t) or 0) >= samples
