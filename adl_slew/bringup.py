@@ -342,7 +342,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
     ``hooks`` (a :class:`BringupHooks`) is called at the stages of the run.
     """
     hooks = hooks or BringupHooks()
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, *args.params_file)
     config_path = Path(args.config) if args.config else default_config_path()
     plant = cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
                                    tip_mass_kg=args.plant_tip_mass_kg)

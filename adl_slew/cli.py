@@ -7,7 +7,6 @@ numpy, scipy, PyYAML and (for plots) matplotlib. The others are delegated to the
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -19,7 +18,8 @@ import numpy as np
 from .core import dl
 from .core.estimators import ESTIMATORS
 from .core.frequency_equation import free_hub_frequencies
-from .core.params import CONTROLLERS, TestbedConfig, load_config
+from .core.params import (CONTROLLERS, TestbedConfig, default_config_path, load_config,
+                          with_params_file)
 from .core.plant import modal_model
 from .core.simulate import SimulationResult, simulate
 
@@ -49,13 +49,9 @@ def _plant(cfg: TestbedConfig, args):
 
 
 def paper_variant(cfg: TestbedConfig) -> TestbedConfig:
-    """The paper's ADL as printed: t* at 40 %, eq (11), no split, margin or refinement."""
-    return dataclasses.replace(
-        cfg, controller=dataclasses.replace(cfg.controller, adl_dl_rule='eq11',
-                                            adl_mode2_shaping=False, limit_margin_ratio=0.0,
-                                            trigger_fraction=0.4),
-        estimator=dataclasses.replace(cfg.estimator, refine_delay_s=0.0,
-                                      refine_late_delay_s=0.0))
+    """The paper's ADL as printed (``config/paper_adl.yaml`` over ``cfg``): t* at 40 %,
+    eq (11), ETFE, no split, margin or refinement."""
+    return with_params_file(cfg, default_config_path().parent / 'paper_adl.yaml')
 
 
 def cmd_modes(args) -> int:

@@ -207,3 +207,31 @@ def test_late_refinement_must_come_after_the_first():
     from adl_slew.core.params import EstimatorParams
     with pytest.raises(ValueError, match='estimator.refine_late_delay_s'):
         EstimatorParams(refine_delay_s=0.2, refine_late_delay_s=0.1)
+
+
+def test_later_params_files_override_groups_and_skip_node_parameters(tmp_path):
+    extra = tmp_path / 'extra.yaml'
+    extra.write_text('/**/adl_controller:\n  ros__parameters:\n    mode: realtime\n'
+                     '    controller:\n      trigger_fraction: 0.3\n')
+    cfg = load_config(None, extra)
+    assert cfg.controller.trigger_fraction == 0.3
+    assert cfg.controller.dl_ratio == load_config().controller.dl_ratio
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    controller:\n      trigger_fractoin: 0.3\n')
+    with pytest.raises(ValueError, match='controller.trigger_fractoin'):
+        load_config(None, bad)
+    with pytest.raises(FileNotFoundError, match='nope.yaml'):
+        load_config(None, tmp_path / 'nope.yaml')
+
+
+def test_paper_adl_file_is_the_paper_as_printed():
+    from adl_slew.cli import paper_variant
+
+    paper = paper_variant(load_config())
+    assert paper.controller.adl_dl_rule == 'eq11'
+    assert paper.controller.trigger_fraction == 0.4
+    assert not paper.controller.adl_mode2_shaping
+    assert paper.controller.limit_margin_ratio == 0.0
+    assert (paper.estimator.name, paper.estimator.refine_delay_s,
+            paper.estimator.refine_late_delay_s) == ('etfe', 0.0, 0.0)
+    assert paper.plant == load_config().plant

@@ -400,23 +400,52 @@ def default_config_path() -> Path:
                             ', '.join(str(p) for p in candidates))
 
 
-def load_config(path: str | os.PathLike | None = None) -> TestbedConfig:
-    """Load a ROS 2 parameter YAML file into a validated :class:`TestbedConfig`.
+def load_config(path: str | os.PathLike | None = None, *more: str | os.PathLike
+                ) -> TestbedConfig:
+    """Load ROS 2 parameter YAML files into one validated :class:`TestbedConfig`.
 
     Parameters
     ----------
     path : path-like or None
         The file; ``None`` loads the package's ``table1.yaml``.
+    *more : path-like
+        Later files (like further ``--params-file``): their parameter groups override the
+        earlier ones parameter by parameter; their other parameters (a node's own, e.g.
+        ``mode``) are not part of the scenario and are skipped.
 
     Raises
     ------
     FileNotFoundError
-        If the file does not exist (the message names it).
+        If a file does not exist (the message names it).
     ValueError
         If a parameter is unknown or out of range (the message names it, its value and the
         allowed range).
     """
     path = Path(path) if path is not None else default_config_path()
+    params = _read_params(path)
+    if not params:
+        raise ValueError(f'config: {str(path)!r} has no "<node>: ros__parameters:" section')
+    cfg = config_from_dict(params, source=str(path))
+    for extra in more:
+        cfg = with_params_file(cfg, extra)
+    return cfg
+
+
+def with_params_file(cfg: TestbedConfig, path: str | os.PathLike) -> TestbedConfig:
+    """``cfg`` with the parameter groups of a later parameter file applied over it.
+
+    The file's other parameters (a node's own, e.g. ``mode``) are not part of the scenario
+    and are skipped; unknown keys inside a group are refused by name.
+    """
+    params = cfg.to_dict()
+    for group, values in _read_params(Path(path)).items():
+        if group in _GROUPS and isinstance(values, dict):
+            params[group].update(values)
+    return config_from_dict(params, source=str(path))
+
+
+def _read_params(path: Path) -> dict:
+    """The ``ros__parameters`` of every section of a parameter file, merged in order."""
     if not path.is_file():
         raise FileNotFoundError(f'config: file {str(path)!r} does not exist')
     with open(path, encoding='utf-8') as stream:
@@ -430,6 +459,4 @@ def load_config(path: str | os.PathLike | None = None) -> TestbedConfig:
                     params.setdefault(group, {}).update(values)
                 else:
                     params[group] = values
-    if not params:
-        raise ValueError(f'config: {str(path)!r} has no "<node>: ros__parameters:" section')
-    return config_from_dict(params, source=str(path))
+    return params
