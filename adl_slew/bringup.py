@@ -40,7 +40,13 @@ START_TIMEOUT_S = 30.0
 #: which it goes on by itself.
 STALL_TIMEOUT_S = 60.0
 FLUSH_TIMEOUT_S = 60.0
+#: After the maneuver is on disk: time for the nodes' last diagnostics (reported at 20 Hz) to
+#: be recorded as well [s].
+DIAGNOSTICS_GRACE_S = 0.25
 STOP_DEADLINES_S = (10.0, 5.0, 5.0)  # after SIGINT, after SIGTERM, after SIGKILL
+#: Free space the recording's file system must have before a run starts [bytes]: ~10x a
+#: measured lockstep ADL recording (see adl_slew.faults).
+RECORD_MIN_FREE_BYTES = 64 * 1024 * 1024
 
 
 class BringupError(RuntimeError):
@@ -103,6 +109,28 @@ def ros_environment(base: dict | None = None, domain_id: int | None = None) -> d
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
     return env
+
+
+def node_pids(domain_id, node: str = '') -> list:
+    """PIDs of the testbed's node processes on ROS domain ``domain_id`` (from ``/proc``).
+
+    A process counts if it runs ``adl_slew.nodes.<node>`` (any node if ``node`` is empty)
+    with ``ROS_DOMAIN_ID=<domain_id>`` in its environment; this process is left out.
+    """
+    marker = f'ROS_DOMAIN_ID={domain_id}'.encode()
+    module = f'adl_slew.nodes.{node}'.encode()
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes()
+            environ = (entry / 'environ').read_bytes()
+        except OSError:
+            continue
+        if module in cmdline and marker in environ.split(b'\0'):
+            found.append(int(entry.name))
+    return found
 
 
 def _die_with_parent() -> None:
@@ -184,6 +212,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help='tip mass of the simulated plant (not the model) [kg]')
     parser.add_argument('--seed', type=int, default=0, help='sensor noise seed')
     parser.add_argument('--namespace', default='', help='ROS namespace of the testbed')
+    parser.add_argument('--label', default='',
+                        help='name of the run in the recording and in `adl-slew compare` '
+                        '(default: the controller)')
     parser.add_argument('--json', action='store_true')
     parser.add_argument('--keep-logs', metavar='DIR', help='write the node logs here')
     return parser
@@ -195,24 +226,30 @@ def build_parser() -> argparse.ArgumentParser:
         prog='adl-slew bringup', description=__doc__.splitlines()[0]))
 
 
-def node_overrides(args, plant, record: Path) -> dict:
+def node_overrides(args, plant, record: Path, run_info: str = '') -> dict:
     """Per-node parameters of this run, as a ROS 2 parameter file's document.
 
     Given per node rather than with ``-p``: a node-specific entry of an earlier file
     (``testbed.yaml``) wins over a ``-p`` (wildcard) value, but a later file's entry for the
-    same node overrides it.
+    same node overrides it. ``run_info`` (JSON of :func:`adl_slew.recorder.run_metadata`)
+    goes to the recorder, which writes it into the file.
     """
     lockstep = args.mode == 'lockstep'
-    estimator = {'estimator': {'name': args.estimator}} if args.estimator else {}
+
+    def estimator() -> dict:
+        # A new dict each time: a shared one is dumped as a YAML alias, which rcl refuses.
+        return {'estimator': {'name': args.estimator}} if args.estimator else {}
     nodes = {
         'plant_sim': {'use_sim_time': False, 'mode': args.mode, 'seed': args.seed,
                       'plant': {'flexural_rigidity_n_m2': plant.flexural_rigidity_n_m2,
                                 'tip_mass_kg': plant.tip_mass_kg}},
         'sensor_publisher': {},
-        'etfe_estimator': dict(estimator),
-        'adl_controller': dict(estimator, controller_name=args.controller, mode=args.mode),
+        'etfe_estimator': estimator(),
+        'adl_controller': dict(estimator(), controller_name=args.controller, mode=args.mode),
         'recorder': {'output_path': str(record)},
     }
+    if run_info:
+        nodes['recorder']['run_info'] = run_info
     for name, values in nodes.items():
         if name != 'plant_sim':
             values['use_sim_time'] = lockstep
@@ -321,6 +358,17 @@ def _unmatched(monitor: _Monitor, expected: dict) -> list:
     return missing
 
 
+def _check_sample_rates(monitor: _Monitor) -> None:
+    """Refuse nodes that run at different sample rates (each reports its own)."""
+    rates = {node: report.get('sample_rate_hz') for node, report in monitor.diagnostics.items()
+             if report.get('sample_rate_hz') is not None}
+    if len(set(rates.values())) > 1:
+        plant = rates.get('plant_sim')
+        raise ValueError('maneuver.sample_rate_hz differs between nodes: ' + ', '.join(
+            f'{node} {rate!r} Hz' for node, rate in sorted(rates.items()))
+            + (f'; allowed: {plant!r} Hz (the plant\'s) in every node' if plant else ''))
+
+
 def _stall_suspect(monitor: _Monitor) -> str:
     """Which node a stalled lockstep loop waits for, from the recorder's counts."""
     counts = monitor.diagnostics.get('recorder', {})
@@ -353,8 +401,22 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
     log_dir = Path(args.keep_logs) if args.keep_logs else work
     log_dir.mkdir(parents=True, exist_ok=True)
     record = Path(args.record).resolve() if args.record else work / 'testbed.mcap'
+    # Before any node starts: an unwritable output or a full disk is bad input (fault 8).
+    from adl_slew.core.faults import check_output_path
+    try:
+        check_output_path(record, RECORD_MIN_FREE_BYTES)
+    except ValueError as exc:
+        work.rmdir()
+        raise ValueError(f'--record: {exc}') from None
     overrides = work / 'overrides.yaml'
-    overrides.write_text(yaml.safe_dump(node_overrides(args, plant, record)))
+    from adl_slew.recorder import run_metadata
+
+    run_info = run_metadata(cfg, plant, args.controller, args.estimator, args.seed, args.mode,
+                            'adl-slew bringup')
+    if args.label:
+        run_info['label'] = args.label
+    run_info = json.dumps(run_info)
+    overrides.write_text(yaml.safe_dump(node_overrides(args, plant, record, run_info)))
     processes = _node_commands(args, config_path, testbed_yaml, overrides, log_dir)
     env = ros_environment()
     _SIGNALS.clear()
@@ -414,12 +476,13 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
         if time.monotonic() > deadline:
             raise BringupError('the graph did not connect within '
                                f'{READY_TIMEOUT_S:g} s: ' + '; '.join(missing or ['~/start']))
+    _check_sample_rates(monitor)
     hooks.on_ready(processes, monitor)
     t0 = time.monotonic()
     future = monitor.start_client.call_async(monitor.Trigger.Request())
     while not future.done():
         monitor.spin()
-        _check_alive(processes, 'before the maneuver started')
+        _check_alive(processes, 'before the maneuver started', hooks)
         if time.monotonic() > t0 + START_TIMEOUT_S:
             raise BringupError('adl_controller did not answer ~/start')
     if not future.result().success:
@@ -442,11 +505,19 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
     while True:
         monitor.spin()
         _check_alive(processes, 'after the maneuver', hooks)
+        if any(p.name == 'recorder' and p.exit_code() is not None for p in processes):
+            return wall  # killed by a fault (allowed by the hooks): nothing more to wait for
         counts = monitor.diagnostics.get('recorder', {})
         if (counts.get('last_status_state') == 'done'
                 and all((counts.get('count ' + t) or 0) >= samples
                         for t in ('ground_truth/joint_states', 'sensors/joint_states',
                                   'torque_command'))):
+            # The nodes' last counter changes reach `diagnostics` within one report period
+            # (0.05 s) and the file within one recorder poll: wait for them too, so that
+            # the recording's counters are final.
+            grace = time.monotonic() + DIAGNOSTICS_GRACE_S
+            while time.monotonic() < grace:
+                monitor.spin(0.02)
             return wall
         if time.monotonic() > deadline:
             raise BringupError(f'recorder did not record the whole maneuver: {counts}')

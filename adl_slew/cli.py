@@ -226,8 +226,18 @@ def _plot_runs(path: Path, results, labels, cfg) -> None:
     plt.close(fig)
 
 
-def sweep(cfg: TestbedConfig, controllers, seeds, scales=EI_SCALES, progress=None):
-    """Run every controller over plant EI scales and seeds; return a list of summary rows."""
+def sweep_bag_name(label: str, ei_scale: float, seed: int) -> str:
+    """File name of one run of ``adl-slew sweep --record DIR``: ``<run>_ei<scale>_seed<seed>``."""
+    return f'{label}_ei{ei_scale:.2f}_seed{seed}.mcap'
+
+
+def sweep(cfg: TestbedConfig, controllers, seeds, scales=EI_SCALES, progress=None,
+          record: Path | None = None):
+    """Run every controller over plant EI scales and seeds; return a list of summary rows.
+
+    With ``record`` (a directory) every run is also written there as an offline bag
+    (:func:`adl_slew.offline.write_offline_bag`) named by :func:`sweep_bag_name`.
+    """
     rows = []
     total = len(controllers) * len(scales) * len(seeds)
     done = 0
@@ -242,6 +252,12 @@ def sweep(cfg: TestbedConfig, controllers, seeds, scales=EI_SCALES, progress=Non
                                                             seed=seed)
                 row = _row(r, bb)
                 row.update({'run': label, 'ei_scale': scale})
+                if record is not None:
+                    from .offline import write_offline_bag
+
+                    bag = Path(record) / sweep_bag_name(label, scale, seed)
+                    write_offline_bag(bag, r, c, label=label, source='adl-slew sweep')
+                    row['bag'] = str(bag)
                 rows.append(row)
                 done += 1
                 if progress:
@@ -265,7 +281,11 @@ def cmd_sweep(args) -> int:
         if sys.stderr.isatty() or args.progress:
             sys.stderr.write(f'\rsweep {done}/{total} runs')
             sys.stderr.flush()
-    rows = sweep(cfg, default_runs(cfg), seeds, progress=progress)
+    record = None
+    if args.record:
+        record = Path(args.record)
+        record.mkdir(parents=True, exist_ok=True)
+    rows = sweep(cfg, default_runs(cfg), seeds, progress=progress, record=record)
     sys.stderr.write('\n')
     print_sweep(rows)
     if args.out:
@@ -274,6 +294,8 @@ def cmd_sweep(args) -> int:
         (out / 'sweep.json').write_text(json.dumps(rows))
         plot_sweep(out / 'sweep.png', rows)
         print(f'wrote {out / "sweep.json"} and {out / "sweep.png"}')
+    if record is not None:
+        print(f'recorded {len(rows)} runs in {record} (adl-slew compare {record} --out DIR)')
     return 0
 
 
@@ -366,6 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--seeds', type=int, default=5)
     p.add_argument('--out', help='directory for sweep.json and sweep.png')
     p.add_argument('--progress', action='store_true', help='show progress even if not a tty')
+    p.add_argument('--record', metavar='DIR', help='write every run as an MCAP bag '
+                   '<run>_ei<scale>_seed<seed>.mcap in DIR (for adl-slew compare)')
     p.set_defaults(func=cmd_sweep)
     return parser
 

@@ -178,6 +178,11 @@ class McapRecordingWriter:
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self.flush()
 
+    def add_attachment(self, attachment) -> None:
+        """Copy an MCAP attachment record (``mcap.records.Attachment``)."""
+        self._writer.add_attachment(attachment.create_time, attachment.log_time,
+                                    attachment.name, attachment.media_type, attachment.data)
+
     def has_channel(self, topic: str) -> bool:
         """Whether ``topic`` is registered."""
         return topic in self._channels
@@ -205,33 +210,133 @@ class McapRecordingWriter:
             self._stream.close()
 
 
+@dataclass(frozen=True)
+class RecoveryReport:
+    """What :func:`recover_file` copied.
+
+    Attributes
+    ----------
+    messages : int
+        Messages copied.
+    counts : dict
+        Messages per topic, in order of first appearance.
+    first_log_time_ns, last_log_time_ns : int or None
+        Span of the copied messages' log times [ns] (None without messages).
+    metadata : tuple of str
+        Names of the metadata records copied.
+    had_footer : bool
+        Whether the whole data section was read (its ``DataEnd`` record reached; the
+        summary and footer after it may be torn, they are rewritten anyway).
+    stopped_at : str
+        Why reading stopped: ``end of file`` or the error at the torn record.
+    """
+
+    messages: int
+    counts: dict
+    first_log_time_ns: int | None
+    last_log_time_ns: int | None
+    metadata: tuple
+    had_footer: bool
+    stopped_at: str
+
+
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+
+def check_mcap_file(path, what: str = 'file') -> Path:
+    """``path`` as a Path if it exists and starts with the MCAP magic, else a clear error.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file does not exist.
+    ValueError
+        If it is not an MCAP file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f'{what} = {str(path)!r} does not exist (or is not a file)')
+    with open(path, 'rb') as stream:
+        head = stream.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise ValueError(f'{what} = {str(path)!r} is not an MCAP file (it does not start '
+                         f'with the MCAP magic; {path.stat().st_size} bytes)')
+    return path
+
+
+def recover_file(damaged, repaired) -> RecoveryReport:
+    """Rewrite what is readable of an MCAP file (e.g. without footer) into a complete one.
+
+    The input is read as a stream, record by record: every complete chunk (CRC checked) and
+    every metadata and attachment record before the first torn or missing record is copied,
+    schemas and channels as they were (QoS and type-hash metadata included), messages with
+    their log and publish times and in their order. The output gets a summary and footer,
+    so every MCAP reader (rosbag2, rosbags, Foxglove) opens it.
+
+    Parameters
+    ----------
+    damaged : path-like
+        The MCAP file to read (it is not changed).
+    repaired : path-like
+        The file to write (overwritten); it must not be ``damaged``.
+    """
+    from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    damaged = check_mcap_file(damaged, 'input')
+    if Path(repaired).resolve() == damaged.resolve():
+        raise ValueError(f'output = {str(repaired)!r} is the input; give another file')
+    schemas: dict = {}
+    channels: dict = {}
+    counts: dict = {}
+    names: list = []
+    times: list = []
+    had_footer = False
+    stopped = 'end of file'
+    writer = McapRecordingWriter(repaired)
+    try:
+        with open(damaged, 'rb') as stream:
+            try:
+                for record in StreamReader(stream, validate_crcs=True).records:
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                        if not writer.has_channel(record.topic):
+                            schema = schemas[record.schema_id]
+                            writer.add_raw_channel(record.topic, schema.name, schema.data,
+                                                   record.metadata)
+                    elif isinstance(record, Message):
+                        channel = channels[record.channel_id]
+                        writer.write(channel.topic, record.data, record.log_time,
+                                     record.publish_time)
+                        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                        times.append(record.log_time)
+                    elif isinstance(record, Metadata):
+                        writer.add_metadata(record.name, record.metadata)
+                        names.append(record.name)
+                    elif isinstance(record, Attachment):
+                        writer.add_attachment(record)
+                    elif isinstance(record, (DataEnd, Footer)):
+                        # The summary section repeats schemas and channels: not copied.
+                        had_footer = True
+                        break
+            except Exception as exc:  # noqa: BLE001 - a torn last record ends the readable part
+                stopped = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+    finally:
+        writer.close()
+    return RecoveryReport(messages=len(times), counts=counts,
+                          first_log_time_ns=min(times) if times else None,
+                          last_log_time_ns=max(times) if times else None,
+                          metadata=tuple(names), had_footer=had_footer, stopped_at=stopped)
+
+
 def recover(damaged, repaired) -> int:
     """Rewrite the messages of an MCAP file without footer (killed recorder) into a new one.
 
-    Returns the number of messages recovered.
+    Returns the number of messages recovered (see :func:`recover_file` for the details).
     """
-    from mcap.reader import NonSeekingReader
-
-    count = 0
-    with open(damaged, 'rb') as stream:
-        reader = NonSeekingReader(stream)
-        writer = None
-        try:
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
-                if writer is None:
-                    writer = McapRecordingWriter(repaired)
-                if not writer.has_channel(channel.topic):
-                    writer.add_raw_channel(channel.topic, schema.name, schema.data,
-                                           channel.metadata)
-                writer.write(channel.topic, message.data, message.log_time,
-                             message.publish_time)
-                count += 1
-        except Exception:  # noqa: BLE001 - a torn last record ends the readable part
-            pass
-        finally:
-            if writer is not None:
-                writer.close()
-    return count
+    return recover_file(damaged, repaired).messages
 
 
 # ----------------------------------------------------------------------------- run metadata
@@ -298,18 +403,36 @@ def decode_run_metadata(data: dict) -> RunInfo:
         raise ValueError(f'{RUN_METADATA_NAME} metadata lacks {exc}') from None
 
 
-def read_run_info(path) -> RunInfo | None:
-    """The run record of an MCAP file (None if it has none); reads a file without footer."""
-    from mcap.reader import NonSeekingReader
+def read_run_record(path) -> dict | None:
+    """The raw string map of the run record of an MCAP file (None if it has none).
+
+    Besides the keys of :func:`run_metadata` it may hold others, e.g. ``label`` (the run's
+    name in comparisons, written by offline bags). Reads a file without footer too.
+    """
+    from mcap.reader import NonSeekingReader, make_reader
 
     with open(path, 'rb') as stream:
         try:
+            # A complete file: straight to the record through the summary's index.
+            for record in make_reader(stream).iter_metadata():
+                if record.name == RUN_METADATA_NAME:
+                    return dict(record.metadata)
+            return None
+        except Exception:  # noqa: BLE001 - no (readable) summary: scan the file
+            stream.seek(0)
+        try:
             for record in NonSeekingReader(stream).iter_metadata():
                 if record.name == RUN_METADATA_NAME:
-                    return decode_run_metadata(record.metadata)
+                    return dict(record.metadata)
         except Exception:  # noqa: BLE001 - a torn last record ends the readable part
             pass
     return None
+
+
+def read_run_info(path) -> RunInfo | None:
+    """The run record of an MCAP file (None if it has none); reads a file without footer."""
+    data = read_run_record(path)
+    return None if data is None else decode_run_metadata(data)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -455,15 +578,23 @@ def maneuver_result(rec: Recording, cfg, plant, controller: str, seed: int):
     start, n = int(last['maneuver_start_ns']), int(last['samples'])
     rate = cfg.maneuver.sample_rate_hz
 
-    def window(part: dict, names) -> dict:
+    def window(part: dict, names, what: str, gaps: bool = False) -> dict:
         index = np.round((part['stamp_ns'] - start) * rate / 1e9).astype(np.int64)
         keep = (index >= 0) & (index < n)
-        if keep.sum() != n or np.any(index[keep] != np.arange(n)):
-            raise ValueError(f'the recording lacks samples of the maneuver: {keep.sum()} of {n}')
-        return {name: part[name][keep] for name in names}
+        if not gaps and (keep.sum() != n or np.any(index[keep] != np.arange(n))):
+            raise ValueError(f'the recording lacks samples of the maneuver on {what}: '
+                             f'{keep.sum()} of {n}')
+        out = {name: np.full(n, np.nan) for name in names}
+        for name in names:
+            out[name][index[keep]] = part[name][keep]
+        return out
 
-    truth = window(rec.ground_truth, ('hub_angle_rad', 'root_moment_n_m', 'torque_n_m'))
-    meas = window(rec.measurement, ('hub_angle_rad', 'hub_rate_rad_s', 'root_moment_n_m'))
+    truth = window(rec.ground_truth, ('hub_angle_rad', 'root_moment_n_m', 'torque_n_m'),
+                   'ground_truth/joint_states')
+    # Measurements lost on the way (sensor loss in real time) are NaN: the metrics come from
+    # the ground truth, which the plant publishes for every sample.
+    meas = window(rec.measurement, ('hub_angle_rad', 'hub_rate_rad_s', 'root_moment_n_m'),
+                  'sensors/joint_states', gaps=True)
     t = np.arange(n) * cfg.maneuver.dt_s  # as offline
     status = ControllerStatus(**{
         f.name: tuple(last[f.name]) if isinstance(last[f.name], list) else last[f.name]

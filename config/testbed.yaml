@@ -7,12 +7,15 @@
 # give a later --params-file, not `-p`.
 /**/plant_sim:
   ros__parameters:
-    command_timeout_s: 0.1        # realtime: torque zeroed after this long without commands
+    command_timeout_s: 0.008      # realtime: torque zeroed after this long without commands
+                                  # (released when they come back; trips counted)
     clock_period_s: 0.01          # lockstep: /clock every 10 ms of simulation time
 /**/adl_controller:
   ros__parameters:
     estimate_timeout_s: 30.0      # lockstep: longest wall-clock wait for an estimate
 /**/recorder:
   ros__parameters:
-    flush_period_s: 0.5           # MCAP chunks reach the file at least this often
+    flush_period_s: 0.1           # MCAP chunks reach the file at least this often (at 1 kHz
+                                  # a 32 KiB chunk fills in ~55 ms first): a killed recorder
+                                  # loses at most about this much (issue 4: <= 0.2 s)
     poll_period_s: 0.01           # received messages are written every 10 ms

@@ -11,6 +11,12 @@ clock), ``seed``, ``plant_ei_scale`` and ``plant_tip_mass_kg`` (the simulated pl
 ``adl_slew.bringup.node_overrides``, the function the bringup uses, so both start the same
 graph. In a lab, leave out ``plant_sim`` (``use_plant_sim:=false``) and run the DAQ driver
 that publishes ``daq/raw`` and takes ``torque_command`` (see docs/topic_contract.md).
+
+The recorder writes what produced the run into the file (the ``adl_slew.run`` record): with
+``plant_sim`` the launch file gives it all (``run_info``, as the bringup does, source ``ros2
+launch``); in a lab the plant is real and not known here, so the recorder describes the run
+from its own parameters (model, scenario, mode; controller and seed unknown, the recorded
+``controller/status`` says which controller ran).
 """
 import argparse
 import os
@@ -36,8 +42,11 @@ ARGUMENTS = {
 
 
 def _setup(context, *args, **kwargs):
+    import json
+
     from adl_slew.bringup import node_overrides
     from adl_slew.core.params import load_config
+    from adl_slew.recorder import run_metadata
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     share = os.path.join(get_package_share_directory('adl_slew'), 'config')
@@ -49,10 +58,13 @@ def _setup(context, *args, **kwargs):
     run = argparse.Namespace(controller=value['controller'],
                              estimator=value['estimator'] or None, mode=value['mode'],
                              seed=int(value['seed']))
-    overrides = node_overrides(run, plant, value['record'] or 'testbed.mcap')
+    simulated = value['use_plant_sim'].lower() == 'true'
+    run_info = json.dumps(run_metadata(cfg, plant, run.controller, run.estimator, run.seed,
+                                       run.mode, 'ros2 launch adl_slew testbed.launch.py')
+                          ) if simulated else ''
+    overrides = node_overrides(run, plant, value['record'] or 'testbed.mcap', run_info)
     names = [n for n in NODES
-             if (n != 'recorder' or value['record'])
-             and (n != 'plant_sim' or value['use_plant_sim'].lower() == 'true')]
+             if (n != 'recorder' or value['record']) and (n != 'plant_sim' or simulated)]
     return [Node(package='adl_slew', executable=name, name=name, output='screen',
                  parameters=[config, os.path.join(share, 'testbed.yaml'),
                              overrides[f'/**/{name}']['ros__parameters']])

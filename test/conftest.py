@@ -5,4 +5,17 @@ from the process id), so that concurrent sessions on one machine do not see each
 """
 import os
 
+import pytest
+
 DOMAIN_ID = int(os.environ.get('ADL_SLEW_TEST_DOMAIN_ID', 1 + os.getpid() % 100))
+
+
+@pytest.fixture
+def context():
+    """A private rclpy context on :data:`DOMAIN_ID`, DDS on loopback (node tests)."""
+    rclpy = pytest.importorskip('rclpy')
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

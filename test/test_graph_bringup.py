@@ -17,7 +17,7 @@ pytest.importorskip('rclpy')
 pytest.importorskip('mcap_ros2')
 rosbag2 = pytest.importorskip('rosbags.rosbag2')
 
-from adl_slew.bringup import ros_environment  # noqa: E402
+from adl_slew.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
 from adl_slew.recorder import read_recording  # noqa: E402
@@ -36,19 +36,7 @@ def bringup_cmd(*args) -> list:
 
 def node_processes() -> list:
     """PIDs of this session's node processes (by their DDS domain and command line)."""
-    marker = f'ROS_DOMAIN_ID={DOMAIN_ID}'.encode()
-    found = []
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmdline = (entry / 'cmdline').read_bytes()
-            environ = (entry / 'environ').read_bytes()
-        except OSError:
-            continue
-        if b'adl_slew.nodes.' in cmdline and marker in environ.split(b'\0'):
-            found.append(int(entry.name))
-    return found
+    return node_pids(DOMAIN_ID)
 
 
 def wait_for(condition, timeout_s: float, what: str):

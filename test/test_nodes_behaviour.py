@@ -2,7 +2,6 @@
 sensor_publisher reproduce the core DAQ and calibration sample for sample; the controller
 runs the core generator in lockstep; the recorder writes an MCAP that rosbags and mcap read."""
 import dataclasses
-import os
 import time
 
 import numpy as np
@@ -27,19 +26,9 @@ from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
 from adl_slew.nodes.recorder import Recorder  # noqa: E402
 from adl_slew.nodes.sensor_publisher import SensorPublisher  # noqa: E402
 from adl_slew.recorder import read_recording, recover  # noqa: E402
-from conftest import DOMAIN_ID  # noqa: E402
 
 CFG = load_config()
 SEED = 5
-
-
-@pytest.fixture
-def context():
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 class Graph:

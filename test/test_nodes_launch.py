@@ -31,3 +31,18 @@ def test_bringup_command_line():
     assert (args.controller, args.mode, args.params_file, args.json) == (
         'dl', 'realtime', ['a.yaml', 'b.yaml'], True)
     assert bringup.build_parser().parse_args(['--controller', 'adl']).mode == 'lockstep'
+
+
+def test_overrides_with_an_estimator_have_no_yaml_alias(tmp_path):
+    # rcl refuses a parameter file with YAML aliases ("Will not support aliasing").
+    import yaml
+
+    from adl_slew import bringup
+    from adl_slew.core.params import load_config
+
+    args = bringup.build_parser().parse_args(['--controller', 'adl', '--estimator', 'etfe'])
+    text = yaml.safe_dump(bringup.node_overrides(args, load_config().plant, tmp_path / 'a.mcap'))
+    assert '&id' not in text and '*id' not in text
+    document = yaml.safe_load(text)
+    for node in ('etfe_estimator', 'adl_controller'):
+        assert document[f'/**/{node}']['ros__parameters']['estimator'] == {'name': 'etfe'}

@@ -2,7 +2,6 @@
 (same messages), live changes refused or accepted, and the topic contract document in step.
 Each node runs in a private rclpy context on an isolated DDS domain."""
 import dataclasses
-import os
 from pathlib import Path
 
 import pytest
@@ -18,19 +17,9 @@ from adl_slew.nodes.adl_controller import AdlControllerNode  # noqa: E402
 from adl_slew.nodes.base import LIVE_GROUPS, LIVE_PARAMETERS  # noqa: E402
 from adl_slew.nodes.docs import NODE_CLASSES  # noqa: E402
 from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
-from conftest import DOMAIN_ID  # noqa: E402
 
 CFG = load_config()
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture
-def context():
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def scenario(groups, **changes):

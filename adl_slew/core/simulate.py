@@ -16,6 +16,7 @@ import numpy as np
 
 from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, estimate
+from .faults import LIMIT_FLAG, LimitMonitor
 from .metrics import ManeuverMetrics, maneuver_metrics
 from .params import (ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice,
                      estimation_window_ends)
@@ -131,6 +132,7 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
     residual_samples = int(round(cfg.maneuver.residual_window_s / dt))
     k_stop = None
     timed_out = False
+    monitor = LimitMonitor(cfg.controller.allowable_root_moment_n_m, noise_std_n_m(cfg))
     while k_stop is None or k < k_stop:
         while to_apply and to_apply[0][0] == k:
             ctrl.apply_estimate(to_apply.pop(0)[1])
@@ -155,6 +157,7 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
             sensors.restore(snapshot)
             meas = sensors.measure(out.root_moment_n_m[:used], out.hub_angle_rad[:used])
         sim.state = states[:, used].copy()
+        monitor.observe(meas.root_moment_n_m)
         torques.append(np.full(used, torque))
         truth.append((out.hub_angle_rad[:used], out.root_moment_n_m[:used]))
         measured.append(meas)
@@ -186,6 +189,8 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
         status = dataclasses.replace(status, flags=status.flags + ('timeout',))
     if failures:
         status = dataclasses.replace(status, flags=status.flags + ('estimator_failed',))
+    if monitor.exceeded:
+        status = dataclasses.replace(status, flags=status.flags + (LIMIT_FLAG,))
     metrics = maneuver_metrics(t, torque_all, moment, angle, cfg.maneuver.slew_angle_rad,
                                cfg.controller.allowable_root_moment_n_m,
                                cfg.maneuver.residual_window_s)

@@ -22,11 +22,32 @@ the maneuver ends ``maneuver.residual_window_s`` after the command has gone to z
 
 The status (``controller/status``, latched) is published whenever it changes: state
 (``idle``, ``running``, ``waiting_for_estimate``, ``done``), phase, switch times, DL, A3, the
-omega_1 in use, t*, the estimates applied, flags.
+omega_1 in use, t*, the estimates applied, flags, and the input counters (``inputs``).
+
+Faults (defined behaviour; each flagged in the status and counted in ``inputs``):
+
+- no estimate (estimator dead or silent): in real time the core commits with the model's
+  omega_1 x ``controller.fallback_margin_ratio`` at the sample its own t2 falls on, so the
+  fallback is never late (``fallback_model``); in lockstep the controller first waits
+  ``estimate_timeout_s`` of wall time (``estimator_failed``), then the same;
+- an estimate after t2 would have come: the core's ``estimate_late`` (t2 at once, A3 and t3
+  recomputed) or, after the fallback, ``estimate_after_commit``;
+- measurements: stale (older than ``max_age_s``), repeated or older ones (also after a jump
+  back of the clock, ``time_jump_backward``) are ignored; non-finite values and moment
+  spikes are replaced by the last accepted measurement (``measurements_rejected``); lost
+  samples are filled by linear interpolation between their neighbours once the next one
+  arrives (``measurements_missing``), so the loop never waits for a sample that will not
+  come; a stamp spacing that is not a whole number of sample periods sets ``rate_mismatch``;
+- a non-finite command (never produced by the core) would go out as zero
+  (``command_non_finite``).
+- ``controller.dl_ratio`` outside the feasible band of eq (18) for the model's frequency
+  ratio and ``controller.trigger_fraction`` is refused at start and on set.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -34,15 +55,19 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from adl_slew.core import dl
 from adl_slew.core.controllers import ControllerStatus, TStarDetector, make_controller
+from adl_slew.core.faults import (LIMIT_FLAG, LimitMonitor, SampleGuard, StreamTracker,
+                                  interpolate)
 from adl_slew.core.params import CONTROLLERS, estimation_window_ends
 from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
-from adl_slew.core.simulate import MAX_MANEUVER_S
+from adl_slew.core.simulate import MAX_MANEUVER_S, noise_std_n_m
 
 from . import contract, conversions
 from .base import STEADY, TestbedNode, choice_parameter, main_for, range_parameter
-from .plant_sim import MODES
+from .plant_sim import MODES, watch_time_jumps
+from .sensor_publisher import INPUT_PARAMETERS
 
 NAN_ARRAY = np.array([np.nan])
 #: Real-time mode: the first command follows a measurement at most this old [s], waiting
@@ -67,7 +92,7 @@ class AdlControllerNode(TestbedNode):
                         'Lockstep mode: longest wait for an estimate, in wall-clock time; '
                         'then the controller goes on without it (flag estimator_failed) '
                         '[s]', 0.0, 3600.0, low_open=True, read_only=False),
-    )
+    ) + INPUT_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -87,7 +112,33 @@ class AdlControllerNode(TestbedNode):
         self.state = 'idle'
         self.run = None
         self._last_status = None
+        self.node_status = {'sample_rate_hz': self.cfg.maneuver.sample_rate_hz}
+        self.jumps = {}
+        self._jumps = watch_time_jumps(self, self.jumps)
         self._publish_status()
+
+    def _validate(self, values: dict):
+        """The core's checks and, for ``adl``, a non-empty feasible DL band (eq 18).
+
+        The core refuses ``controller.dl_ratio`` outside (0, 0.5] (the torque cap A3 = 2 DL
+        <= 1, the band of the traditional DL shaper); ADL needs more: a DL above the trigger
+        fraction and above the bound of eq (17)-(18) for the model's frequency ratio, so a
+        ``controller.trigger_fraction`` that leaves no such DL is refused.
+        """
+        cfg = super()._validate(values)
+        ctl = cfg.controller
+        omega = modal_model(cfg.plant).flexible_omega_rad_s
+        if values.get('controller_name') == 'adl' and omega.size > 1:
+            ratio = float(omega[1] / omega[0])
+            low, high = (dl.feasible_dl_band(ratio, ctl.trigger_fraction)
+                         if ctl.trigger_fraction <= 0.5 else (ctl.trigger_fraction, 0.5))
+            if not low < high:
+                raise ValueError(
+                    f'controller.trigger_fraction = {ctl.trigger_fraction!r} leaves no '
+                    f'feasible DL for adl (eq 18: DL in ({low:.4g}, {high:.4g}] is empty for '
+                    f'omega_2/omega_1 = {ratio:.4g}); allowed range '
+                    f'({_min_trigger(ratio):.4g}, 0.5)')
+        return cfg
 
     # ------------------------------------------------------------------ start
     def _on_start(self, request, response):
@@ -96,6 +147,10 @@ class AdlControllerNode(TestbedNode):
             response.message = f'a maneuver is already {self.state.replace("_", " ")}'
             return response
         self.run = _Run(self.cfg, self.own('controller_name'))
+        self.run.jumps, self.run.jumps_at_start = self.jumps, self.jumps['time_jumps_backward']
+        self.run.tracker = StreamTracker(self.run.rate_hz, self.own('max_age_s'))
+        self.run.guard = SampleGuard([None, None, self.own('spike_limit_n_m')],
+                                     self.own('spike_max_rejects'))
         if self.lockstep:
             self.run.start_ns = self.get_clock().now().nanoseconds
             self.state = 'running'
@@ -116,6 +171,18 @@ class AdlControllerNode(TestbedNode):
         if run is None or self.state not in ('starting', 'running', 'waiting_for_estimate'):
             return
         stamp, angle, rate, moment, _ = conversions.read_joint_state_values_cdr(data)
+        missing = run.tracker.accept(stamp, self.get_clock().now().nanoseconds)
+        if missing is None:
+            self.get_logger().warning(f'measurement at t = {stamp / 1e9:.6f} s ignored '
+                                      f'(stale, older or repeated: {run.tracker.counts})',
+                                      throttle_duration_sec=1.0)
+            self._publish_status()
+            return
+        (angle, rate, moment), reason = run.guard.check((angle, rate, moment), missing)
+        if reason is not None:
+            self.get_logger().warning(f'measurement at t = {stamp / 1e9:.6f} s rejected '
+                                      f'({reason}); holding the last accepted one',
+                                      throttle_duration_sec=1.0)
         if self.state == 'starting':
             # Start on a fresh sample: a backlog (this node late after start-up, say) would
             # put the first command a long way into the past.
@@ -132,9 +199,17 @@ class AdlControllerNode(TestbedNode):
         k = conversions.sample_index(stamp, run.start_ns, run.rate_hz)
         if k < run.k_observed or k in run.pending:
             return  # before the start, or repeated
-        run.pending[k] = Measurement(gauge_v=NAN_ARRAY, root_moment_n_m=np.array([moment]),
-                                     hub_angle_rad=np.array([angle]),
-                                     hub_rate_rad_s=np.array([rate]))
+        values = (angle, rate, moment)
+        last_k, last = run.last_received
+        first = max(run.k_observed, last_k + 1)
+        if k > first and last is not None:
+            # Samples lost: filled between the neighbours, so the loop does not wait for them.
+            for j, filled in zip(range(last_k + 1, k), interpolate(last, values, k - last_k - 1)):
+                if j >= run.k_observed and j not in run.pending:
+                    run.pending[j] = _measurement(filled)
+                    run.filled += 1
+        run.last_received = (k, values)
+        run.pending[k] = _measurement(values)
         self._advance()
 
     def _on_estimate(self, msg: DiagnosticArray) -> None:
@@ -151,6 +226,13 @@ class AdlControllerNode(TestbedNode):
             estimate = None
             self.get_logger().warning(f'estimator failed: {msg.status[0].message}')
         run.arrived[n] = estimate
+        if self.timing is not None:
+            # Benchmark timing: when each estimate arrived (real time: was applied), and
+            # before which command; `adl-slew bench` compares it with the window's end (t*).
+            self.timing.setdefault('estimates', []).append({
+                'maneuver_start_ns': run.start_ns, 'n_samples': n,
+                'arrival_steady_ns': time.monotonic_ns(), 'k_commanded': run.k_commanded,
+                'compute_time_s': values.get('compute_time_s')})
         if not self.lockstep:
             run.apply(estimate)
         elif self.state == 'waiting_for_estimate':
@@ -188,13 +270,21 @@ class AdlControllerNode(TestbedNode):
                     for n in run.due_windows(run.k_commanded):
                         run.apply(run.arrived.get(n))
                 torque, _ = run.ctrl.command_run(1)
+                if not math.isfinite(torque):
+                    run.command_non_finite += 1
+                    torque = 0.0
                 self._cmd_pub.publish(conversions.command_cdr(
                     conversions.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz),
                     torque))
                 run.k_commanded += 1
                 self._publish_status()
             elif run.k_observed in run.pending:
-                run.observe(run.pending.pop(run.k_observed))
+                if run.observe(run.pending.pop(run.k_observed)):
+                    self.get_logger().warning(
+                        f'measured root moment above the allowable level at sample '
+                        f'{run.limit.exceeded_at} (moving mean {run.limit.peak_ratio:.3f} x '
+                        f'{run.limit.allowable_n_m:g} N m): flag {LIMIT_FLAG}')
+                    self._publish_status()
             else:
                 return
 
@@ -215,13 +305,15 @@ class AdlControllerNode(TestbedNode):
                        'maneuver_start_ns': run.start_ns, 'samples': run.k_stop})
         values.update(dataclasses.asdict(status))
         values['estimates_applied_omega_1_rad_s'] = [e.omega_1_rad_s for e in run.applied]
+        values['inputs'] = run.inputs()
         return values
 
     def _publish_status(self) -> None:
         """Publish the status if anything but the sample index changed (checked per sample)."""
         run = self.run
         status = run.status() if run is not None else None
-        key = (self.state, None if run is None else (run.start_ns, run.k_stop, len(run.applied)),
+        key = (self.state, None if run is None else (run.start_ns, run.k_stop, len(run.applied),
+                                                     tuple(run.inputs().values())),
                None if status is None else tuple(getattr(status, name) for name in _STATUS_KEYS))
         if key == self._last_status:
             return
@@ -266,6 +358,24 @@ class _Run:
         self.failed = False
         self.pending: dict = {}
         self.wait_until = 0
+        self.tracker = StreamTracker(self.rate_hz)
+        self.guard = SampleGuard([None, None, None])
+        self.last_received = (-1, None)
+        self.filled = 0
+        self.command_non_finite = 0
+        self.jumps: dict = {}
+        self.jumps_at_start = 0
+        self.limit = LimitMonitor(ctl.allowable_root_moment_n_m, noise_std_n_m(cfg))
+
+    def inputs(self) -> dict:
+        """Counters of the bad input seen in this maneuver (and clock jumps back)."""
+        counts = dict(self.tracker.counts)
+        counts.update({'rejected_' + k: v for k, v in self.guard.counts.items()})
+        counts['filled'] = self.filled
+        counts['command_non_finite'] = self.command_non_finite
+        counts['time_jumps_backward'] = (self.jumps.get('time_jumps_backward', 0)
+                                         - self.jumps_at_start)
+        return counts
 
     def due_windows(self, k: int) -> list:
         """Estimator windows whose result must be applied before the command of sample k."""
@@ -279,8 +389,10 @@ class _Run:
         self.applied.append(estimate)
         self.ctrl.apply_estimate(estimate)
 
-    def observe(self, measurement: Measurement) -> None:
+    def observe(self, measurement: Measurement) -> bool:
+        """Feed one measurement; True if it first showed the allowable moment exceeded."""
         self.ctrl.observe(measurement)
+        exceeded = self.limit.observe(measurement.root_moment_n_m)
         if self.is_adl and self.detector.k_star is None:
             self.detector.observe(measurement.root_moment_n_m)
             if self.detector.k_star is not None:
@@ -292,12 +404,38 @@ class _Run:
         elif self.k_stop is None and self.k_observed >= self.k_max:
             self.k_stop = self.k_observed
             self.timed_out = True
+        return exceeded
 
     def status(self):
         status = self.ctrl.status()
         extra = (('timeout',) if self.timed_out else ()) + (
-            ('estimator_failed',) if self.failed else ())
+            ('estimator_failed',) if self.failed else ()) + (
+            (LIMIT_FLAG,) if self.limit.exceeded else ())
+        counts = self.inputs()
+        for flag, keys in _INPUT_FLAGS:
+            if any(counts[key] for key in keys):
+                extra += (flag,)
         return dataclasses.replace(status, flags=tuple(status.flags) + extra)
+
+
+#: Status flags raised by the input counters of :meth:`_Run.inputs`.
+_INPUT_FLAGS = (('measurements_missing', ('missing',)),
+                ('measurements_rejected', ('rejected_non_finite', 'rejected_spike')),
+                ('measurements_stale', ('stale',)),
+                ('rate_mismatch', ('rate_mismatch',)),
+                ('time_jump_backward', ('time_jumps_backward',)),
+                ('command_non_finite', ('command_non_finite',)))
+
+
+def _min_trigger(ratio: float) -> float:
+    """Smallest trigger fraction with a non-empty feasible DL band (eq 18) [-]."""
+    return (1.0 - math.cos(math.pi / ratio)) / (2.0 * dl.DL_TORQUE_CAP)
+
+
+def _measurement(values: tuple) -> Measurement:
+    angle, rate, moment = values
+    return Measurement(gauge_v=NAN_ARRAY, root_moment_n_m=np.array([moment]),
+                       hub_angle_rad=np.array([angle]), hub_rate_rad_s=np.array([rate]))
 
 
 main = main_for(AdlControllerNode)

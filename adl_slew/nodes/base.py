@@ -21,12 +21,15 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
+import os
 import re
 import signal
 import sys
 import traceback
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import rclpy
@@ -34,6 +37,7 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParameters
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from adl_slew.core import params as core_params
 from adl_slew.core.params import TestbedConfig, config_from_dict
@@ -55,6 +59,67 @@ LIVE_GROUPS = ('controller', 'estimator')
 LIVE_PARAMETERS = ('maneuver.slew_angle_deg', 'maneuver.residual_window_s')
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
+
+#: Benchmark switches, read from the environment (``adl-slew bench`` sets them; a node started
+#: with a bad value exits with status 2 and the message naming it):
+#: the executor ``run`` spins (``events``, the default, or ``single``);
+EXECUTOR_ENV = 'ADL_SLEW_EXECUTOR'
+EXECUTORS = ('events', 'single')
+#: the QoS of the 1 kHz streams in the four testbed nodes, ``RELIABILITY:DEPTH`` with
+#: RELIABILITY ``reliable`` or ``best_effort`` (applied to the readers; writers stay reliable,
+#: so the recorder's reliable readers still match) and DEPTH the history of both sides;
+STREAM_QOS_ENV = 'ADL_SLEW_STREAM_QOS'
+STREAM_RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
+                      'best_effort': ReliabilityPolicy.BEST_EFFORT}
+#: a directory where each node writes ``<node name>.json`` with ``TestbedNode.timing`` when it
+#: is destroyed (per-sample timing of the plant and the controller; off when unset).
+TIMING_DIR_ENV = 'ADL_SLEW_TIMING_DIR'
+#: a directory where each node writes ``<node name>.prof`` (cProfile of its spin loop).
+PROFILE_DIR_ENV = 'ADL_SLEW_PROFILE_DIR'
+
+
+def stream_qos(text: str | None, name: str = STREAM_QOS_ENV) -> tuple | None:
+    """(reliability, depth) from a ``RELIABILITY:DEPTH`` text (``None`` for none).
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, the value and what is allowed.
+    """
+    if not text:
+        return None
+    reliability, _, depth = text.partition(':')
+    try:
+        depth_value = int(depth)
+    except ValueError:
+        depth_value = 0
+    if reliability not in STREAM_RELIABILITY or not 1 <= depth_value <= 100000:
+        raise ValueError(f'{name} = {text!r} is not allowed; give RELIABILITY:DEPTH with '
+                         f'RELIABILITY one of {sorted(STREAM_RELIABILITY)} and DEPTH an '
+                         'integer in [1, 100000], e.g. best_effort:10')
+    return STREAM_RELIABILITY[reliability], depth_value
+
+
+def _profiler():
+    """A running ``cProfile.Profile`` if :data:`PROFILE_DIR_ENV` is set (development aid)."""
+    if not os.environ.get(PROFILE_DIR_ENV):
+        return None
+    import cProfile
+    profile = cProfile.Profile()
+    profile.enable()
+    return profile
+
+
+def make_executor(name: str | None = None):
+    """The executor ``run`` spins: ``name`` or :data:`EXECUTOR_ENV` (default ``events``)."""
+    if name is None:
+        name = os.environ.get(EXECUTOR_ENV) or 'events'
+    core_params.check_choice(EXECUTOR_ENV, name, EXECUTORS)
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
 
 
 @dataclass(frozen=True)
@@ -204,6 +269,10 @@ class TestbedNode(Node):
     def __init__(self, **kwargs):
         super().__init__(self.node_name, **kwargs)
         self._own = {p.name: p for p in self.own_parameters}
+        self._stream_qos = stream_qos(os.environ.get(STREAM_QOS_ENV))
+        #: Per-run timing a node may fill in (``None`` unless :data:`TIMING_DIR_ENV` is set);
+        #: written as JSON when the node is destroyed.
+        self.timing: dict | None = {} if os.environ.get(TIMING_DIR_ENV) else None
         self._names = self._declare()
         self.cfg = self._validate(self._values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -270,15 +339,34 @@ class TestbedNode(Node):
     # ------------------------------------------------------------------ endpoints
     def contract_publisher(self, entry: contract.Topic, msg_type):
         """Publisher of a contract topic with the contract's QoS, tracked for readiness."""
-        pub = self.create_publisher(msg_type, entry.name, entry.profile)
+        pub = self.create_publisher(msg_type, entry.name, self._profile(entry, writer=True))
         self._endpoints[contract.PUBLISHER_KEY + entry.name] = pub.get_subscription_count
         return pub
 
     def contract_subscription(self, entry: contract.Topic, msg_type, callback, **kwargs):
         """Subscription to a contract topic with the contract's QoS, tracked for readiness."""
-        sub = self.create_subscription(msg_type, entry.name, callback, entry.profile, **kwargs)
+        sub = self.create_subscription(msg_type, entry.name, callback,
+                                       self._profile(entry, writer=False), **kwargs)
         self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
         return sub
+
+    def _profile(self, entry: contract.Topic, writer: bool) -> QoSProfile:
+        """The contract's QoS, or for a stream the :data:`STREAM_QOS_ENV` override."""
+        if entry.qos != 'stream' or self._stream_qos is None:
+            return entry.profile
+        reliability, depth = self._stream_qos
+        return QoSProfile(history=entry.profile.history, depth=depth,
+                          reliability=entry.profile.reliability if writer else reliability,
+                          durability=entry.profile.durability)
+
+    def destroy_node(self):
+        """Write :attr:`timing` (if on and filled) to ``$ADL_SLEW_TIMING_DIR/<name>.json``."""
+        if self.timing:
+            path = Path(os.environ[TIMING_DIR_ENV]) / f'{self.get_name()}.json'
+            tmp = path.with_suffix('.json.tmp')
+            tmp.write_text(json.dumps(self.timing))
+            tmp.replace(path)
+        return super().destroy_node()
 
     def drop_contract_subscription(self, entry: contract.Topic, sub) -> None:
         """Destroy a subscription made by :meth:`contract_subscription`."""
@@ -298,8 +386,9 @@ class TestbedNode(Node):
 def run(node_class: type, args=None) -> int:
     """Jazzy ``main``: init, build the node, spin, shut down; 2 if a parameter is bad.
 
-    Spins an ``EventsExecutor`` (the fast one at 1 kHz) in the main thread, always with a
-    finite timeout (without one it never runs a callback in this rclpy).
+    Spins an ``EventsExecutor`` (the fast one at 1 kHz; :data:`EXECUTOR_ENV` selects
+    another for benchmarks) in the main thread, always with a finite timeout (without one
+    the EventsExecutor never runs a callback in this rclpy).
 
     SIGINT and SIGTERM only set a flag that the spin loop checks (at most 0.1 s later), and
     the node is then shut down in order. rclpy's own handlers would also raise
@@ -307,7 +396,6 @@ def run(node_class: type, args=None) -> int:
     the ``finally`` block, it cut ``destroy_node`` short (the recorder's file lost its last
     chunk and its summary) and the process died of SIGINT.
     """
-    from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
     stop: list = []
@@ -316,14 +404,15 @@ def run(node_class: type, args=None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     logger = rclpy.logging.get_logger(getattr(node_class, 'node_name', node_class.__name__))
     try:
+        executor = make_executor()
         node = node_class()
     except (ValueError, rclpy.exceptions.ParameterException) as exc:
         logger.fatal(f'bad parameter: {exc}')
         rclpy.try_shutdown()
         return 2
-    executor = EventsExecutor()
     executor.add_node(node)
     code = 0
+    profile = _profiler()
     try:
         while rclpy.ok() and not stop:
             executor.spin_once(timeout_sec=0.1)
@@ -333,6 +422,9 @@ def run(node_class: type, args=None) -> int:
         logger.fatal('a callback failed:\n' + traceback.format_exc())
         code = 1
     finally:
+        if profile is not None:
+            profile.disable()
+            profile.dump_stats(str(Path(os.environ[PROFILE_DIR_ENV]) / f'{node.get_name()}.prof'))
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()

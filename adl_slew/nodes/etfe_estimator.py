@@ -15,10 +15,18 @@ done it unsubscribes (each subscriber costs every 1 kHz publisher CPU, and this 
 two cores for the whole graph), and subscribes again when the controller reports the
 maneuver done (``controller/status``). A maneuver also ends when the torque has been zero for
 ``maneuver.residual_window_s``; the next non-zero command starts the next one.
+
+Bad input (counted in ``diagnostics``): measurements are checked as by ``sensor_publisher``
+(stale, older or repeated, rate mismatch, gaps; non-finite moments and spikes are replaced
+by the last accepted value); a gap in the moment or torque buffer is filled, by linear
+interpolation between its neighbours (moment) or by holding the last command (torque), so
+that the windows stay on the sample grid. ``fault_publish_delay_s`` holds every result back
+for that long (wall clock) before publishing it: fault injection, for the late-estimate case.
 """
 from __future__ import annotations
 
 import collections
+import math
 import time
 
 import numpy as np
@@ -29,12 +37,15 @@ from sensor_msgs.msg import JointState
 from adl_slew.core import dl
 from adl_slew.core.controllers import TStarDetector
 from adl_slew.core.estimators import EstimationWindow, estimate
+from adl_slew.core.faults import SampleGuard, StreamTracker, interpolate
 from adl_slew.core.params import estimation_window_ends
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import noise_std_n_m
 
 from . import contract, conversions
-from .base import STEADY, TestbedNode, main_for
+from .base import STEADY, TestbedNode, main_for, range_parameter
+from .plant_sim import watch_time_jumps
+from .sensor_publisher import INPUT_PARAMETERS
 
 #: Measurements kept from before a maneuver's first command (real time: they may overtake it).
 RECENT_SAMPLES = 1000
@@ -45,10 +56,18 @@ class EtfeEstimator(TestbedNode):
 
     node_name = contract.ESTIMATOR
     groups = ('plant', 'sensors', 'maneuver', 'controller', 'estimator')
+    own_parameters = INPUT_PARAMETERS + (
+        range_parameter('fault_publish_delay_s', 0.0, 'Fault injection: every estimate is '
+                        'published this long (wall clock) after it was computed [s]', 0.0,
+                        3600.0),
+    )
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         modal_model(self.cfg.plant)  # computed once now rather than at the first t*
+        self.node_status = {'sample_rate_hz': self.cfg.maneuver.sample_rate_hz,
+                            'input torque_missing': 0, 'input torque_non_finite': 0}
+        self._jumps = watch_time_jumps(self, self.node_status)
         self._estimate_pub = self.contract_publisher(contract.ESTIMATE, DiagnosticArray)
         self._diagnostics_pub = self.contract_publisher(contract.ESTIMATE_DIAGNOSTICS,
                                                         DiagnosticArray)
@@ -62,6 +81,8 @@ class EtfeEstimator(TestbedNode):
     # ------------------------------------------------------------------ subscriptions
     def _arm(self) -> None:
         if not self._streams:
+            self.tracker = StreamTracker(self.cfg.maneuver.sample_rate_hz, self.own('max_age_s'))
+            self.guard = SampleGuard([self.own('spike_limit_n_m')], self.own('spike_max_rejects'))
             self._streams = [
                 (contract.TORQUE_COMMAND, self.contract_subscription(
                     contract.TORQUE_COMMAND, WrenchStamped, self._on_command, raw=True)),
@@ -120,7 +141,11 @@ class EtfeEstimator(TestbedNode):
             self.get_logger().warning(f'{k - len(self.torque)} torque commands missing '
                                       'before this one; holding the last',
                                       throttle_duration_sec=1.0)
+            self.node_status['input torque_missing'] += k - len(self.torque)
             self.torque.extend([self.torque[-1]] * (k - len(self.torque)))
+        if not math.isfinite(torque):
+            self.node_status['input torque_non_finite'] += 1
+            torque = self.torque[-1] if self.torque else 0.0
         self.torque.append(torque)
         self.zero_samples = self.zero_samples + 1 if torque == 0.0 else 0
         self._run_due()
@@ -131,6 +156,13 @@ class EtfeEstimator(TestbedNode):
 
     def _on_measurement(self, data: bytes) -> None:
         stamp, _, _, moment, _ = conversions.read_joint_state_values_cdr(data)
+        missing = self.tracker.accept(stamp, self.get_clock().now().nanoseconds)
+        if missing is None:
+            self._note()
+            return
+        (moment,), reason = self.guard.check((moment,), missing)
+        if reason is not None:
+            self._note()
         if self.start_ns is None:
             # In real time a measurement can overtake the first command: keep the latest.
             self._recent.append((stamp, moment))
@@ -139,8 +171,25 @@ class EtfeEstimator(TestbedNode):
 
     def _add_moment(self, stamp: int, moment: float) -> None:
         k = self._index(stamp)
-        if k != len(self.moment):
-            return  # before the start, or repeated (gaps cannot happen on a reliable stream)
+        if k < len(self.moment):
+            return  # before the start, or repeated
+        if k > len(self.moment):
+            # Samples lost: filled between the neighbours (or held from the start).
+            last = self.moment[-1] if self.moment else moment
+            filled = [v for (v,) in interpolate((last,), (moment,), k - len(self.moment))]
+            self.node_status['filled'] = self.node_status.get('filled', 0) + len(filled)
+            self._note()
+        else:
+            filled = []
+        for value in filled + [moment]:
+            self._add_one(value)
+        self._run_due()
+
+    def _note(self) -> None:
+        self.node_status.update({'input ' + k: v for k, v in self.tracker.counts.items()})
+        self.node_status.update({'rejected ' + k: v for k, v in self.guard.counts.items()})
+
+    def _add_one(self, moment: float) -> None:
         self.moment.append(moment)
         if self.detector.k_star is None:
             self.detector.observe(np.array([moment]))
@@ -149,7 +198,6 @@ class EtfeEstimator(TestbedNode):
                 self.runs_due = estimation_window_ends(self.detector.k_star, cfg.estimator,
                                                        cfg.maneuver.dt_s)
                 self.get_logger().info(f't* = {self.detector.k_star * cfg.maneuver.dt_s:.3f} s')
-        self._run_due()
 
     # ------------------------------------------------------------------ estimation
     def _run_due(self) -> None:
@@ -177,7 +225,7 @@ class EtfeEstimator(TestbedNode):
                               cfg.estimator)
         except ValueError as exc:
             self.get_logger().error(f'{window_name} estimate failed: {exc}')
-            self._estimate_pub.publish(conversions.diagnostic_array(
+            self._publish(self._estimate_pub, conversions.diagnostic_array(
                 stamp, 'estimate', common, DiagnosticStatus.ERROR, str(exc)))
             return
         values = dict(common)
@@ -185,16 +233,31 @@ class EtfeEstimator(TestbedNode):
         values['dl_ratio'] = dl.dl_from_t_star(result.omega_1_rad_s, k_star * dt,
                                                cfg.controller.trigger_fraction)
         values['compute_time_s'] = time.perf_counter() - t0
-        self._estimate_pub.publish(conversions.diagnostic_array(
+        self._publish(self._estimate_pub, conversions.diagnostic_array(
             stamp, 'estimate', values, DiagnosticStatus.OK,
             f'{window_name}: omega_1 = {result.omega_1_rad_s:.4f} rad/s'))
         diagnostics = dict(common)
         diagnostics.update(result.diagnostics)
-        self._diagnostics_pub.publish(conversions.diagnostic_array(
+        self._publish(self._diagnostics_pub, conversions.diagnostic_array(
             stamp, 'estimate/diagnostics', diagnostics, DiagnosticStatus.OK, window_name))
         self.get_logger().info(f'{window_name} estimate over {n} samples: omega_1 = '
                                f'{result.omega_1_rad_s:.4f} rad/s, omega_2 = '
                                f'{result.omega_2_rad_s:.4f} rad/s')
+
+    def _publish(self, publisher, msg) -> None:
+        """Publish now, or after ``fault_publish_delay_s`` (fault injection)."""
+        delay = self.own('fault_publish_delay_s')
+        if delay <= 0.0:
+            publisher.publish(msg)
+            return
+
+        def fire() -> None:
+            timer.cancel()
+            self.destroy_timer(timer)
+            publisher.publish(msg)
+        timer = self.create_timer(delay, fire, clock=STEADY)
+        self.node_status['delayed_publications'] = (
+            self.node_status.get('delayed_publications', 0) + 1)
 
 
 main = main_for(EtfeEstimator)

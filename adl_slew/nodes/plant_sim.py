@@ -19,18 +19,27 @@ Time (parameter ``mode``):
 ``realtime``
     A steady 1 kHz timer; each sample the plant publishes the reading, applies the latest
     command (holding it if the next one is late), and zeroes the torque when no command has
-    arrived for ``command_timeout_s`` (the watchdog). Samples missed by a late timer are
-    caught up at once, so the sample clock never drifts from the wall clock.
+    arrived for ``command_timeout_s`` (the watchdog; it releases when commands come back
+    and counts its trips, ``watchdog_trips`` in ``diagnostics``). Samples missed by a late
+    timer are caught up at once, so the sample clock never drifts from the wall clock.
+
+Fault injection (``fault_*`` parameters, :class:`adl_slew.core.faults.FaultInjector`, seeded):
+from the first torque command on, each DAQ reading may be dropped (real time only: in
+lockstep a lost sample would stall the loop, so a drop rate is refused there), its gauge
+voltage replaced by NaN, given a spike or extra noise, or frozen for a while; the counts go
+to ``diagnostics`` (``injected``).
 """
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from adl_slew.core.faults import DROP, FaultInjector, FaultParams
 from adl_slew.core.plant import Plant
 from adl_slew.core.sensors import Daq
 
@@ -38,6 +47,58 @@ from . import contract, conversions
 from .base import STEADY, TestbedNode, choice_parameter, main_for, range_parameter
 
 MODES = ('lockstep', 'realtime')
+
+#: The fault injection parameters, shared with ``sensor_publisher`` (see FaultParams).
+FAULT_PARAMETERS = (
+    range_parameter('fault_drop_ratio', 0.0, 'Fault injection: probability that a sample is '
+                    'not published (real time only) [-]', 0.0, 1.0),
+    range_parameter('fault_nan_ratio', 0.0, 'Fault injection: probability that the moment '
+                    'of a sample is NaN [-]', 0.0, 1.0),
+    range_parameter('fault_spike_ratio', 0.0, 'Fault injection: probability that the moment '
+                    'of a sample has a spike of fault_spike_n_m [-]', 0.0, 1.0),
+    range_parameter('fault_spike_n_m', 0.05, 'Fault injection: spike height (random sign), '
+                    'as root moment [N m]', 0.0, 1e6),
+    range_parameter('fault_noise_n_m', 0.0, 'Fault injection: extra white noise on the '
+                    'moment, standard deviation [N m]', 0.0, 1e6),
+    range_parameter('fault_freeze_start_s', -1.0, 'Fault injection: the moment freezes this '
+                    'long after the first torque command; negative: never [s]', -1.0, 3600.0),
+    range_parameter('fault_freeze_duration_s', 0.0, 'Fault injection: how long the moment '
+                    'stays frozen [s]', 0.0, 3600.0),
+    range_parameter('fault_seed', 0, 'Fault injection: seed of the draws [-]', 0,
+                    2 ** 63 - 1),
+)
+
+
+def fault_params(node, lockstep: bool) -> FaultParams:
+    """The node's ``fault_*`` parameters, refusing message loss in lockstep."""
+    params = FaultParams(**{p.name[len('fault_'):]: node.own(p.name) for p in FAULT_PARAMETERS})
+    if lockstep and params.drop_ratio > 0.0:
+        raise ValueError(f'fault_drop_ratio = {params.drop_ratio!r} is not allowed in lockstep '
+                         '(a lost sample stalls the loop); allowed range [0.0, 0.0] in '
+                         'lockstep, [0.0, 1.0] in real time')
+    return params
+
+
+def watch_time_jumps(node, status: dict, key: str = 'time_jumps_backward'):
+    """Count (in ``status[key]``) and warn about jumps backwards of the node's clock.
+
+    Under ``use_sim_time`` a /clock that goes back (a restarted simulator, a replayed bag) is
+    noted; the nodes keep ignoring samples older than the last one they accepted, so nothing
+    is taken twice. Returns the jump handle, which must be kept.
+    """
+    from rclpy.clock import JumpThreshold
+    from rclpy.duration import Duration
+
+    status.setdefault(key, 0)
+
+    def on_jump(jump) -> None:
+        if jump.delta.nanoseconds < 0:
+            status[key] += 1
+            node.get_logger().warning(f'time jumped back by {-jump.delta.nanoseconds / 1e9:.6f} '
+                                      's; older samples are ignored')
+    threshold = JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                              on_clock_change=False)
+    return node.get_clock().create_jump_callback(threshold, post_callback=on_jump)
 
 
 class PlantSim(TestbedNode):
@@ -51,15 +112,16 @@ class PlantSim(TestbedNode):
                          '(simulation time); realtime: run at the wall-clock rate '
                          'holding the last command', MODES),
         range_parameter('seed', 0, 'Seed of the gauge noise [-]', 0, 2 ** 63 - 1),
-        range_parameter('command_timeout_s', 0.1,
+        range_parameter('command_timeout_s', 0.008,
                         'Real-time mode: the torque is zeroed when no command has '
-                        'arrived for this long (watchdog) [s]', 0.0, 10.0,
+                        'arrived for this long (watchdog; 8 ms + the 1 ms sample meets the '
+                        '10 ms goal) [s]', 0.0, 10.0,
                         low_open=True, read_only=False),
         range_parameter('clock_period_s', 0.01,
                         'Lockstep mode: /clock is published every this long of '
                         'simulation time, rounded to whole samples (at least one) [s]',
                         0.0, 1.0),
-    )
+    ) + FAULT_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -78,6 +140,19 @@ class PlantSim(TestbedNode):
         self._watchdog_tripped = False
         self._clock_every = max(1, int(round(self.own('clock_period_s') * self.rate_hz)))
         self._stepped = False
+        faults = fault_params(self, self.lockstep)
+        self._injector = FaultInjector(faults, cfg.maneuver.dt_s) if faults.active else None
+        self._commanded = False
+        # Benchmark timing (TestbedNode.timing, on with ADL_SLEW_TIMING_DIR): the steady time
+        # [ns] each DAQ sample k was published (index k) and (stamp, steady arrival time) of
+        # each command, from which `adl-slew bench` computes the sample-to-command latency.
+        self._sample_steady_ns = self._command_arrivals = None
+        if self.timing is not None:
+            self._sample_steady_ns, self._command_arrivals = [], []
+            self.timing.update({'mode': self.own('mode'), 'sample_rate_hz': self.rate_hz,
+                                'start_ns': self.start_ns,
+                                'sample_steady_ns': self._sample_steady_ns,
+                                'commands_stamp_steady_ns': self._command_arrivals})
 
         self._raw_pub = self.contract_publisher(contract.DAQ_RAW, JointState)
         self._truth_pub = self.contract_publisher(contract.GROUND_TRUTH, JointState)
@@ -92,7 +167,11 @@ class PlantSim(TestbedNode):
         else:
             self._t0_steady_ns = None
             self.create_timer(1.0 / self.rate_hz, self._tick, clock=STEADY)
-        self.node_status = {'mode': self.own('mode'), 'watchdog_tripped': False}
+        self.node_status = {'mode': self.own('mode'), 'watchdog_tripped': False,
+                            'watchdog_trips': 0, 'sample_rate_hz': self.rate_hz,
+                            'commands_rejected': 0}
+        if self._injector is not None:
+            self.node_status['injected'] = dict(self._injector.counts)
         self.get_logger().info(
             f'{self.own("mode")} plant at {self.rate_hz:g} Hz, EI = '
             f'{cfg.plant.flexural_rigidity_n_m2!r} N m^2, seed {self.own("seed")}')
@@ -105,32 +184,51 @@ class PlantSim(TestbedNode):
         """The DAQ reading of the current sample (draws its gauge noise: once per sample)."""
         out = self._current
         raw = self.daq.sample(np.array([out.root_moment_n_m]), np.array([out.hub_angle_rad]))
-        self._raw_pub.publish(conversions.daq_raw_cdr(
-            self._stamp(self.k), int(raw.encoder_counts[0]), float(raw.gauge_v[0])))
+        if self._sample_steady_ns is not None:
+            self._sample_steady_ns.append(time.monotonic_ns())
         self._raw_sent = True
+        gauge_v = float(raw.gauge_v[0])
+        if self._injector is not None and self._commanded:
+            gain = self.cfg.sensors.gauge_gain_v_per_n_m
+            what, moment = self._injector.sample(gauge_v / gain)
+            self.node_status['injected'] = dict(self._injector.counts)
+            if what == DROP:
+                return
+            gauge_v = moment * gain
+        self._raw_pub.publish(conversions.daq_raw_cdr(
+            self._stamp(self.k), int(raw.encoder_counts[0]), gauge_v))
 
-    def _step(self, torque_n_m: float) -> None:
-        """Apply ``torque_n_m`` over the current sample and move to the next one."""
+    def _step(self, torque_n_m: float) -> bytes:
+        """Apply ``torque_n_m`` over the current sample and move to the next one.
+
+        Returns the ground truth of the sample just applied (CDR) for the caller to publish:
+        in lockstep after the next DAQ sample, off the loop's critical path.
+        """
         if not self._raw_sent:
             self._publish_raw()
         applied = self.plant.saturate(torque_n_m)
         out = self._current
-        self._truth_pub.publish(conversions.joint_state_values_cdr(
+        truth = conversions.joint_state_values_cdr(
             self._stamp(self.k), float(out.hub_angle_rad), float(out.hub_rate_rad_s),
-            float(out.root_moment_n_m), applied))
+            float(out.root_moment_n_m), applied)
         self.plant.advance(applied, 1)
         self.k += 1
         self._current = self.plant.outputs(self.plant.state)
         self._raw_sent = False
         self._stepped = True
+        return truth
 
     # ------------------------------------------------------------------ lockstep
     def _on_command(self, data: bytes) -> None:
         stamp, torque = conversions.read_command_cdr(data)
+        if self._command_arrivals is not None:
+            self._command_arrivals.append((stamp, time.monotonic_ns()))
         if not math.isfinite(torque):
+            self.node_status['commands_rejected'] += 1
             self.get_logger().error(f'non-finite torque command {torque!r} ignored',
                                     throttle_duration_sec=1.0)
             return
+        self._commanded = True
         if not self.lockstep:
             self._last_command_steady_ns = STEADY.now().nanoseconds
             self._held_n_m = torque
@@ -141,10 +239,11 @@ class PlantSim(TestbedNode):
                 f'stale command for t = {stamp / 1e9:.6f} s ignored (plant at '
                 f'{due / 1e9:.6f} s)', throttle_duration_sec=1.0)
             return
-        self._step(torque)
+        truth = self._step(torque)
         if self.k % self._clock_every == 0:
             self._publish_clock()
         self._publish_raw()
+        self._truth_pub.publish(truth)
 
     def _publish_clock(self) -> None:
         self._clock_pub.publish(Clock(clock=conversions.to_time(self._stamp(self.k))))
@@ -160,9 +259,11 @@ class PlantSim(TestbedNode):
         if self._t0_steady_ns is None:
             self._t0_steady_ns = now
             self.start_ns = self.get_clock().now().nanoseconds
+            if self.timing is not None:
+                self.timing['start_ns'] = self.start_ns
         due = int((now - self._t0_steady_ns) // self.dt_ns) + 1 - self.k
         for _ in range(max(0, due)):
-            self._step(self._watched_torque(now))
+            self._truth_pub.publish(self._step(self._watched_torque(now)))
 
     def _watched_torque(self, now_ns: int) -> float:
         last = self._last_command_steady_ns
@@ -172,6 +273,7 @@ class PlantSim(TestbedNode):
             self._watchdog_tripped = tripped
             self.node_status['watchdog_tripped'] = tripped
             if tripped:
+                self.node_status['watchdog_trips'] += 1
                 self.get_logger().warning(
                     f'no torque command for {self.own("command_timeout_s")} s: torque zeroed')
         return 0.0 if tripped or last is None else self._held_n_m

@@ -9,16 +9,34 @@ CPU than the recording). Small chunks are flushed every ``flush_period_s``; the 
 finished (summary, footer) when the node shuts down. The node reports on ``diagnostics`` how
 many messages it recorded per topic and the state of the last controller status it saw, so
 that a bringup knows when everything is on disk.
+
+What produced the run goes into the file at start, as the ``adl_slew.run`` MCAP metadata
+record (:func:`adl_slew.recorder.run_metadata`): ``adl-slew bringup`` and the launch file give
+it whole in the ``run_info`` parameter (JSON of that string map: plant, model, controller,
+estimator, seed, mode). Without ``run_info`` (a lab's recorder started by hand) the recorder
+writes what it knows itself: the configuration from its own parameter files (the same files
+the other nodes take), the model's plant as ``plant`` (a real plant is not known to it),
+controller ``unknown`` (the recorded ``controller/status`` says which ran), seed ``-1``, the
+mode from ``use_sim_time`` (``lockstep`` on simulation time, else ``realtime``), the package
+version and ``run_info_given: false``.
+
+Crash safety: a ``SIGKILL`` loses what was received since the last chunk reached the file:
+a chunk is written when it is full (``chunk_size_bytes``, 32 KiB: ~55 ms at 1 kHz) or at the
+latest every ``flush_period_s`` (0.1 s in ``config/testbed.yaml``: what bounds it at lower
+rates or between maneuvers), plus up to ``poll_period_s`` not yet taken, plus what was still
+in flight from the publishers (transport lag; large only on an overloaded machine).
 """
 from __future__ import annotations
 
+import json
 import sys
 
 import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
-from adl_slew.recorder import McapRecordingWriter, header_stamp_ns, qos_metadata
+from adl_slew.recorder import (RUN_METADATA_NAME, McapRecordingWriter, header_stamp_ns,
+                               qos_metadata, run_metadata)
 
 from . import contract, conversions
 from .base import STEADY, NodeParameter, TestbedNode, main_for, range_parameter
@@ -29,23 +47,52 @@ def _check_path(value) -> None:
         raise ValueError(f'output_path = {value!r} is not allowed; give a file name')
 
 
+def _check_run_info(value) -> None:
+    if value == '':
+        return
+    try:
+        data = json.loads(value)
+    except ValueError as exc:
+        raise ValueError(f'run_info = {value[:60]!r}... is not allowed: not JSON ({exc}); '
+                         'give the JSON of adl_slew.recorder.run_metadata or an empty '
+                         'string') from None
+    if not isinstance(data, dict):
+        raise ValueError(f'run_info = {value[:60]!r} is not allowed; give a JSON object '
+                         '(string keys and values) or an empty string')
+
+
 class Recorder(TestbedNode):
     """MCAP recorder of the contract's topics; see the module docstring."""
 
     node_name = contract.RECORDER
-    groups = ()
+    # The whole configuration, only to describe the run when no ``run_info`` is given.
+    groups = ('plant', 'sensors', 'maneuver', 'controller', 'estimator')
     own_parameters = (
         NodeParameter('output_path', 'testbed.mcap', 'MCAP file to write (overwritten)',
                       _check_path, 'a file name'),
-        range_parameter('flush_period_s', 0.5, 'Period of the flushes of the current '
-                        'chunk to the file [s]', 0.0, 60.0, low_open=True),
+        range_parameter('flush_period_s', 0.1, 'Period of the flushes of the current '
+                        'chunk to the file: a killed recorder loses about this much [s]',
+                        0.0, 60.0, low_open=True),
         range_parameter('poll_period_s', 0.01, 'Period at which the received messages '
                         'are written [s]', 0.0, 1.0, low_open=True),
+        # At 1 kHz the recorder takes in ~0.6 MB/s: a 32 KiB chunk is full every ~55 ms,
+        # so the chunks, not the flushes, bound the loss during a maneuver.
+        range_parameter('chunk_size_bytes', 32 * 1024, 'Largest MCAP chunk '
+                        '(uncompressed); a flush also closes one [bytes]', 1024, 2 ** 30),
+        NodeParameter('run_info', '', 'What produced the run: JSON of the string map of '
+                      'adl_slew.recorder.run_metadata, written as the adl_slew.run metadata '
+                      'record; empty: the recorder describes the run from its own parameters',
+                      _check_run_info, 'a JSON object or an empty string'),
     )
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.writer = McapRecordingWriter(self.own('output_path'))
+        # An unwritable path or a full disk is refused at start (exit status 2), by name.
+        from adl_slew.core.faults import check_output_path
+        check_output_path(self.own('output_path'))
+        self.writer = McapRecordingWriter(self.own('output_path'),
+                                          chunk_size_bytes=self.own('chunk_size_bytes'))
+        self.writer.add_metadata(RUN_METADATA_NAME, self._run_info())
         self.node_status = {'output_path': self.own('output_path'), 'last_status_state': None,
                             'last_status_samples': None}
         self._intake = rclpy.create_node(self.get_name() + '_intake',
@@ -55,6 +102,19 @@ class Recorder(TestbedNode):
         self.create_timer(self.own('flush_period_s'), self.writer.flush, clock=STEADY)
         self.get_logger().info(f'recording {len(contract.RECORDED)} topics to '
                                f'{self.own("output_path")}')
+
+    def _run_info(self) -> dict:
+        """The ``adl_slew.run`` record: ``run_info`` if given, else what this node knows."""
+        given = self.own('run_info')
+        if given:
+            return {str(k): str(v) for k, v in json.loads(given).items()}
+        sim_time = self.get_parameter('use_sim_time').value
+        info = run_metadata(self.cfg, self.cfg.plant, 'unknown', None, -1,
+                            'lockstep' if sim_time else 'realtime',
+                            f'{self.get_fully_qualified_name()} (no run_info: configuration '
+                            'from its parameters, plant = model, controller and seed unknown)')
+        info['run_info_given'] = 'false'
+        return info
 
     def _record(self, entry: contract.Topic) -> tuple:
         latched = entry.qos == 'latched'

@@ -1,18 +1,56 @@
 """``sensor_publisher``: raw DAQ readings -> calibrated moment, hub angle and hub rate.
 
 The core ``SensorProcessor`` (calibration and the Savitzky-Golay rate differentiator) on each
-``daq/raw`` sample, published on ``sensors/joint_states`` with the sample's own stamp. The
-processor needs consecutive samples; a gap in the stamps is reported (it would make the rate
-wrong for one window) and a repeated or older stamp is dropped.
+``daq/raw`` sample, published on ``sensors/joint_states`` with the sample's own stamp.
+
+Bad input (counted in ``diagnostics``, warned about, throttled):
+
+- a message that cannot be read, a repeated or older stamp (also after a time jump back),
+  or a stamp older than ``max_age_s`` against this node's clock is ignored;
+- a stamp spacing that is not a whole number of this node's sample periods is a sample-rate
+  mismatch with the DAQ (``rate_mismatch``);
+- missing samples (a gap in the stamps) are counted; the processor gets them interpolated
+  between the neighbours, so that the rate differentiator keeps its window, but only real
+  samples are published (the consumers see the gap and count it too);
+- a non-finite gauge reading, or one that jumps from the last accepted one by more than
+  ``spike_limit_n_m`` (of moment), is replaced by the last accepted reading (sample and hold)
+  and counted, so neither reaches a command; after ``spike_max_rejects`` jumps in a row the
+  new level is accepted;
+- a gauge reading that repeats the same ADC code ``stuck_samples`` times in a row although the
+  gauge noise spans at least one LSB (a frozen DAQ channel: with the noise of table1.yaml,
+  ~13 LSB, a repeat has a probability of ~3 %) is counted (``frozen``) and warned about; the
+  reading is still used (nothing better is known), and the count shows in the recording.
+
+The ``fault_*`` parameters (as ``plant_sim``'s) inject faults into the published moment,
+for testing the consumers; a drop rate is refused under ``use_sim_time`` (lockstep).
 """
 from __future__ import annotations
 
 from sensor_msgs.msg import JointState
 
+from adl_slew.core.faults import DROP, FaultInjector, SampleGuard, StreamTracker, interpolate
 from adl_slew.core.sensors import SensorProcessor
 
 from . import contract, conversions
-from .base import TestbedNode, main_for
+from .base import TestbedNode, main_for, range_parameter
+from .plant_sim import FAULT_PARAMETERS, fault_params, watch_time_jumps
+
+#: Input checks shared with the estimator and the controller.
+INPUT_PARAMETERS = (
+    range_parameter('spike_limit_n_m', 0.005, 'A root moment that differs from the last '
+                    'accepted one by more than this is a spike: replaced by the last accepted '
+                    'value (9 standard deviations of the gauge noise of table1.yaml) [N m]',
+                    0.0, 1e6, low_open=True),
+    range_parameter('spike_max_rejects', 5, 'After this many spikes in a row the new level '
+                    'is accepted [-]', 1, 1000000),
+    range_parameter('stuck_samples', 25, 'A gauge ADC code repeated this many times in a row '
+                    'is a frozen channel (checked only when the gauge noise is at least one '
+                    'LSB); 0 disables the check [-]', 0, 1000000),
+    range_parameter('max_age_s', 0.0, 'A sample whose stamp is older than this against the '
+                    "node's clock is stale and ignored; 0 disables the check (the clock must "
+                    'be the one the stamps come from: use_sim_time in lockstep) [s]', 0.0,
+                    3600.0),
+)
 
 
 class SensorPublisher(TestbedNode):
@@ -20,40 +58,108 @@ class SensorPublisher(TestbedNode):
 
     node_name = contract.SENSORS
     groups = ('sensors', 'maneuver')
+    own_parameters = INPUT_PARAMETERS + FAULT_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.processor = SensorProcessor(self.cfg.sensors, self.cfg.maneuver.dt_s)
-        self._dt_ns = conversions.NS_PER_S / self.cfg.maneuver.sample_rate_hz
-        self._last_ns = None
+        sensors = self.cfg.sensors
+        self.processor = SensorProcessor(sensors, self.cfg.maneuver.dt_s)
+        rate = self.cfg.maneuver.sample_rate_hz
+        self.tracker = StreamTracker(rate, self.own('max_age_s'))
+        spike_v = self.own('spike_limit_n_m') * sensors.gauge_gain_v_per_n_m
+        self.guard = SampleGuard([spike_v], self.own('spike_max_rejects'))
+        faults = fault_params(self, self.get_parameter('use_sim_time').value)
+        self.injector = (FaultInjector(faults, self.cfg.maneuver.dt_s) if faults.active
+                         else None)
+        self._last_raw = None
+        lsb_v = (sensors.adc_max_v - sensors.adc_min_v) / 2 ** sensors.adc_bits
+        self._stuck_limit = self.own('stuck_samples') if sensors.gauge_noise_v >= lsb_v else 0
+        self._repeats = 0
+        self.frozen = {'events': 0, 'samples': 0}
+        self.bad_messages = 0
+        self.published = 0
+        self.node_status = {'sample_rate_hz': rate}
+        self._jumps = watch_time_jumps(self, self.node_status)
+        self._note()
         self._pub = self.contract_publisher(contract.MEASUREMENT, JointState)
         self.contract_subscription(contract.DAQ_RAW, JointState, self._on_raw, raw=True)
 
+    def _note(self) -> None:
+        """Counters into the diagnostics (published when they change, at most at 20 Hz)."""
+        status = self.node_status
+        status.update({'input ' + k: v for k, v in self.tracker.counts.items()})
+        status.update({'rejected ' + k: v for k, v in self.guard.counts.items()})
+        status['bad_messages'] = self.bad_messages
+        status['frozen'] = dict(self.frozen)
+        status['published'] = self.published
+        if self.injector is not None:
+            status['injected'] = dict(self.injector.counts)
+
     def _on_raw(self, data: bytes) -> None:
+        log = self.get_logger()
         try:
             stamp, counts, volts = conversions.read_daq_raw_cdr(data)
         except ValueError as exc:
-            self.get_logger().error(f'bad DAQ sample: {exc}', throttle_duration_sec=1.0)
+            self.bad_messages += 1
+            self._note()
+            log.error(f'bad DAQ sample ignored: {exc}', throttle_duration_sec=1.0)
             return
-        if self._last_ns is not None:
-            if stamp <= self._last_ns:
-                self.get_logger().warning('repeated or older DAQ sample dropped',
-                                          throttle_duration_sec=1.0)
-                return
-            if stamp - self._last_ns > 1.5 * self._dt_ns:
-                self.get_logger().warning(
-                    f'DAQ samples missing before t = {stamp / 1e9:.6f} s; the hub rate is '
-                    'off for one filter window', throttle_duration_sec=1.0)
-        self._last_ns = stamp
+        before = dict(self.tracker.counts)
+        missing = self.tracker.accept(stamp, self.get_clock().now().nanoseconds)
+        if missing is None or missing > 0 or self.tracker.counts != before:
+            self._warn(stamp, missing, before)
+        if missing is None:
+            self._note()
+            return
+        (volts,), reason = self.guard.check((volts,), missing)
+        if reason is not None:
+            log.warning(f'DAQ gauge reading at t = {stamp / 1e9:.6f} s rejected ({reason}); '
+                        'holding the last accepted one', throttle_duration_sec=1.0)
+        code = conversions.adc_code(volts, self.cfg.sensors)
+        raw = (float(code), float(counts))
+        self._check_stuck(stamp, raw)
+        block = ([] if not missing or self._last_raw is None
+                 else interpolate(self._last_raw, raw, missing)) + [raw]
+        self._last_raw = raw
         try:
-            meas = self.processor.process([conversions.adc_code(volts, self.cfg.sensors)],
-                                          [counts])
+            meas = self.processor.process([int(round(c)) for c, _ in block],
+                                          [int(round(n)) for _, n in block])
         except ValueError as exc:
-            self.get_logger().error(f'bad DAQ sample: {exc}', throttle_duration_sec=1.0)
+            self.bad_messages += 1
+            self._note()
+            log.error(f'bad DAQ sample: {exc}', throttle_duration_sec=1.0)
             return
+        moment = float(meas.root_moment_n_m[-1])
+        if self.injector is not None:
+            what, moment = self.injector.sample(moment)
+            if what == DROP:
+                self._note()
+                return
         self._pub.publish(conversions.joint_state_values_cdr(
-            stamp, float(meas.hub_angle_rad[0]), float(meas.hub_rate_rad_s[0]),
-            float(meas.root_moment_n_m[0])))
+            stamp, float(meas.hub_angle_rad[-1]), float(meas.hub_rate_rad_s[-1]), moment))
+        self.published += 1
+        self._note()
+
+    def _check_stuck(self, stamp: int, raw: tuple) -> None:
+        if not self._stuck_limit:
+            return
+        same = self._last_raw is not None and raw[0] == self._last_raw[0]
+        self._repeats = self._repeats + 1 if same else 0
+        if self._repeats == self._stuck_limit - 1:
+            self.frozen['events'] += 1
+            self.get_logger().warning(f'gauge reading frozen at t = {stamp / 1e9:.6f} s '
+                                      f'({self._stuck_limit} equal ADC codes in a row)',
+                                      throttle_duration_sec=1.0)
+        if self._repeats >= self._stuck_limit - 1:
+            self.frozen['samples'] += 1
+
+    def _warn(self, stamp: int, missing, before: dict) -> None:
+        counts = self.tracker.counts
+        what = [k for k in counts if counts[k] != before[k] and k != 'missing']
+        self.get_logger().warning(
+            f'DAQ sample at t = {stamp / 1e9:.6f} s: {", ".join(what) or "gap"}'
+            + ('; ignored' if missing is None else f'; {missing} sample(s) missing before it'),
+            throttle_duration_sec=1.0)
 
 
 main = main_for(SensorPublisher)

@@ -1,0 +1,356 @@
+"""Fault injection and input checks of the node graph, ROS-free (numpy only).
+
+Three small pieces that the nodes wrap:
+
+- :class:`FaultInjector`: seeded, deterministic corruption of a sample stream (drop, NaN,
+  spike, extra noise, a frozen reading), as a flaky DAQ or network would produce it. The
+  draws are made once per sample in sample order, so a run is repeatable for a seed.
+- :class:`SampleGuard`: the consumer's defence: a non-finite value or a spike (a jump from
+  the last accepted value larger than the signal can make in one sample) is rejected and
+  replaced by the last accepted value (sample and hold), and counted; after
+  ``max_rejects`` rejections in a row the new level is accepted (the signal did move).
+- :class:`StreamTracker`: sample bookkeeping of a stamped stream: repeated or older samples
+  (also after a time jump backwards) are ignored, gaps are counted, stale samples (older
+  than a maximum age against the receiver's clock) are ignored, and stamp spacings that are
+  not a whole number of the receiver's own sample periods reveal a sample-rate mismatch
+  between nodes.
+
+:class:`LimitMonitor` watches the measured root moment against the allowable level, so that a
+run that exceeds it (for whatever reason) never does so silently.
+
+:func:`check_output_path` refuses an output file that cannot be written or a file system
+without room for it, before a run starts.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .params import check_range
+
+#: Status flag of a run whose measured root moment exceeded the allowable level
+#: (:class:`LimitMonitor`).
+LIMIT_FLAG = 'limit_exceeded'
+#: What :meth:`FaultInjector.sample` returns for a sample.
+KEEP, DROP, NAN, SPIKE, FROZEN = 'keep', 'drop', 'nan', 'spike', 'frozen'
+
+
+@dataclass(frozen=True)
+class FaultParams:
+    """Faults injected into one sample stream (all off by default).
+
+    Parameters
+    ----------
+    drop_ratio : float
+        Probability that a sample is not published [-].
+    nan_ratio : float
+        Probability that a sample's value is replaced by NaN [-].
+    spike_ratio : float
+        Probability that a sample's value gets a spike of ``spike_n_m`` (random sign) [-].
+    spike_n_m : float
+        Spike height, as root bending moment [N m].
+    noise_n_m : float
+        Standard deviation of extra white noise on the value, as root moment [N m].
+    freeze_start_s : float
+        Time after the stream's first active sample at which the value freezes (the last
+        value is repeated) [s]; negative disables the freeze.
+    freeze_duration_s : float
+        How long the value stays frozen [s].
+    seed : int
+        Seed of the draws [-].
+    """
+
+    drop_ratio: float = 0.0
+    nan_ratio: float = 0.0
+    spike_ratio: float = 0.0
+    spike_n_m: float = 0.05
+    noise_n_m: float = 0.0
+    freeze_start_s: float = -1.0
+    freeze_duration_s: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ('drop_ratio', 'nan_ratio', 'spike_ratio'):
+            check_range(f'fault_{name}', getattr(self, name), 0.0, 1.0)
+        if self.drop_ratio + self.nan_ratio + self.spike_ratio > 1.0:
+            raise ValueError('fault_drop_ratio + fault_nan_ratio + fault_spike_ratio = '
+                             f'{self.drop_ratio + self.nan_ratio + self.spike_ratio!r} is out '
+                             'of range; allowed range [0.0, 1.0]')
+        check_range('fault_spike_n_m', self.spike_n_m, 0.0, 1e6)
+        check_range('fault_noise_n_m', self.noise_n_m, 0.0, 1e6)
+        check_range('fault_freeze_start_s', self.freeze_start_s, -1.0, 3600.0)
+        check_range('fault_freeze_duration_s', self.freeze_duration_s, 0.0, 3600.0)
+        check_range('fault_seed', self.seed, 0, 2 ** 63 - 1)
+
+    @property
+    def active(self) -> bool:
+        """Whether any fault is injected."""
+        return (self.drop_ratio > 0.0 or self.nan_ratio > 0.0 or self.spike_ratio > 0.0
+                or self.noise_n_m > 0.0 or (self.freeze_start_s >= 0.0
+                                            and self.freeze_duration_s > 0.0))
+
+
+class FaultInjector:
+    """Seeded corruption of a scalar sample stream (see :class:`FaultParams`).
+
+    Parameters
+    ----------
+    params : FaultParams
+        The faults.
+    dt_s : float
+        Sample period [s] (for the freeze window).
+    """
+
+    def __init__(self, params: FaultParams, dt_s: float):
+        self.params = params
+        self.dt_s = dt_s
+        self._rng = np.random.default_rng(params.seed)
+        self.counts = {DROP: 0, NAN: 0, SPIKE: 0, FROZEN: 0}
+        self._k = 0
+        self._frozen = None
+        p = params
+        self._freeze = ((int(round(p.freeze_start_s / dt_s)),
+                         int(round((p.freeze_start_s + p.freeze_duration_s) / dt_s)))
+                        if p.freeze_start_s >= 0.0 and p.freeze_duration_s > 0.0 else None)
+
+    def sample(self, value: float) -> tuple[str, float]:
+        """(what happened, the value to publish) for the next sample of the stream.
+
+        Exactly two uniform and one normal draw per sample, whatever happens, so that the
+        faults of later samples do not depend on those of earlier ones.
+        """
+        p = self.params
+        u, sign = self._rng.random(2)
+        noise = float(self._rng.standard_normal()) * p.noise_n_m
+        k, self._k = self._k, self._k + 1
+        if self._freeze is not None and self._freeze[0] <= k < self._freeze[1]:
+            if self._frozen is None:
+                self._frozen = value
+            self.counts[FROZEN] += 1
+            return FROZEN, self._frozen
+        self._frozen = None
+        value = value + noise
+        if u < p.drop_ratio:
+            self.counts[DROP] += 1
+            return DROP, value
+        if u < p.drop_ratio + p.nan_ratio:
+            self.counts[NAN] += 1
+            return NAN, math.nan
+        if u < p.drop_ratio + p.nan_ratio + p.spike_ratio:
+            self.counts[SPIKE] += 1
+            return SPIKE, value + (p.spike_n_m if sign < 0.5 else -p.spike_n_m)
+        return KEEP, value
+
+
+class LimitMonitor:
+    """Detects a measured root moment above the allowable level, beyond the gauge noise.
+
+    The moving mean of the last ``window`` measured moments is compared with the allowable
+    moment plus ``sigmas`` standard deviations of that mean's noise (the gauge noise over
+    the square root of ``window``): with Table 1's noise, 5 samples and 4 sigma, a mean
+    above 1.056 x the allowable level. The means are the same whatever the chunking of the
+    stream (a fixed-order sum over the window), so the offline harness and the controller
+    node flag the same runs.
+
+    Parameters
+    ----------
+    allowable_n_m : float
+        Allowable root moment [N m].
+    noise_std_n_m : float
+        Standard deviation of the measured moment's noise [N m].
+    window : int
+        Samples in the moving mean.
+    sigmas : float
+        Margin, in standard deviations of the mean's noise.
+    """
+
+    def __init__(self, allowable_n_m: float, noise_std_n_m: float, window: int = 5,
+                 sigmas: float = 4.0):
+        check_range('allowable_n_m', allowable_n_m, 0.0, None, low_open=True)
+        check_range('noise_std_n_m', noise_std_n_m, 0.0)
+        self.window = int(window)
+        self.allowable_n_m = float(allowable_n_m)
+        self.threshold_n_m = allowable_n_m + sigmas * noise_std_n_m / math.sqrt(self.window)
+        self._tail = np.zeros(0)
+        self.peak_ratio = 0.0
+        self.exceeded_at = None
+        self._seen = 0
+
+    def observe(self, moment_n_m) -> bool:
+        """Add measured moments; True if this call first found the level exceeded."""
+        x = np.concatenate([self._tail, np.asarray(moment_n_m, dtype=float)])
+        n = x.size - self.window + 1
+        first = False
+        if n > 0:
+            total = x[:n].copy()
+            for i in range(1, self.window):
+                total += x[i:i + n]
+            mean = np.abs(total / self.window)
+            over = np.flatnonzero(mean > self.threshold_n_m)
+            self.peak_ratio = max(self.peak_ratio, float(mean.max()) / self.allowable_n_m)
+            if over.size and self.exceeded_at is None:
+                # Sample index (from the first observed) of the last sample of that window.
+                self.exceeded_at = self._seen - self._tail.size + int(over[0]) + self.window - 1
+                first = True
+        self._seen += np.asarray(moment_n_m).size
+        self._tail = x[-(self.window - 1):] if self.window > 1 else np.zeros(0)
+        return first
+
+    @property
+    def exceeded(self) -> bool:
+        """Whether the level was exceeded so far."""
+        return self.exceeded_at is not None
+
+
+class SampleGuard:
+    """Rejects non-finite values and spikes of a stream, holding the last accepted value.
+
+    Parameters
+    ----------
+    spike_limits : sequence of float or None
+        Per channel, the largest plausible change from the last accepted value in one sample
+        (``None``: no spike check on that channel).
+    max_rejects : int
+        After this many spike rejections in a row the value is accepted as the new level.
+    """
+
+    def __init__(self, spike_limits, max_rejects: int = 5):
+        self.spike_limits = tuple(spike_limits)
+        self.max_rejects = int(max_rejects)
+        self.last = None
+        self.run = 0
+        self.counts = {'non_finite': 0, 'spike': 0}
+
+    def check(self, values, missing: int = 0) -> tuple[tuple, str | None]:
+        """(the values to use, the reason they were replaced or None).
+
+        ``missing`` samples lost since the last one widen the spike limits in proportion
+        (the signal moves on while samples are lost).
+        """
+        values = tuple(float(v) for v in values)
+        widen = 1 + max(0, int(missing))
+        if not all(math.isfinite(v) for v in values):
+            return self._reject(values, 'non_finite')
+        if self.last is not None and self.run < self.max_rejects:
+            for value, last, limit in zip(values, self.last, self.spike_limits):
+                if limit is not None and abs(value - last) > limit * widen:
+                    self.run += 1
+                    return self._reject(values, 'spike')
+        self.last = values
+        self.run = 0
+        return values, None
+
+    def _reject(self, values: tuple, reason: str) -> tuple[tuple, str]:
+        self.counts[reason] += 1
+        if self.last is None:
+            # Nothing to hold yet: zero for the non-finite channels.
+            return tuple(v if math.isfinite(v) else 0.0 for v in values), reason
+        return self.last, reason
+
+
+class StreamTracker:
+    """Order, gaps, staleness and rate of a stream stamped with its sample times.
+
+    Parameters
+    ----------
+    sample_rate_hz : float
+        The receiver's own sample rate [Hz].
+    max_age_s : float
+        A sample older than this against the receiver's clock is stale [s]; 0 disables it.
+    """
+
+    RATE_TOLERANCE = 0.05
+
+    def __init__(self, sample_rate_hz: float, max_age_s: float = 0.0):
+        self.dt_ns = 1e9 / sample_rate_hz
+        self.max_age_ns = max_age_s * 1e9
+        self.last_ns = None
+        self.counts = {'older': 0, 'gaps': 0, 'missing': 0, 'stale': 0, 'rate_mismatch': 0}
+
+    def accept(self, stamp_ns: int, now_ns: int | None = None) -> int | None:
+        """Number of samples missing before this one (0 if none), or None to ignore it."""
+        if self.max_age_ns > 0.0 and now_ns is not None and now_ns - stamp_ns > self.max_age_ns:
+            self.counts['stale'] += 1
+            return None
+        if self.last_ns is None:
+            self.last_ns = stamp_ns
+            return 0
+        steps = (stamp_ns - self.last_ns) / self.dt_ns
+        if steps <= 0.0:
+            self.counts['older'] += 1
+            return None
+        whole = round(steps)
+        if whole < 1 or abs(steps - whole) > self.RATE_TOLERANCE:
+            # Spacing not a whole number of own periods: the sender runs at another rate.
+            self.counts['rate_mismatch'] += 1
+            if whole < 1:
+                return None
+        self.last_ns = stamp_ns
+        missing = int(whole) - 1
+        if missing > 0:
+            self.counts['gaps'] += 1
+            self.counts['missing'] += missing
+        return missing
+
+
+def interpolate(last: tuple, new: tuple, missing: int) -> list[tuple]:
+    """``missing`` samples linearly between the samples ``last`` and ``new`` (excluded)."""
+    a, b = np.asarray(last, dtype=float), np.asarray(new, dtype=float)
+    return [tuple(a + (b - a) * (j + 1) / (missing + 1)) for j in range(missing)]
+
+
+def check_output_path(path, min_free_bytes: int = 0) -> Path:
+    """Refuse an output file that cannot be written, before a run starts.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to be (over)written.
+    min_free_bytes : int
+        Free space the file system must have [bytes].
+
+    Returns
+    -------
+    Path
+        The resolved path.
+
+    Raises
+    ------
+    ValueError
+        If the directory does not exist or is not writable, the path is a directory or not
+        a regular file, or the file system has less than ``min_free_bytes`` free; the
+        message names the path and the figures.
+    """
+    out = Path(path).expanduser().resolve()
+    folder = out.parent
+    if out.is_dir():
+        raise ValueError(f'output path {str(out)!r} is a directory; give a file name')
+    if out.exists() and not out.is_file():
+        raise ValueError(f'output path {str(out)!r} is not a regular file')
+    if not folder.is_dir():
+        raise ValueError(f'output path {str(out)!r}: directory {str(folder)!r} does not exist')
+    if not os.access(folder, os.W_OK | os.X_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise ValueError(f'output path {str(out)!r} is not writable')
+    probe = folder / f'.{out.name}.probe-{os.getpid()}'
+    try:
+        with open(probe, 'wb') as stream:
+            stream.write(b'\0' * 4096)
+            stream.flush()
+            os.fsync(stream.fileno())
+    except OSError as exc:
+        raise ValueError(f'output path {str(out)!r} cannot be written: {exc.strerror}') from None
+    finally:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
+    free = shutil.disk_usage(folder).free
+    if free < min_free_bytes:
+        raise ValueError(f'output path {str(out)!r}: {free} bytes free on its file system, '
+                         f'{min_free_bytes} needed (allowed range [{min_free_bytes}, inf))')
+    return out

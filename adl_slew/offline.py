@@ -1,0 +1,554 @@
+"""Offline bags and offline estimation: recorded runs without a running graph or rclpy.
+
+Two directions, both with ``mcap`` / ``mcap_ros2`` and numpy only (rclpy is never imported):
+
+:func:`write_offline_bag`
+    A core :class:`~adl_slew.core.simulate.SimulationResult` as an MCAP file with the topics,
+    types, QoS metadata, field mapping and stamps the graph's ``recorder`` writes
+    (``docs/topic_contract.md``), serialized to CDR by ``mcap_ros2`` from the schema text, and
+    with the ``adl_slew.run`` metadata record (mode ``offline``). So ``compare``, ``estimate``,
+    rosbags, Foxglove and ``ros2 bag`` treat an offline run like a recorded graph run.
+    What an offline run does not hold is made the way the graph makes it: the estimates (and
+    ETFE spectra) are computed on the windows the ``etfe_estimator`` node uses
+    (:func:`run_estimates`, which reproduces the simulation's estimates exactly), the true hub
+    rate by propagating the plant under the recorded torque, the encoder counts from the
+    measured angle (an exact integer multiple of the count).
+:func:`estimate_recording` (``adl-slew estimate FILE.mcap``)
+    Re-runs any core estimator on a recorded run with the live windows: the maneuver starts at
+    the first non-zero torque command, t* is found by the core ``TStarDetector`` on the
+    measured root moment, and the windows end at ``estimation_window_ends`` (the node's code
+    path). Each result is shown beside the live estimate recorded in the bag.
+
+Offline bags are stamped from ``OFFLINE_START_NS`` (sample k at ``k / sample_rate_hz``), and
+every message is logged at its stamp.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from adl_slew.core.controllers import TStarDetector
+from adl_slew.core.estimators import ESTIMATORS, EstimationWindow, FrequencyEstimate, estimate
+from adl_slew.core.params import (ESTIMATOR_NAMES, TestbedConfig, check_choice,
+                                  estimation_window_ends, load_config)
+from adl_slew.core.plant import Plant, modal_model
+from adl_slew.core.simulate import SimulationResult, noise_std_n_m
+from adl_slew.recorder import (RUN_METADATA_NAME, McapRecordingWriter, RunInfo,
+                               check_mcap_file, message_definition, qos_metadata,
+                               read_recording, read_run_info, run_metadata, type_hash)
+
+NS_PER_S = 1_000_000_000
+#: Stamp of sample 0 of an offline bag [ns].
+OFFLINE_START_NS = 0
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+WRENCH = 'geometry_msgs/msg/WrenchStamped'
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+#: The recorded topics of ``adl_slew.nodes.contract`` (name as recorded, type, QoS class), in
+#: the recorder's order; a test checks this table against the contract.
+RECORDED_TOPICS = (
+    ('/daq/raw', JOINT_STATE, 'stream'),
+    ('/ground_truth/joint_states', JOINT_STATE, 'stream'),
+    ('/sensors/joint_states', JOINT_STATE, 'stream'),
+    ('/torque_command', WRENCH, 'stream'),
+    ('/estimate', DIAGNOSTIC_ARRAY, 'latched'),
+    ('/estimate/diagnostics', DIAGNOSTIC_ARRAY, 'latched'),
+    ('/controller/status', DIAGNOSTIC_ARRAY, 'latched'),
+    ('/diagnostics', DIAGNOSTIC_ARRAY, 'latched'),
+)
+#: Offered QoS of each class (``contract.STREAM`` / ``contract.LATCHED``): (reliable,
+#: transient local, depth).
+QOS = {'stream': (True, False, 1000), 'latched': (True, True, 1)}
+HUB_JOINT, BEAM_ROOT_JOINT = 'hub_joint', 'beam_root_joint'
+DAQ_CHANNELS = ('hub_encoder_counts', 'root_gauge_v')
+HUB_FRAME = 'hub'
+#: ``diagnostic_msgs/DiagnosticStatus`` levels.
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR = 0, 1, 2
+
+
+def sample_time_ns(start_ns: int, k: int, sample_rate_hz: float) -> int:
+    """Stamp of sample ``k`` of a stream that started at ``start_ns`` [ns] (as the nodes)."""
+    return int(start_ns) + int(round(k * NS_PER_S / sample_rate_hz))
+
+
+# ----------------------------------------------------------------------------- estimates
+@dataclass(frozen=True)
+class WindowResult:
+    """One estimator run on a recorded (or simulated) window.
+
+    Attributes
+    ----------
+    window : str
+        ``initial``, ``refined_1``, ... as the estimator node names them.
+    n_samples : int
+        Window length (samples 0..n-1 from the maneuver start) [-].
+    estimate : FrequencyEstimate or None
+        The result (None if the estimator refused the window).
+    error : str or None
+        The estimator's message when it failed.
+    compute_time_s : float
+        Wall time of the estimator call [s].
+    """
+
+    window: str
+    n_samples: int
+    estimate: FrequencyEstimate | None
+    error: str | None
+    compute_time_s: float
+
+
+def window_name(index: int) -> str:
+    """Name of the estimator node's window number ``index`` (0: ``initial``)."""
+    return 'initial' if index == 0 else f'refined_{index}'
+
+
+def run_estimates(cfg: TestbedConfig, estimator: str, torque_n_m: np.ndarray,
+                  moment_n_m: np.ndarray) -> tuple:
+    """t* and the estimator runs on the live windows of one maneuver.
+
+    The t* detector of the core runs over the measured moment from the maneuver start; the
+    windows end at :func:`adl_slew.core.params.estimation_window_ends`; a window that the
+    record does not cover is left out.
+
+    Parameters
+    ----------
+    cfg : TestbedConfig
+        The run's configuration (trigger level, windows, model, noise level).
+    estimator : str
+        A key of ``ESTIMATORS``.
+    torque_n_m, moment_n_m : np.ndarray
+        Commanded torque and measured root moment from the maneuver start [N m].
+
+    Returns
+    -------
+    tuple
+        ``(k_star, [WindowResult, ...])``; ``k_star`` is None if the moment never reached the
+        trigger level (then there is no window).
+    """
+    check_choice('estimator', estimator, ESTIMATOR_NAMES)
+    ctl = cfg.controller
+    detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
+    detector.observe(np.asarray(moment_n_m))
+    if detector.k_star is None:
+        return None, []
+    dt = cfg.maneuver.dt_s
+    model = modal_model(cfg.plant)
+    out = []
+    available = min(len(torque_n_m), len(moment_n_m))
+    for i, n in enumerate(estimation_window_ends(detector.k_star, cfg.estimator, dt)):
+        if n > available:
+            break
+        t0 = time.perf_counter()
+        try:
+            window = EstimationWindow(torque_n_m=np.asarray(torque_n_m[:n], dtype=float),
+                                      moment_n_m=np.asarray(moment_n_m[:n], dtype=float),
+                                      dt_s=dt, noise_std_n_m=noise_std_n_m(cfg))
+            result, error = estimate(estimator, window, model, cfg.estimator), None
+        except ValueError as exc:
+            result, error = None, str(exc)
+        out.append(WindowResult(window_name(i), n, result, error, time.perf_counter() - t0))
+    return detector.k_star, out
+
+
+# ----------------------------------------------------------------------------- writing
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, complex):
+        return [value.real, value.imag]
+    raise TypeError(f'{type(value).__name__} is not JSON serializable')
+
+
+def _diagnostic_array(stamp_ns: int, name: str, values: dict, level: int = LEVEL_OK,
+                      message: str = '') -> dict:
+    """A ``diagnostic_msgs/DiagnosticArray`` with one status, values JSON-encoded (as the
+    nodes' ``conversions.diagnostic_array``), as a message dict for ``mcap_ros2``."""
+    return {'header': _header(stamp_ns, ''), 'status': [{
+        'level': level, 'name': name, 'message': message, 'hardware_id': 'adl_slew',
+        'values': [{'key': str(k), 'value': json.dumps(v, default=_jsonable)}
+                   for k, v in values.items()]}]}
+
+
+def _header(stamp_ns: int, frame_id: str) -> dict:
+    stamp_ns = int(stamp_ns)
+    return {'stamp': {'sec': stamp_ns // NS_PER_S, 'nanosec': stamp_ns % NS_PER_S},
+            'frame_id': frame_id}
+
+
+def _joint_state(stamp_ns: int, angle: float, rate: float, moment: float,
+                 torque: float) -> dict:
+    nan = math.nan
+    return {'header': _header(stamp_ns, ''), 'name': [HUB_JOINT, BEAM_ROOT_JOINT],
+            'position': [angle, nan], 'velocity': [rate, nan], 'effort': [torque, moment]}
+
+
+def _true_rate(result: SimulationResult, dt_s: float) -> np.ndarray:
+    """The plant's hub rate under the run's torque (the simulation does not keep it)."""
+    plant = Plant(result.plant, dt_s)
+    torque = result.torque_n_m
+    rate = np.empty(torque.size)
+    edges = np.concatenate([[0], np.flatnonzero(np.diff(torque)) + 1, [torque.size]])
+    for a, b in zip(edges[:-1], edges[1:]):
+        states = plant.trajectory(float(torque[a]), int(b - a))
+        rate[a:b] = plant.outputs(states[:, :-1]).hub_rate_rad_s
+        plant.state = states[:, -1].copy()
+    return rate
+
+
+def _estimate_values(common: dict, result: FrequencyEstimate, k_star: int, cfg) -> dict:
+    from adl_slew.core import dl
+
+    values = dict(common)
+    values.update({'estimator': result.estimator,
+                   'omega_1_rad_s': float(result.omega_1_rad_s),
+                   'omega_2_rad_s': float(result.omega_2_rad_s),
+                   'static_gain_n_m_per_n_m': (None if result.static_gain_n_m_per_n_m is None
+                                               else float(result.static_gain_n_m_per_n_m)),
+                   'n_samples': int(result.n_samples)})
+    values['dl_ratio'] = dl.dl_from_t_star(result.omega_1_rad_s, k_star * cfg.maneuver.dt_s,
+                                           cfg.controller.trigger_fraction)
+    return values
+
+
+def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
+                      label: str | None = None, source: str = 'adl_slew.offline') -> Path:
+    """Write a simulated run as an MCAP file laid out as the graph's recording.
+
+    Parameters
+    ----------
+    path : path-like
+        Output ``.mcap`` (overwritten).
+    result : SimulationResult
+        From :func:`adl_slew.core.simulate.simulate`.
+    cfg : TestbedConfig
+        The configuration the run was simulated with (``result.plant`` is the plant); stored
+        in the run metadata with the estimator the run used.
+    label : str or None
+        Name of the run in comparisons (e.g. ``adl_paper``), stored as ``label`` in the run
+        metadata; default the controller's name.
+    source : str
+        What made the file (run metadata ``source``).
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    path = Path(path)
+    rate_hz = cfg.maneuver.sample_rate_hz
+    dt = cfg.maneuver.dt_s
+    is_adl = result.controller == 'adl'
+    est_name = result.estimator if is_adl and result.estimator else cfg.estimator.name
+    cfg_run = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator,
+                                                                     name=est_name))
+    start = OFFLINE_START_NS
+    n = result.t_s.size
+    stamps = [sample_time_ns(start, k, rate_hz) for k in range(n)]
+    encoders = {}
+    for _, type_name, _ in RECORDED_TOPICS:
+        if type_name not in encoders:
+            encoders[type_name] = serialize_dynamic(type_name,
+                                                    message_definition(type_name))[type_name]
+    records = []  # (log time, order, topic, message dict)
+
+    def put(topic: str, stamp_ns: int, message: dict, order: int) -> None:
+        records.append((stamp_ns, order, topic, message))
+
+    meas = result.measured
+    counts_per_rad = cfg.sensors.encoder_counts_per_rev / (2.0 * math.pi)
+    counts = np.rint(meas.hub_angle_rad * counts_per_rad)
+    true_rate = _true_rate(result, dt)
+    limit = result.plant.max_torque_n_m
+    applied = np.clip(result.torque_n_m, -limit, limit)
+    for k in range(n):
+        stamp = stamps[k]
+        put('/torque_command', stamp, {
+            'header': _header(stamp, HUB_FRAME), 'wrench': {
+                'force': {'x': 0.0, 'y': 0.0, 'z': 0.0},
+                'torque': {'x': 0.0, 'y': 0.0, 'z': float(result.torque_n_m[k])}}}, 0)
+        put('/daq/raw', stamp, {'header': _header(stamp, ''), 'name': list(DAQ_CHANNELS),
+                                'position': [float(counts[k]), float(meas.gauge_v[k])],
+                                'velocity': [], 'effort': []}, 1)
+        put('/ground_truth/joint_states', stamp, _joint_state(
+            stamp, float(result.hub_angle_rad[k]), float(true_rate[k]),
+            float(result.root_moment_n_m[k]), float(applied[k])), 2)
+        put('/sensors/joint_states', stamp, _joint_state(
+            stamp, float(meas.hub_angle_rad[k]), float(meas.hub_rate_rad_s[k]),
+            float(meas.root_moment_n_m[k]), math.nan), 3)
+    applied_estimates = []
+    if is_adl:
+        k_star, windows = run_estimates(cfg_run, est_name, result.torque_n_m,
+                                        meas.root_moment_n_m)
+        for w in windows:
+            stamp = sample_time_ns(start, w.n_samples - 1, rate_hz)
+            common = {'maneuver_start_ns': start, 'window': w.window,
+                      'n_samples': w.n_samples, 't_star_s': k_star * dt, 'estimator': est_name}
+            if w.estimate is None:
+                put('/estimate', stamp, _diagnostic_array(stamp, 'estimate', common,
+                                                          LEVEL_ERROR, w.error), 4)
+                continue
+            applied_estimates.append(w.estimate.omega_1_rad_s)
+            values = _estimate_values(common, w.estimate, k_star, cfg_run)
+            values['compute_time_s'] = w.compute_time_s
+            put('/estimate', stamp, _diagnostic_array(
+                stamp, 'estimate', values, LEVEL_OK,
+                f'{w.window}: omega_1 = {w.estimate.omega_1_rad_s:.4f} rad/s'), 4)
+            diagnostics = dict(common)
+            diagnostics.update(w.estimate.diagnostics)
+            put('/estimate/diagnostics', stamp, _diagnostic_array(
+                stamp, 'estimate/diagnostics', diagnostics, LEVEL_OK, w.window), 5)
+    status = dataclasses.asdict(result.status)
+    values = {'state': 'done', 'controller': result.controller,
+              'estimator': est_name if is_adl else None, 'maneuver_start_ns': start,
+              'samples': n}
+    values.update(status)
+    values['estimates_applied_omega_1_rad_s'] = applied_estimates
+    end = sample_time_ns(start, n, rate_hz)
+    put('/controller/status', end, _diagnostic_array(
+        end, 'controller/status', values, LEVEL_WARN if status['flags'] else LEVEL_OK,
+        f'done, phase {status["phase"]}'), 6)
+    put('/diagnostics', start, _diagnostic_array(start, 'simulate', {'mode': 'offline',
+                                                                     'source': source}), 7)
+    records.sort(key=lambda r: (r[0], r[1]))
+
+    writer = McapRecordingWriter(path)
+    try:
+        metadata = run_metadata(cfg_run, result.plant, result.controller,
+                                est_name if is_adl else None, result.seed, 'offline', source)
+        metadata['label'] = label or result.controller
+        writer.add_metadata(RUN_METADATA_NAME, metadata)
+        types = {}
+        for topic, type_name, qos in RECORDED_TOPICS:
+            types[topic] = type_name
+            reliable, transient, depth = QOS[qos]
+            hashed = type_hash(type_name)
+            writer.add_raw_channel(topic, type_name, message_definition(type_name).encode(),
+                                   dict({'offered_qos_profiles': qos_metadata(
+                                       reliable, transient, depth)},
+                                       **({'topic_type_hash': hashed} if hashed else {})))
+        for stamp, _, topic, message in records:
+            writer.write(topic, encoders[types[topic]](message), stamp, stamp)
+    finally:
+        writer.close()
+    return path
+
+
+# ----------------------------------------------------------------------------- reading
+@dataclass(frozen=True)
+class RecordedManeuver:
+    """The estimator's inputs of one recorded maneuver (see :func:`recorded_maneuver`)."""
+
+    start_ns: int
+    torque_n_m: np.ndarray
+    moment_n_m: np.ndarray
+    live: list
+
+
+def recorded_maneuver(rec, cfg: TestbedConfig) -> RecordedManeuver:
+    """Torque and measured moment of the last maneuver of a recording, as the node buffers them.
+
+    The maneuver is the one of the last ``done`` controller status (the first one in the
+    file if none is done, e.g. a recovered bag); as in ``etfe_estimator`` it starts at the
+    first non-zero torque command from then on, the torque of a missing command is the last
+    one held, and the measured moment runs over the consecutive samples from the start.
+
+    Raises
+    ------
+    ValueError
+        If the recording holds no non-zero torque command or no measurement from its start.
+    """
+    cmd, meas = rec.command, rec.measurement
+    done = [s for s in rec.status if s.get('state') == 'done']
+    after = int(done[-1]['maneuver_start_ns']) if done else None
+    stamps = cmd.get('stamp_ns', np.zeros(0, dtype=np.int64))
+    torque = cmd.get('torque_n_m', np.zeros(0))
+    moving = (torque != 0.0) & (stamps >= after if after is not None else True)
+    if not np.any(moving):
+        raise ValueError('the recording holds no non-zero torque command (no maneuver)')
+    first = int(np.flatnonzero(moving)[0])
+    start = int(stamps[first])
+    rate = cfg.maneuver.sample_rate_hz
+    k = np.round((stamps[first:] - start) * rate / NS_PER_S).astype(np.int64)
+    keep = np.concatenate([[True], np.diff(k) > 0])  # repeated commands: the first counts
+    k, values = k[keep], torque[first:][keep]
+    held = values[np.searchsorted(k, np.arange(k[-1] + 1), side='right') - 1]
+    km = np.round((meas['stamp_ns'] - start) * rate / NS_PER_S).astype(np.int64)
+    km_keep = km >= 0
+    km, moment = km[km_keep], meas['root_moment_n_m'][km_keep]
+    _, first_of = np.unique(km, return_index=True)
+    km, moment = km[first_of], moment[first_of]
+    gaps = np.flatnonzero(km != np.arange(km.size))
+    length = int(gaps[0]) if gaps.size else int(km.size)
+    if length == 0:
+        raise ValueError(f'the recording has no measurement at the maneuver start '
+                         f'({start / 1e9:.6f} s)')
+    live = [e for e in rec.estimates if e.get('maneuver_start_ns') == start]
+    return RecordedManeuver(start, held, moment[:length], live)
+
+
+def run_config(path, config: str | None = None) -> tuple:
+    """(RunInfo or None, TestbedConfig, plant) of a recording.
+
+    The run metadata gives the configuration and the plant; ``config`` (a YAML file) is used
+    instead when given, and the package's default configuration when the file has no run
+    metadata (the plant is then taken to be the model).
+    """
+    info = read_run_info(path)
+    if config is not None:
+        cfg = load_config(config)
+        return info, cfg, info.plant if info is not None else cfg.plant
+    if info is None:
+        cfg = load_config()
+        return None, cfg, cfg.plant
+    return info, info.config, info.plant
+
+
+def estimate_recording(path, estimator: str | None = None, config: str | None = None) -> dict:
+    """Re-run an estimator on a recorded run with the live windows (see the module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.mcap`` file.
+    estimator : str or None
+        A key of ``ESTIMATORS``; default the one the run used.
+    config : str or None
+        A configuration YAML to use instead of the one recorded in the file.
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``file``, ``estimator``, ``maneuver_start_ns``, ``k_star``, ``t_star_s``,
+        ``omega_1_true_rad_s`` and ``omega_2_true_rad_s`` (of the recorded plant),
+        ``run`` (the run metadata or None) and ``windows``: per window ``window``,
+        ``n_samples``, ``omega_1_rad_s``, ``omega_2_rad_s``, ``static_gain_n_m_per_n_m``,
+        ``omega_1_error_ratio`` (vs the true plant), ``error``, ``compute_time_s``, the
+        recorded ``live`` estimate of that window (or None) and ``equal_to_live`` (True when
+        the same estimator gives bit-identical omega_1 and omega_2).
+    """
+    path = check_mcap_file(path, 'FILE')
+    info, cfg, plant = run_config(path, config)
+    rec = read_recording(path)
+    maneuver = recorded_maneuver(rec, cfg)
+    name = estimator or (info.estimator if info is not None else None)
+    if name is None:
+        name = maneuver.live[0]['estimator'] if maneuver.live else cfg.estimator.name
+    check_choice('--estimator', name, sorted(ESTIMATORS))
+    cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, name=name))
+    k_star, windows = run_estimates(cfg, name, maneuver.torque_n_m, maneuver.moment_n_m)
+    true = modal_model(plant).flexible_omega_rad_s
+    live_by_n = {}
+    for e in maneuver.live:
+        live_by_n[e.get('n_samples')] = e
+    rows = []
+    for w in windows:
+        live = live_by_n.get(w.n_samples)
+        est = w.estimate
+        row = {'window': w.window, 'n_samples': w.n_samples,
+               'omega_1_rad_s': None if est is None else est.omega_1_rad_s,
+               'omega_2_rad_s': None if est is None else est.omega_2_rad_s,
+               'static_gain_n_m_per_n_m': None if est is None else est.static_gain_n_m_per_n_m,
+               'omega_1_error_ratio': (None if est is None
+                                       else est.omega_1_rad_s / float(true[0]) - 1.0),
+               'error': w.error, 'compute_time_s': w.compute_time_s,
+               'live': None if live is None else {
+                   key: live.get(key) for key in ('estimator', 'omega_1_rad_s',
+                                                  'omega_2_rad_s', 'static_gain_n_m_per_n_m',
+                                                  'level', 'message')}}
+        row['equal_to_live'] = bool(
+            live is not None and est is not None and live.get('estimator') == name
+            and live.get('omega_1_rad_s') == est.omega_1_rad_s
+            and live.get('omega_2_rad_s') == est.omega_2_rad_s)
+        rows.append(row)
+    dt = cfg.maneuver.dt_s
+    return {'file': str(path), 'estimator': name, 'maneuver_start_ns': maneuver.start_ns,
+            'k_star': k_star, 't_star_s': None if k_star is None else k_star * dt,
+            'omega_1_true_rad_s': float(true[0]), 'omega_2_true_rad_s': float(true[1]),
+            'run': None if info is None else _run_dict(info), 'windows': rows}
+
+
+def _run_dict(info: RunInfo) -> dict:
+    return {'controller': info.controller, 'estimator': info.estimator, 'seed': info.seed,
+            'mode': info.mode, 'source': info.source,
+            'package_version': info.package_version, 'created_utc': info.created_utc,
+            'plant_ei_n_m2': info.plant.flexural_rigidity_n_m2,
+            'model_ei_n_m2': info.config.plant.flexural_rigidity_n_m2}
+
+
+def _print_estimates(out: dict) -> None:
+    run = out['run']
+    if run is None:
+        print('run: no adl_slew.run metadata in the file: default configuration, plant = model')
+    else:
+        print(f'run: {run["controller"]} (estimator {run["estimator"]}), seed {run["seed"]}, '
+              f'plant EI {run["plant_ei_n_m2"]:.5g} N m^2 '
+              f'(x{run["plant_ei_n_m2"] / run["model_ei_n_m2"]:.3f} of the model), '
+              f'{run["mode"]} ({run["source"]})')
+    if out['k_star'] is None:
+        print('t*: the measured moment never reached the trigger level: no window')
+        return
+    print(f'estimator {out["estimator"]}; maneuver start {out["maneuver_start_ns"] / 1e9:.6f} s; '
+          f't* = {out["t_star_s"]:.3f} s (sample {out["k_star"]}); true omega_1 = '
+          f'{out["omega_1_true_rad_s"]:.4f} rad/s, omega_2 = {out["omega_2_true_rad_s"]:.4f} '
+          'rad/s')
+    print(f'{"window":10s} {"n":>5s} {"omega_2 [rad/s]":>15s} {"omega_1 [rad/s]":>15s} '
+          f'{"err w1":>8s} | {"live omega_1":>12s} {"live omega_2":>12s} {"live est":>9s} '
+          f'{"equal":>5s}')
+
+    def num(value, width, digits=4):
+        return f'{value:{width}.{digits}f}' if value is not None else f'{"-":>{width}s}'
+    for row in out['windows']:
+        live = row['live'] or {}
+        err = (f'{100 * row["omega_1_error_ratio"]:+7.2f}%'
+               if row['omega_1_error_ratio'] is not None else f'{"-":>8s}')
+        print(f'{row["window"]:10s} {row["n_samples"]:5d} {num(row["omega_2_rad_s"], 15)} '
+              f'{num(row["omega_1_rad_s"], 15)} {err} | '
+              f'{num(live.get("omega_1_rad_s"), 12)} {num(live.get("omega_2_rad_s"), 12)} '
+              f'{str(live.get("estimator", "-")):>9s} '
+              f'{"yes" if row["equal_to_live"] else "no":>5s}')
+        if row['error']:
+            print(f'{"":10s} failed: {row["error"]}')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='adl-slew estimate',
+        description='Re-run a frequency estimator on a recorded run (MCAP) with the live '
+        'windows (t* and the refinements) and show it beside the live estimate.')
+    parser.add_argument('file', metavar='FILE.mcap', help='a recording (graph or offline)')
+    parser.add_argument('--estimator', default=None,
+                        help=f'one of {sorted(ESTIMATORS)} (default: the run\'s)')
+    parser.add_argument('--config', default=None,
+                        help='configuration YAML instead of the one recorded in the file')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    return parser
+
+
+def main(argv=None) -> int:
+    """``adl-slew estimate FILE.mcap [--estimator NAME] [--config YAML] [--json]``."""
+    args = build_parser().parse_args(argv)
+    try:
+        out = estimate_recording(args.file, args.estimator, args.config)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f'adl-slew estimate: error: {exc}', file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(out))
+    else:
+        _print_estimates(out)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,275 @@
+"""Fault injection and input checks: the ROS-free pieces (adl_slew.core.faults), and the nodes
+in one process (private context): rejection of NaN and spikes, gap filling, stale samples,
+a clock jump back, parameter refusals."""
+import math
+import shutil
+import time
+from unittest import mock
+
+import numpy as np
+import pytest
+
+from adl_slew.core.faults import (DROP, FROZEN, KEEP, NAN, SPIKE, FaultInjector, FaultParams,
+                                  SampleGuard, StreamTracker, check_output_path, interpolate)
+
+
+# ----------------------------------------------------------------------------- injector
+def test_injector_is_seeded_and_hits_the_rates():
+    params = FaultParams(drop_ratio=0.05, nan_ratio=0.02, spike_ratio=0.03, spike_n_m=0.1,
+                         seed=7)
+    runs = []
+    for _ in range(2):
+        inj = FaultInjector(params, 1e-3)
+        runs.append([inj.sample(0.0) for _ in range(20000)])
+    assert runs[0] == [r for r in runs[1]] or all(
+        a[0] == b[0] and (a[1] == b[1] or (math.isnan(a[1]) and math.isnan(b[1])))
+        for a, b in zip(*runs))
+    kinds = [k for k, _ in runs[0]]
+    n = len(kinds)
+    for kind, rate in ((DROP, 0.05), (NAN, 0.02), (SPIKE, 0.03)):
+        share = kinds.count(kind) / n
+        assert abs(share - rate) < 4 * math.sqrt(rate / n), (kind, share)
+    spikes = [v for k, v in runs[0] if k == SPIKE]
+    assert set(np.round(np.abs(spikes), 12)) == {0.1}
+    assert all(math.isnan(v) for k, v in runs[0] if k == NAN)
+    assert all(v == 0.0 for k, v in runs[0] if k == KEEP)
+
+
+def test_injector_noise_and_freeze():
+    inj = FaultInjector(FaultParams(noise_n_m=0.01, freeze_start_s=0.1,
+                                    freeze_duration_s=0.05, seed=1), 1e-3)
+    out = [inj.sample(float(k)) for k in range(300)]
+    frozen = [k for k, (kind, _) in enumerate(out) if kind == FROZEN]
+    assert frozen == list(range(100, 150))
+    assert {v for kind, v in out if kind == FROZEN} == {out[100][1]}
+    noise = np.array([v - k for k, (kind, v) in enumerate(out) if kind == KEEP])
+    assert 0.007 < noise.std() < 0.013
+
+
+@pytest.mark.parametrize('field, value', [('drop_ratio', -0.1), ('nan_ratio', 1.5),
+                                          ('spike_n_m', -1.0), ('freeze_start_s', -2.0)])
+def test_fault_params_refuse_bad_values(field, value):
+    with pytest.raises(ValueError, match=f'fault_{field} = '):
+        FaultParams(**{field: value})
+    with pytest.raises(ValueError, match='allowed range'):
+        FaultParams(drop_ratio=0.6, nan_ratio=0.6)
+
+
+# ----------------------------------------------------------------------------- guard
+def test_guard_rejects_non_finite_and_spikes_and_holds():
+    guard = SampleGuard([None, 0.005], max_rejects=3)
+    assert guard.check((1.0, 0.0)) == ((1.0, 0.0), None)
+    assert guard.check((1.1, 0.001)) == ((1.1, 0.001), None)
+    assert guard.check((math.nan, 0.001)) == ((1.1, 0.001), 'non_finite')
+    assert guard.check((1.2, math.inf)) == ((1.1, 0.001), 'non_finite')
+    assert guard.check((1.2, 0.05)) == ((1.1, 0.001), 'spike')
+    assert guard.check((1.2, 0.002)) == ((1.2, 0.002), None)
+    assert guard.counts == {'non_finite': 2, 'spike': 1}
+    # A real step: after max_rejects spikes in a row the new level is taken.
+    outs = [guard.check((1.2, 0.02))[1] for _ in range(5)]
+    assert outs == ['spike', 'spike', 'spike', None, None]
+
+
+# ----------------------------------------------------------------------------- tracker
+def test_tracker_gaps_older_stale_and_rate():
+    tr = StreamTracker(1000.0, max_age_s=0.1)
+    ms = 1_000_000
+    assert tr.accept(0, 0) == 0
+    assert tr.accept(ms, ms) == 0
+    assert tr.accept(4 * ms, 4 * ms) == 2      # two lost
+    assert tr.accept(4 * ms, 4 * ms) is None   # repeated
+    assert tr.accept(3 * ms, 5 * ms) is None   # older (e.g. after a clock jump back)
+    assert tr.accept(5 * ms, 500 * ms) is None  # stale
+    assert tr.accept(5 * ms + 3 * ms // 10, 6 * ms) == 0  # 1.3 periods: wrong rate
+    assert tr.counts == {'older': 2, 'gaps': 1, 'missing': 2, 'stale': 1, 'rate_mismatch': 1}
+    fast = StreamTracker(1000.0)
+    fast.accept(0)
+    assert fast.accept(ms // 2) is None and fast.counts['rate_mismatch'] == 1
+
+
+def test_interpolate():
+    assert interpolate((0.0, 10.0), (3.0, 40.0), 2) == [(1.0, 20.0), (2.0, 30.0)]
+    assert interpolate((0.0,), (1.0,), 0) == []
+
+
+# ----------------------------------------------------------------------------- output path
+def test_output_path_checks(tmp_path):
+    assert check_output_path(tmp_path / 'a.mcap') == (tmp_path / 'a.mcap').resolve()
+    assert not list(tmp_path.iterdir())  # the probe is gone
+    with pytest.raises(ValueError, match='does not exist'):
+        check_output_path(tmp_path / 'nope' / 'a.mcap')
+    with pytest.raises(ValueError, match='is a directory'):
+        check_output_path(tmp_path)
+    with pytest.raises(ValueError, match='cannot be written|not writable'):
+        check_output_path('/proc/adl_slew_test.mcap')
+    full = shutil._ntuple_diskusage(total=100, used=100, free=0)
+    with mock.patch('adl_slew.core.faults.shutil.disk_usage', return_value=full):
+        with pytest.raises(ValueError, match='0 bytes free.*1000 needed'):
+            check_output_path(tmp_path / 'a.mcap', 1000)
+
+
+# ----------------------------------------------------------------------------- nodes
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.parameter import Parameter  # noqa: E402
+
+from adl_slew.core.params import load_config  # noqa: E402
+from adl_slew.nodes import contract, conversions  # noqa: E402
+
+CFG = load_config()
+
+
+def make(cls, context, **params):
+    values = {f'{g}.{k}': v for g, d in CFG.to_dict().items() if g in cls.groups
+              for k, v in d.items()}
+    values.update(params)
+    return cls(context=context, parameter_overrides=[Parameter(n, value=v)
+                                                     for n, v in values.items()])
+
+
+def test_sensor_publisher_holds_bad_gauge_readings_and_counts_gaps(context):
+    from adl_slew.nodes.sensor_publisher import SensorPublisher
+
+    node = make(SensorPublisher, context)
+    sent = []
+    node._pub.publish = sent.append  # capture instead of the network
+    try:
+        gain = CFG.sensors.gauge_gain_v_per_n_m
+        lsb = 10.0 / 4096
+        samples = [(k, 0.001 * gain) for k in range(5)] + [(5, math.nan), (6, 0.2 * gain),
+                                                           (9, 0.001 * gain)]
+        for k, volts in samples:
+            node._on_raw(conversions.daq_raw_cdr(k * 1_000_000, 0, volts))
+        moments = [conversions.read_joint_state_values_cdr(m)[3] for m in sent]
+        assert len(moments) == 8
+        assert all(abs(m - 0.001) <= lsb / gain for m in moments)  # NaN and spike held
+        st = node.node_status
+        assert st['rejected non_finite'] == 1 and st['rejected spike'] == 1
+        assert st['input gaps'] == 1 and st['input missing'] == 2
+    finally:
+        node.destroy_node()
+
+
+def test_drop_refused_in_lockstep(context):
+    from adl_slew.nodes.plant_sim import PlantSim
+    from adl_slew.nodes.sensor_publisher import SensorPublisher
+
+    with pytest.raises(ValueError, match=r'fault_drop_ratio = 0.05 .*lockstep'):
+        make(PlantSim, context, mode='lockstep', fault_drop_ratio=0.05)
+    with pytest.raises(ValueError, match=r'fault_drop_ratio = 0.05 .*lockstep'):
+        make(SensorPublisher, context, use_sim_time=True, fault_drop_ratio=0.05)
+
+
+def test_controller_refuses_infeasible_trigger_for_adl(context):
+    from adl_slew.nodes.adl_controller import AdlControllerNode
+
+    with pytest.raises(ValueError, match=r'controller.trigger_fraction = 0.1 .*allowed range'):
+        make(AdlControllerNode, context, mode='realtime', **{'controller.trigger_fraction': 0.1})
+    node = make(AdlControllerNode, context, mode='realtime')
+    try:
+        result = node.set_parameters([Parameter('controller.trigger_fraction', value=0.12)])[0]
+        assert not result.successful and 'controller.trigger_fraction' in result.reason
+        result = node.set_parameters([Parameter('controller.dl_ratio', value=0.7)])[0]
+        assert not result.successful and 'controller.dl_ratio' in result.reason
+    finally:
+        node.destroy_node()
+
+
+def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(context):
+    """Real-time controller fed by hand: a lost sample is filled, NaN held, stale ignored;
+    a /clock jump back (use_sim_time) is counted and flagged."""
+    from rclpy.experimental import EventsExecutor
+    from rosgraph_msgs.msg import Clock
+
+    from adl_slew.nodes.adl_controller import AdlControllerNode
+
+    node = make(AdlControllerNode, context, mode='realtime', controller_name='bang_bang',
+                max_age_s=0.5, use_sim_time=True)
+    clock_node = rclpy.create_node('fake_clock', context=context)
+    clock_pub = clock_node.create_publisher(Clock, '/clock', contract.CLOCK)
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(clock_node)
+    commands = []
+    node._cmd_pub.publish = commands.append
+
+    def spin_until(cond, what, timeout_s=20.0):
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            assert time.monotonic() < deadline, what
+            executor.spin_once(timeout_sec=0.05)
+
+    def clock(ns):
+        clock_pub.publish(Clock(clock=conversions.to_time(ns)))
+
+    try:
+        ms = 1_000_000
+        base = 10_000 * ms
+        spin_until(lambda: clock_pub.get_subscription_count() > 0, 'clock matched')
+        clock(base)
+        spin_until(lambda: node.get_clock().now().nanoseconds == base, 'sim time')
+        node._on_start(None, type('R', (), {})())
+        meas = [conversions.joint_state_values_cdr(base + k * ms, 0.0, 0.0, 0.001)
+                for k in range(6)]
+        node._on_measurement(meas[0])  # starts the run: sample 0 at base + 1 ms
+        assert node.state == 'running'
+        for k in (1, 3):  # sample 2 is lost
+            node._on_measurement(meas[k])
+        node._on_measurement(conversions.joint_state_values_cdr(base + 4 * ms, 0.0, 0.0,
+                                                                math.nan))
+        run = node.run
+        assert run.k_observed == 4 and run.filled == 1  # samples 0..3, 1 filled
+        assert run.guard.counts['non_finite'] == 1
+        # A stale sample (1 s old against the clock) is ignored.
+        clock(base + 1000 * ms)
+        spin_until(lambda: node.get_clock().now().nanoseconds == base + 1000 * ms, 'sim time')
+        node._on_measurement(meas[5])
+        assert run.tracker.counts['stale'] == 1 and run.k_observed == 4
+        # The clock jumps back: counted, flagged.
+        clock(base)
+        spin_until(lambda: run.inputs()['time_jumps_backward'] == 1, 'jump counted')
+        flags = run.status().flags
+        for flag in ('measurements_missing', 'measurements_rejected', 'measurements_stale',
+                     'time_jump_backward'):
+            assert flag in flags
+        torques = [conversions.read_command_cdr(c)[1] for c in commands]
+        assert len(torques) == run.k_commanded == 5 and all(math.isfinite(t) for t in torques)
+    finally:
+        executor.remove_node(node)
+        executor.remove_node(clock_node)
+        node.destroy_node()
+        clock_node.destroy_node()
+
+
+def test_limit_monitor_flags_a_mean_above_the_level_the_same_in_any_chunking():
+    from adl_slew.core.faults import LimitMonitor
+
+    rng = np.random.default_rng(4)
+    noise = 0.001
+    x = 0.9 * np.sin(np.linspace(0.0, 6.0, 3000)) + rng.normal(0.0, noise, 3000)
+    x[2000:2010] = 1.2  # ten samples 20 % over the allowable level of 1
+    whole = LimitMonitor(1.0, noise)
+    assert whole.observe(x)
+    assert whole.exceeded_at == 2004  # the first window of five samples all at 1.2
+    assert whole.peak_ratio == pytest.approx(1.2)
+    pieces = LimitMonitor(1.0, noise)
+    found = [pieces.observe(x[i:i + 7]) for i in range(0, x.size, 7)]
+    assert sum(found) == 1 and pieces.exceeded_at == whole.exceeded_at
+    assert pieces.peak_ratio == whole.peak_ratio
+    # Noise alone, just under the level, does not flag (the margin: 4 sigma of the mean of
+    # five), though single samples go over it.
+    calm = LimitMonitor(1.0, noise)
+    near = 0.998 + rng.normal(0.0, noise, 20000)
+    assert near.max() > 1.0
+    assert not calm.observe(near) and not calm.exceeded
+    with pytest.raises(ValueError, match='allowable_n_m'):
+        LimitMonitor(0.0, noise)
+
+
+def test_runs_over_the_limit_are_flagged_offline():
+    from adl_slew.core.params import load_config
+    from adl_slew.core.simulate import simulate
+
+    cfg = load_config()
+    assert 'limit_exceeded' in simulate(cfg, 'bang_bang').status.flags
+    assert 'limit_exceeded' not in simulate(cfg, 'adl').status.flags

@@ -1,0 +1,88 @@
+"""The fault matrix through the real node processes (``adl-slew faults``' runner), kept lean
+for two cores: the deterministic lockstep faults (estimator dead, estimate late, NaN and
+spikes, frozen gauge) and the bad-input refusals; the real-time faults (controller killed,
+5 % loss, recorder killed) run in ``adl-slew faults`` and are reported in the README, since
+their figures depend on the machine's load (no timed assertions here)."""
+import pytest
+
+pytest.importorskip('rclpy')
+pytest.importorskip('mcap_ros2')
+
+from adl_slew import faults  # noqa: E402
+from adl_slew.bringup import ros_environment  # noqa: E402
+from conftest import DOMAIN_ID  # noqa: E402
+
+BY_NAME = {f.name: f for f in faults.FAULTS}
+
+
+@pytest.fixture(scope='module', autouse=True)
+def domain(monkeypatch_module):
+    for key, value in ros_environment(domain_id=DOMAIN_ID).items():
+        monkeypatch_module.setenv(key, value)
+
+
+@pytest.fixture(scope='module')
+def monkeypatch_module():
+    mp = pytest.MonkeyPatch()
+    yield mp
+    mp.undo()
+
+
+@pytest.fixture(scope='module')
+def rows(tmp_path_factory):
+    folder = tmp_path_factory.mktemp('faults')
+    names = ('baseline_lockstep', 'estimator_dead_lockstep', 'estimate_late', 'bad_values',
+             'frozen_gauge')
+    return {name: faults.run_fault(BY_NAME[name], folder) for name in names}
+
+
+def test_baseline_has_no_fault_flags(rows):
+    row = rows['baseline_lockstep']
+    assert row['state'] == 'done', row
+    assert row['flags'] == ['estimate_refined']
+    assert row['recorded']['ground_truth'] == row['samples']
+    assert not any(row['inputs'].values())
+
+
+def test_dead_estimator_falls_back_on_time(rows):
+    row = rows['estimator_dead_lockstep']
+    assert row['state'] == 'done', row
+    assert row['detected'] and 'estimator_failed' in row['flags']
+    assert 'estimate_late' not in row['flags']  # the fallback's own t2, never late
+    assert row['reaction_time_s'] > 0
+
+
+def test_late_estimate_is_flagged(rows):
+    row = rows['estimate_late']
+    assert row['state'] == 'done' and row['detected'], row
+    assert 'estimate_late' in row['flags']
+
+
+def test_nan_and_spikes_never_reach_a_command(rows):
+    row, base = rows['bad_values'], rows['baseline_lockstep']
+    assert row['state'] == 'done' and row['detected'], row
+    assert row['finite_commands']
+    injected = row['reported']['plant_injected']
+    rejected = row['reported']['sensor_rejected']
+    assert injected['nan'] == rejected['rejected non_finite'] > 0
+    assert rejected['rejected spike'] >= injected['spike'] > 0
+    assert row['inputs']['rejected_non_finite'] + row['inputs']['rejected_spike'] > 0
+    # The limit is kept: no worse than the no-fault run by more than 2 % of the allowable.
+    assert row['max_root_moment_ratio'] <= base['max_root_moment_ratio'] + 0.02
+
+
+def test_frozen_gauge_is_detected(rows):
+    row = rows['frozen_gauge']
+    assert row['state'] == 'done' and row['detected'], row
+    assert row['reported']['sensor_frozen']['samples'] >= 250
+
+
+@pytest.mark.parametrize('name', ['bad_stiffness', 'bad_dl', 'bad_trigger', 'bad_rates',
+                                  'bad_controller', 'bad_estimator', 'missing_config',
+                                  'output_unwritable', 'disk_full'])
+def test_bad_input_is_refused_by_name_and_leaves_no_process(name, tmp_path):
+    row = faults.run_fault(BY_NAME[name], tmp_path)
+    assert row['exit_code'] != 0, row
+    assert BY_NAME[name].expect in row['message'] or row['detected'], row
+    assert row['processes_left'] == 0
+    assert row['detected'], row
