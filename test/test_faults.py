@@ -256,6 +256,10 @@ def test_limit_monitor_flags_a_mean_above_the_level_the_same_in_any_chunking():
     found = [pieces.observe(x[i:i + 7]) for i in range(0, x.size, 7)]
     assert sum(found) == 1 and pieces.exceeded_at == whole.exceeded_at
     assert pieces.peak_ratio == whole.peak_ratio
+    single = LimitMonitor(1.0, noise)  # sample by sample, as in the controller node
+    found = [single.observe(x[i:i + 1]) for i in range(x.size)]
+    assert sum(found) == 1 and found[2004] and single.exceeded_at == whole.exceeded_at
+    assert single.peak_ratio == whole.peak_ratio
     # Noise alone, just under the level, does not flag (the margin: 4 sigma of the mean of
     # five), though single samples go over it.
     calm = LimitMonitor(1.0, noise)

@@ -183,7 +183,10 @@ class LimitMonitor:
 
     def observe(self, moment_n_m) -> bool:
         """Add measured moments; True if this call first found the level exceeded."""
-        x = np.concatenate([self._tail, np.asarray(moment_n_m, dtype=float)])
+        values = np.asarray(moment_n_m, dtype=float)
+        if values.size == 1 and self._tail.size == self.window - 1:
+            return self._observe_one(float(values.flat[0]))
+        x = np.concatenate([self._tail, values])
         n = x.size - self.window + 1
         first = False
         if n > 0:
@@ -199,6 +202,22 @@ class LimitMonitor:
                 first = True
         self._seen += np.asarray(moment_n_m).size
         self._tail = x[-(self.window - 1):] if self.window > 1 else np.zeros(0)
+        return first
+
+    def _observe_one(self, value: float) -> bool:
+        """:meth:`observe` of one sample (the node's case), with the same float operations."""
+        tail = self._tail
+        total = float(tail[0])
+        for i in range(1, self.window - 1):
+            total += float(tail[i])
+        total += value
+        mean = abs(total / self.window)
+        self.peak_ratio = max(self.peak_ratio, mean / self.allowable_n_m)
+        first = mean > self.threshold_n_m and self.exceeded_at is None
+        if first:
+            self.exceeded_at = self._seen
+        self._seen += 1
+        self._tail = np.append(tail[1:], value)
         return first
 
     @property
