@@ -46,7 +46,7 @@ DIAGNOSTICS_GRACE_S = 0.25
 STOP_DEADLINES_S = (10.0, 5.0, 5.0)  # after SIGINT, after SIGTERM, after SIGKILL
 #: Free space the recording's file system must have before a run starts [bytes]: ~10x a
 #: measured lockstep ADL recording (see adl_slew.faults).
-RECORD_MIN_FREE_BYTES = 64 * 1024 * 1024
+RECORD_MIN_FREE_MB = 64.0
 
 
 class BringupError(RuntimeError):
@@ -212,6 +212,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help='tip mass of the simulated plant (not the model) [kg]')
     parser.add_argument('--seed', type=int, default=0, help='sensor noise seed')
     parser.add_argument('--namespace', default='', help='ROS namespace of the testbed')
+    parser.add_argument('--min-free-mb', type=float, default=RECORD_MIN_FREE_MB,
+                        help='free space the recording\'s file system must have at the start '
+                        f'[MiB] (default {RECORD_MIN_FREE_MB:g}; a 1 kHz run writes ~0.7 MiB)')
     parser.add_argument('--label', default='',
                         help='name of the run in the recording and in `adl-slew compare` '
                         '(default: the controller)')
@@ -394,6 +397,9 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
     config_path = Path(args.config) if args.config else default_config_path()
     plant = cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
                                    tip_mass_kg=args.plant_tip_mass_kg)
+    if not args.min_free_mb >= 0.0:
+        raise ValueError(f'--min-free-mb = {args.min_free_mb!r} is not allowed; allowed range '
+                         '[0, inf)')
     if args.seed < 0:
         raise ValueError(f'seed = {args.seed!r} is not allowed; use an integer in [0, inf)')
     _, testbed_yaml = package_paths()
@@ -404,7 +410,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
     # Before any node starts: an unwritable output or a full disk is bad input (fault 8).
     from adl_slew.core.faults import check_output_path
     try:
-        check_output_path(record, RECORD_MIN_FREE_BYTES)
+        check_output_path(record, int(args.min_free_mb * 2 ** 20))
     except ValueError as exc:
         work.rmdir()
         raise ValueError(f'--record: {exc}') from None

@@ -33,7 +33,6 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 import yaml
@@ -126,7 +125,7 @@ FAULTS = (
           expect='/nonexistent.yaml'),
     Fault('output_unwritable', '8. recording into a directory that cannot be written',
           argv=['--record', '/proc/adl_slew_fault.mcap'], expect='--record'),
-    Fault('disk_full', '8. no free space for the recording (free space reported as 0)',
+    Fault('disk_full', '8. not enough free space for the recording (more asked than free)',
           argv=[], expect='bytes free', no_disk=True),
 )
 
@@ -240,11 +239,10 @@ def _bad_input(fault: Fault, folder: Path) -> dict:
         argv = ['--controller', 'adl'] + argv
     t0 = time.monotonic()
     if fault.no_disk:
-        code, message = _in_process_no_disk(argv, folder)
-    else:
-        done = subprocess.run([sys.executable, '-m', 'adl_slew.bringup'] + argv,
-                              capture_output=True, text=True, timeout=300)
-        code, message = done.returncode, done.stderr
+        argv = _no_disk_argv(argv, folder)
+    done = subprocess.run([sys.executable, '-m', 'adl_slew.bringup'] + argv,
+                          capture_output=True, text=True, timeout=300)
+    code, message = done.returncode, done.stderr
     wall = time.monotonic() - t0
     left = _leftover_nodes(os.environ.get('ROS_DOMAIN_ID', ''))
     lines = [ln for ln in message.splitlines() if 'error' in ln.lower() or fault.expect in ln]
@@ -256,20 +254,12 @@ def _bad_input(fault: Fault, folder: Path) -> dict:
             'wall_time_s': round(wall, 1)}
 
 
-def _in_process_no_disk(argv: list, folder: Path) -> tuple:
-    """``adl-slew bringup`` with the file system reporting no free space."""
-    import io
+def _no_disk_argv(argv: list, folder: Path) -> list:
+    """``adl-slew bringup`` asking for more free space than the file system has (disk full)."""
     import shutil
-    from contextlib import redirect_stderr
 
-    from adl_slew import bringup
-
-    full = shutil._ntuple_diskusage(total=10 ** 9, used=10 ** 9, free=0)
-    err = io.StringIO()
-    with mock.patch('adl_slew.core.faults.shutil.disk_usage', return_value=full), \
-            redirect_stderr(err):
-        code = bringup.main(argv + ['--record', str(folder / 'full.mcap')])
-    return code, err.getvalue()
+    free_mb = shutil.disk_usage(folder).free / 2 ** 20
+    return argv + ['--record', str(folder / 'full.mcap'), '--min-free-mb', f'{free_mb + 1024:.0f}']
 
 
 # ----------------------------------------------------------------------------- judging
