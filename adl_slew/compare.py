@@ -416,6 +416,17 @@ def plot_sweep(path: Path, rows: list) -> None:
     plt.close(fig)
 
 
+#: Order of the known set-ups in tables and legends (others after them, by name).
+LABEL_ORDER = ('bang_bang', 'zv', 'zvd', 'ei', 'dl', 'adl_paper', 'adl')
+
+
+def run_order(run: LoadedRun) -> tuple:
+    """Sort key: set-up (:data:`LABEL_ORDER`), then plant EI scale, then seed."""
+    base = run.label.split(' (')[0]
+    rank = LABEL_ORDER.index(base) if base in LABEL_ORDER else len(LABEL_ORDER)
+    return (rank, run.label, run.ei_scale, run.seed)
+
+
 def distinct_labels(runs: list) -> list:
     """Runs whose label, plant and seed coincide are told apart by their file names.
 
@@ -440,6 +451,9 @@ def compare(inputs, out: str | None = None, config: str | None = None,
     """Load the runs, print the table, write the files and figures; return the rows."""
     stream = sys.stdout if stream is None else stream
     runs = distinct_labels([load_run(path, config) for path in mcap_files(inputs)])
+    if any(Path(item).is_dir() for item in inputs):
+        # A directory's files come in name order: show them in the paper's order instead.
+        runs.sort(key=run_order)
     rows = table_rows(runs)
     missing = [str(r.path) for r in runs if not r.has_metadata]
     if missing:

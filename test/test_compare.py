@@ -124,3 +124,11 @@ def test_runs_of_one_label_on_one_plant_and_seed_are_told_apart(bags, tmp_path):
     labels = [r.label for r in runs]
     assert labels[0] != labels[1] and path.stem in labels[0] and 'adl_again' in labels[1]
     assert labels[2] == 'adl'  # another plant: the same label is the same set-up
+
+
+def test_a_directory_is_shown_in_the_papers_order(compared):
+    rows, _ = compared
+    order = [(r['run'], round(r['ei_scale'], 6)) for r in rows]
+    # Files are named adl_*, bang_bang_*, dl_*: the table puts bang-bang first, ADL last.
+    assert order == [('bang_bang', 1.0), ('bang_bang', 1.3), ('dl', 1.0), ('adl', 1.0),
+                     ('adl', 1.3)]
