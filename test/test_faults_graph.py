@@ -1,15 +1,16 @@
 """The fault matrix through the real node processes (``adl-slew faults``' runner), kept lean
 for two cores: the deterministic lockstep faults (estimator dead, estimate late, NaN and
-spikes, frozen gauge) and the bad-input refusals; the real-time faults (controller killed,
-5 % loss, recorder killed) run in ``adl-slew faults`` and are reported in the README, since
-their figures depend on the machine's load (no timed assertions here)."""
+spikes, frozen gauge), the bad-input refusals, and in real time the killed controller and
+5 % sensor loss, asserted on what does not depend on the load (detection, zero torque in the
+end, no crash); the killed recorder is in test_recording.py. The timing figures come from
+``adl-slew faults``, not from assertions."""
 import pytest
 
 pytest.importorskip('rclpy')
 pytest.importorskip('mcap_ros2')
 
 from adl_slew import faults  # noqa: E402
-from adl_slew.bringup import ros_environment  # noqa: E402
+from adl_slew.bringup import node_pids, ros_environment  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 BY_NAME = {f.name: f for f in faults.FAULTS}
@@ -86,3 +87,24 @@ def test_bad_input_is_refused_by_name_and_leaves_no_process(name, tmp_path):
     assert BY_NAME[name].expect in row['message'] or row['detected'], row
     assert row['processes_left'] == 0
     assert row['detected'], row
+
+
+def test_a_killed_controller_leaves_the_plant_at_zero_torque(tmp_path):
+    # Real time (the watchdog is a wall-clock one). Asserted: the fault is seen and the torque
+    # is zero from 0.1 s after the kill to the end; how soon (the 10 ms goal) depends on the
+    # machine's load and is measured by `adl-slew faults`, not asserted.
+    from adl_slew.recorder import read_recording
+
+    row = faults.run_fault(BY_NAME['controller_dead'], tmp_path)
+    assert row['detected'] and row['killed_ns'] is not None, row
+    truth = read_recording(tmp_path / 'controller_dead.mcap').ground_truth
+    late = truth['stamp_ns'] >= row['killed_ns'] + 100_000_000
+    assert late.sum() > 100 and not truth['torque_n_m'][late].any()
+    assert node_pids(DOMAIN_ID) == []  # the bringup stopped the others
+
+
+def test_sensor_loss_in_real_time_is_detected_and_never_crashes(tmp_path):
+    row = faults.run_fault(BY_NAME['sensor_loss'], tmp_path)
+    assert row['state'] == 'done' and row['detected'], row
+    assert 'measurements_missing' in row['flags'] and row['finite_commands']
+    assert row['inputs']['missing'] > 0
