@@ -19,15 +19,14 @@ import json
 import sys
 from pathlib import Path
 
-from adl_slew.recorder import (RUN_METADATA_NAME, check_mcap_file, decode_run_metadata,
-                               recover_file)
+from adl_slew.recorder import (RUN_METADATA_NAME, StreamScan, check_mcap_file,
+                               decode_run_metadata, recover_file)
 
 
 def _scan(path: Path) -> dict:
     """Topics, types, counts and time span of an MCAP file, from its summary if complete."""
     from mcap.reader import make_reader
-    from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Message, Metadata
 
     out = {'complete': False, 'topics': {}, 'metadata': {}, 'start_ns': None, 'end_ns': None,
            'messages': 0, 'stopped_at': None}
@@ -51,30 +50,21 @@ def _scan(path: Path) -> dict:
             for record in reader.iter_metadata():
                 out['metadata'][record.name] = dict(record.metadata)
             return out
-    schemas, channels, times = {}, {}, []
+    times = []
+    scan = StreamScan()
     with open(path, 'rb') as stream:
-        try:
-            for record in StreamReader(stream, validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    schema = schemas.get(record.schema_id)
-                    out['topics'].setdefault(record.topic, {
-                        'type': schema.name if schema else '', 'count': 0,
-                        'serialization_format': record.message_encoding})
-                elif isinstance(record, Message):
-                    out['topics'][channels[record.channel_id].topic]['count'] += 1
-                    times.append(record.log_time)
-                elif isinstance(record, Metadata):
-                    out['metadata'][record.name] = dict(record.metadata)
-                elif isinstance(record, (DataEnd, Footer)):
-                    out['stopped_at'] = 'end of the data section'
-                    break
-            else:
-                out['stopped_at'] = 'end of file'
-        except Exception as exc:  # noqa: BLE001 - the torn record ends the readable part
-            out['stopped_at'] = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+        for record, channel in scan.records(stream):
+            if isinstance(record, Channel):
+                schema = scan.schemas.get(record.schema_id)
+                out['topics'].setdefault(record.topic, {
+                    'type': schema.name if schema else '', 'count': 0,
+                    'serialization_format': record.message_encoding})
+            elif isinstance(record, Message):
+                out['topics'][channel.topic]['count'] += 1
+                times.append(record.log_time)
+            elif isinstance(record, Metadata):
+                out['metadata'][record.name] = dict(record.metadata)
+    out['stopped_at'] = 'end of the data section' if scan.data_end else scan.stopped_at
     out.update(messages=len(times), start_ns=min(times) if times else None,
                end_ns=max(times) if times else None)
     return out
@@ -203,12 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``adl-slew bag {info,recover} ...``; exit 0 ok, 2 bad input."""
+    from adl_slew.cli import run_command
+
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f'adl-slew bag: error: {exc}', file=sys.stderr)
-        return 2
+    return run_command('adl-slew bag', args.func, args)
 
 
 if __name__ == '__main__':

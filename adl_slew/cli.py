@@ -402,13 +402,19 @@ def main(argv=None) -> int:
 
         module = importlib.import_module(DELEGATED[argv[0]][0])
         return module.main(argv[1:])
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
+    return run_command('adl-slew', args.func, args)
+
+
+def run_command(prog: str, func, *args) -> int:
+    """``func(*args)`` as a command's exit status: its return value (0 for None), or 2 for bad
+    input (``ValueError``, ``FileNotFoundError``), printed as ``<prog>: error: <message>``."""
     try:
-        return args.func(args)
+        status = func(*args)
     except (ValueError, FileNotFoundError) as exc:
-        print(f'adl-slew: error: {exc}', file=sys.stderr)
+        print(f'{prog}: error: {exc}', file=sys.stderr)
         return 2
+    return 0 if status is None else status
 
 
 if __name__ == '__main__':

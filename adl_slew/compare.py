@@ -506,13 +506,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``adl-slew compare A.mcap B.mcap ... | DIR [--out DIR]``; exit 0 ok, 2 bad input."""
+    from adl_slew.cli import run_command
+
     args = build_parser().parse_args(argv)
-    try:
-        compare(args.inputs, args.out, args.config, args.full)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f'adl-slew compare: error: {exc}', file=sys.stderr)
-        return 2
-    return 0
+    return run_command('adl-slew compare', _compare_command, args)
+
+
+def _compare_command(args) -> None:
+    compare(args.inputs, args.out, args.config, args.full)
 
 
 if __name__ == '__main__':

@@ -280,14 +280,14 @@ def _diagnostics(path) -> dict:
 
 def _readable(record: Path) -> tuple:
     """(path to read, messages recovered or None) — recovers a file without footer."""
-    from adl_slew.recorder import read_recording, recover
+    from adl_slew.recorder import read_recording, recover_file
 
     try:
         read_recording(record)
         return record, None
     except Exception:  # noqa: BLE001 - a torn file: recover it
         repaired = record.with_name(record.stem + '.recovered.mcap')
-        return repaired, recover(record, repaired)
+        return repaired, recover_file(record, repaired).messages
 
 
 def evaluate(fault: Fault, record: Path, killed_ns: int | None) -> dict:

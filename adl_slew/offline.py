@@ -537,17 +537,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``adl-slew estimate FILE.mcap [--estimator NAME] [--config YAML] [--json]``."""
+    from adl_slew.cli import run_command
+
     args = build_parser().parse_args(argv)
-    try:
-        out = estimate_recording(args.file, args.estimator, args.config)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f'adl-slew estimate: error: {exc}', file=sys.stderr)
-        return 2
+    return run_command('adl-slew estimate', _estimate_command, args)
+
+
+def _estimate_command(args) -> None:
+    out = estimate_recording(args.file, args.estimator, args.config)
     if args.json:
         print(json.dumps(out))
     else:
         _print_estimates(out)
-    return 0
 
 
 if __name__ == '__main__':

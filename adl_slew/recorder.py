@@ -6,8 +6,8 @@ schema per type named ``pkg/msg/Type`` with encoding ``ros2msg`` and the full de
 messages in CDR exactly as received (raw subscriptions), channel metadata
 ``topic_type_hash`` (RIHS01) and ``offered_qos_profiles``, a summary with statistics. Chunks
 are small and flushed periodically, so a killed recorder loses only the last moments (a file
-without footer is recovered by :func:`recover`). ``log_time`` is the recorder's receive time on
-its clock (simulation time in lockstep), ``publish_time`` the message's header stamp.
+without footer is recovered by :func:`recover_file`). ``log_time`` is the recorder's receive
+time on its clock (simulation time in lockstep), ``publish_time`` the message's header stamp.
 
 Reading (:func:`read_recording`): the testbed's signals as numpy arrays, sorted by stamp,
 and the latched status and estimates, decoded with ``mcap_ros2``; :func:`recording_summary`
@@ -264,6 +264,53 @@ def check_mcap_file(path, what: str = 'file') -> Path:
     return path
 
 
+def _error_text(exc: Exception) -> str:
+    return f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+
+
+class StreamScan:
+    """Reads an MCAP file as a stream, record by record, so that a file without summary or
+    footer (a killed recorder) yields everything before its first torn record.
+
+    Attributes
+    ----------
+    schemas, channels : dict
+        The schemas and channels seen so far, by id.
+    data_end : bool
+        Whether the end of the data section (``DataEnd`` or ``Footer``) was reached.
+    stopped_at : str
+        ``end of file`` or the error at the torn record (the readable part ends there).
+    """
+
+    def __init__(self):
+        self.schemas: dict = {}
+        self.channels: dict = {}
+        self.data_end = False
+        self.stopped_at = 'end of file'
+
+    def records(self, stream):
+        """Yield ``(record, channel)`` for each Schema, Channel, Message, Metadata and
+        Attachment record in file order (``channel``: a message's Channel, else None)."""
+        from mcap.records import Channel, DataEnd, Footer, Message, Schema
+        from mcap.stream_reader import StreamReader
+
+        try:
+            for record in StreamReader(stream, validate_crcs=True).records:
+                channel = None
+                if isinstance(record, Schema):
+                    self.schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    self.channels[record.id] = record
+                elif isinstance(record, Message):
+                    channel = self.channels[record.channel_id]
+                elif isinstance(record, (DataEnd, Footer)):
+                    self.data_end = True
+                    return
+                yield record, channel
+        except Exception as exc:  # noqa: BLE001 - a torn last record ends the readable part
+            self.stopped_at = _error_text(exc)
+
+
 def recover_file(damaged, repaired) -> RecoveryReport:
     """Rewrite what is readable of an MCAP file (e.g. without footer) into a complete one.
 
@@ -280,34 +327,26 @@ def recover_file(damaged, repaired) -> RecoveryReport:
     repaired : path-like
         The file to write (overwritten); it must not be ``damaged``.
     """
-    from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Attachment, Channel, Message, Metadata
 
     damaged = check_mcap_file(damaged, 'input')
     if Path(repaired).resolve() == damaged.resolve():
         raise ValueError(f'output = {str(repaired)!r} is the input; give another file')
-    schemas: dict = {}
-    channels: dict = {}
     counts: dict = {}
     names: list = []
     times: list = []
-    had_footer = False
-    stopped = 'end of file'
+    scan = StreamScan()
     writer = McapRecordingWriter(repaired)
     try:
         with open(damaged, 'rb') as stream:
             try:
-                for record in StreamReader(stream, validate_crcs=True).records:
-                    if isinstance(record, Schema):
-                        schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        channels[record.id] = record
+                for record, channel in scan.records(stream):
+                    if isinstance(record, Channel):
                         if not writer.has_channel(record.topic):
-                            schema = schemas[record.schema_id]
+                            schema = scan.schemas[record.schema_id]
                             writer.add_raw_channel(record.topic, schema.name, schema.data,
                                                    record.metadata)
                     elif isinstance(record, Message):
-                        channel = channels[record.channel_id]
                         writer.write(channel.topic, record.data, record.log_time,
                                      record.publish_time)
                         counts[channel.topic] = counts.get(channel.topic, 0) + 1
@@ -317,26 +356,16 @@ def recover_file(damaged, repaired) -> RecoveryReport:
                         names.append(record.name)
                     elif isinstance(record, Attachment):
                         writer.add_attachment(record)
-                    elif isinstance(record, (DataEnd, Footer)):
-                        # The summary section repeats schemas and channels: not copied.
-                        had_footer = True
-                        break
-            except Exception as exc:  # noqa: BLE001 - a torn last record ends the readable part
-                stopped = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+            except Exception as exc:  # noqa: BLE001 - writing failed: reported like a torn end
+                scan.stopped_at = _error_text(exc)
     finally:
         writer.close()
+    # The summary section after the data repeats schemas and channels: not copied.
+    had_footer, stopped = scan.data_end, scan.stopped_at
     return RecoveryReport(messages=len(times), counts=counts,
                           first_log_time_ns=min(times) if times else None,
                           last_log_time_ns=max(times) if times else None,
                           metadata=tuple(names), had_footer=had_footer, stopped_at=stopped)
-
-
-def recover(damaged, repaired) -> int:
-    """Rewrite the messages of an MCAP file without footer (killed recorder) into a new one.
-
-    Returns the number of messages recovered (see :func:`recover_file` for the details).
-    """
-    return recover_file(damaged, repaired).messages
 
 
 # ----------------------------------------------------------------------------- run metadata

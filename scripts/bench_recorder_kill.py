@@ -29,7 +29,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from adl_slew.bringup import node_pids, ros_environment
-from adl_slew.recorder import read_recording, recover
+from adl_slew.recorder import read_recording, recover_file
 
 STREAMS = ('daq', 'ground_truth', 'measurement', 'command')
 PLANT_STREAMS = ('daq', 'ground_truth')
@@ -67,7 +67,7 @@ def one_kill(work: Path, domain_id: int, delay_s: float, params: list) -> dict:
             proc.kill()
             proc.communicate()
     repaired = work / 'repaired.mcap'
-    recovered = recover(path, repaired)
+    recovered = recover_file(path, repaired).messages
     rec = read_recording(repaired)
     lost = {name: (kill_ns - int(getattr(rec, name)['stamp_ns'].max())) / 1e9
             if getattr(rec, name)['stamp_ns'].size else None for name in STREAMS}

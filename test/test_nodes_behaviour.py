@@ -25,7 +25,7 @@ from adl_slew.nodes.etfe_estimator import EtfeEstimator  # noqa: E402
 from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
 from adl_slew.nodes.recorder import Recorder  # noqa: E402
 from adl_slew.nodes.sensor_publisher import SensorPublisher  # noqa: E402
-from adl_slew.recorder import read_recording, recover  # noqa: E402
+from adl_slew.recorder import read_recording, recover_file  # noqa: E402
 
 CFG = load_config()
 SEED = 5
@@ -231,5 +231,5 @@ def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
     # A recorder killed before it finishes leaves no footer; the flushed chunks are kept.
     truncated = tmp_path / 'killed.mcap'
     truncated.write_bytes(path.read_bytes()[:-200])
-    assert recover(truncated, tmp_path / 'repaired.mcap') > 0
+    assert recover_file(truncated, tmp_path / 'repaired.mcap').messages > 0
     assert read_recording(tmp_path / 'repaired.mcap').ground_truth['stamp_ns'].size > 0

@@ -21,7 +21,7 @@ from adl_slew import __version__  # noqa: E402
 from adl_slew.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import estimation_window_ends, load_config  # noqa: E402
 from adl_slew.nodes import contract  # noqa: E402
-from adl_slew.recorder import (read_recording, read_run_info, recover,  # noqa: E402
+from adl_slew.recorder import (read_recording, read_run_info, recover_file,  # noqa: E402
                                type_hash)
 from conftest import DOMAIN_ID  # noqa: E402
 
@@ -161,7 +161,7 @@ def test_a_recorder_killed_in_a_realtime_run_loses_at_most_200_ms(tmp_path):
     # The killed file has no summary; its description is readable all the same.
     assert read_run_info(path).mode == 'realtime'
     repaired = tmp_path / 'repaired.mcap'
-    assert recover(path, repaired) > 0
+    assert recover_file(path, repaired).messages > 0
     assert read_run_info(repaired).mode == 'realtime'
     rec = read_recording(repaired)
     # The plant's time at the kill against the last of its samples on file: this adds what

@@ -311,13 +311,18 @@ class AdlControllerNode(TestbedNode):
     def _publish_status(self) -> None:
         """Publish the status if anything but the sample index changed (checked per sample)."""
         run = self.run
-        status = run.status() if run is not None else None
-        key = (self.state, None if run is None else (run.start_ns, run.k_stop, len(run.applied),
-                                                     tuple(run.inputs().values())),
-               None if status is None else tuple(getattr(status, name) for name in _STATUS_KEYS))
+        # Checked on every sample: compare what the status is made of (the generator's own
+        # status and the run's counters and flags), and build the status only on a change.
+        core = run.ctrl.status() if run is not None else None
+        key = (self.state,
+               None if run is None else (run.start_ns, run.k_stop, len(run.applied),
+                                         tuple(run.inputs().values()), run.timed_out,
+                                         run.failed, run.limit.exceeded),
+               None if core is None else tuple(getattr(core, name) for name in _STATUS_KEYS))
         if key == self._last_status:
             return
         self._last_status = key
+        status = run.status() if run is not None else None
         values = self._status_values(status)
         flags = values.get('flags') or ()
         level = DiagnosticStatus.WARN if flags else DiagnosticStatus.OK

@@ -60,12 +60,17 @@ FIELD_MAPPING = {
         'incl. the residual window, once known), and the core `ControllerStatus` fields '
         '`phase`, `sample`, `switch_times_s`, `dl_ratio`, `a3_ratio`, `omega_1_rad_s` (in '
         'use), `t_star_s`, `flags`, `finished`, `end_time_s`, and '
-        '`estimates_applied_omega_1_rad_s`; published whenever anything but `sample` '
-        'changes'),
+        '`estimates_applied_omega_1_rad_s`, and `inputs` (counters of missing, older, '
+        'stale, rejected and filled samples, non-finite commands, clock jumps back); '
+        'published whenever anything but `sample` changes'),
     contract.DIAGNOSTICS.name: (
         'one status per node, named by the node: `publisher <topic>` and `subscription '
-        '<topic>` = matched endpoints (readiness), plus node values (plant: `mode`, '
-        '`watchdog_tripped`; recorder: `count <topic>`, `last_status_state`)'),
+        '<topic>` = matched endpoints (readiness), `sample_rate_hz` (checked across nodes '
+        'by the bringup), plus node values (plant: `mode`, `watchdog_tripped`, '
+        '`watchdog_trips`, `commands_rejected`, `injected`; sensor_publisher and '
+        'etfe_estimator: `input <counter>`, `rejected <reason>`, `frozen`, `published`, '
+        '`injected`, `time_jumps_backward`; recorder: `count <topic>`, '
+        '`last_status_state`); published when they change, at most at 20 Hz'),
     contract.CLOCK_TOPIC.name: 'simulation time, lockstep mode only',
 }
 
