@@ -30,7 +30,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'adl-slew = adl_slew.cli:main',
+            'adl-slew = adl_slew.tools.cli:main',
             # The testbed's nodes (executable name = node name, for `ros2 run adl_slew ...`).
             'plant_sim = adl_slew.nodes.plant_sim:main',
             'sensor_publisher = adl_slew.nodes.sensor_publisher:main',

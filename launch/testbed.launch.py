@@ -8,7 +8,7 @@ config's), ``mode`` (lockstep: simulation time from plant_sim's /clock; realtime
 clock), ``seed``, ``plant_ei_scale`` and ``plant_tip_mass_kg`` (the simulated plant only),
 ``record`` (an MCAP file; empty: no recorder), ``config`` (default: the installed
 ``config/table1.yaml``). The per-node parameters are computed by
-``adl_slew.bringup.node_overrides``, the function the bringup uses, so both start the same
+``adl_slew.graph.bringup.node_overrides``, the function the bringup uses, so both start the same
 graph. In a lab, leave out ``plant_sim`` (``use_plant_sim:=false``) and run the DAQ driver
 that publishes ``daq/raw`` and takes ``torque_command`` (see docs/topic_contract.md).
 
@@ -44,9 +44,9 @@ ARGUMENTS = {
 def _setup(context, *args, **kwargs):
     import json
 
-    from adl_slew.bringup import node_overrides
+    from adl_slew.graph.bringup import node_overrides
     from adl_slew.core.params import load_config
-    from adl_slew.recorder import run_metadata
+    from adl_slew.recording.mcap_files import run_metadata
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     share = os.path.join(get_package_share_directory('adl_slew'), 'config')

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from adl_slew.cli import EI_SCALES, default_runs, sweep
+from adl_slew.tools.sweep import EI_SCALES, default_runs, sweep
 from adl_slew.core.estimators import EstimationWindow, crb_omega_1
 from adl_slew.core.params import estimation_window_ends, load_config
 from adl_slew.core.plant import modal_model

@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from adl_slew.bringup import node_pids, ros_environment
-from adl_slew.recorder import read_recording, recover_file
+from adl_slew.graph.bringup import node_pids, ros_environment
+from adl_slew.recording.mcap_files import read_recording, recover_file
 
 STREAMS = ('daq', 'ground_truth', 'measurement', 'command')
 PLANT_STREAMS = ('daq', 'ground_truth')
@@ -46,7 +46,7 @@ def one_kill(work: Path, domain_id: int, delay_s: float, params: list) -> dict:
     path, logs = work / 'killed.mcap', work / 'logs'
     env = ros_environment(domain_id=domain_id)
     extra = [a for p in params for a in ('--params-file', str(p))]
-    proc = subprocess.Popen([sys.executable, '-m', 'adl_slew.bringup', '--controller', 'adl',
+    proc = subprocess.Popen([sys.executable, '-m', 'adl_slew.graph.bringup', '--controller', 'adl',
                              '--mode', 'realtime', '--record', str(path), '--keep-logs',
                              str(logs), *extra],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from adl_slew import bench  # noqa: E402
+from adl_slew.graph import bench  # noqa: E402
 from adl_slew.nodes import base  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
@@ -159,7 +159,7 @@ def test_node_switches():
 
 
 def test_a_node_with_a_bad_executor_exits_2_naming_it():
-    from adl_slew.bringup import ros_environment
+    from adl_slew.graph.bringup import ros_environment
 
     env = ros_environment(domain_id=DOMAIN_ID)
     env[base.EXECUTOR_ENV] = 'multi'
@@ -186,8 +186,8 @@ def test_one_lockstep_run_through_the_graph(monkeypatch):
 
 
 def test_the_transport_floor_answers_every_sample_in_lockstep():
-    from adl_slew import bench_floor
-    from adl_slew.bringup import ros_environment
+    from adl_slew.graph import bench_floor
+    from adl_slew.graph.bringup import ros_environment
 
     row = bench_floor.measure('lockstep', samples=300, env=ros_environment(domain_id=DOMAIN_ID))
     assert row['answered'] == 300
@@ -196,6 +196,6 @@ def test_the_transport_floor_answers_every_sample_in_lockstep():
 
 
 def test_the_floor_driver_refuses_a_bad_command_line():
-    done = subprocess.run([sys.executable, '-m', 'adl_slew.bench_floor', 'drive', 'fast', '1',
-                           '1'], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, '-m', 'adl_slew.graph.bench_floor', 'drive', 'fast',
+                           '1', '1'], capture_output=True, text=True)
     assert done.returncode == 2 and 'usage' in done.stderr

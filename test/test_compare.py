@@ -10,10 +10,10 @@ import pytest
 
 pytest.importorskip('mcap_ros2')
 
-from adl_slew import compare  # noqa: E402
+from adl_slew.tools import compare  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
-from adl_slew.offline import write_offline_bag  # noqa: E402
+from adl_slew.recording.offline import write_offline_bag  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 CFG = load_config()
@@ -86,10 +86,10 @@ def test_files_and_figures(compared):
 def test_graph_round_trip_equals_the_live_run(tmp_path):
     """bringup (lockstep) -> MCAP -> compare gives the live JSON's metrics (~30 s)."""
     pytest.importorskip('rclpy')
-    from adl_slew.bringup import ros_environment
+    from adl_slew.graph.bringup import ros_environment
 
     path = tmp_path / 'graph.mcap'
-    done = subprocess.run([sys.executable, '-m', 'adl_slew.bringup', '--controller', 'adl',
+    done = subprocess.run([sys.executable, '-m', 'adl_slew.graph.bringup', '--controller', 'adl',
                            '--mode', 'lockstep', '--record', str(path), '--json'],
                           env=ros_environment(domain_id=DOMAIN_ID), capture_output=True,
                           text=True, timeout=600)
@@ -97,7 +97,8 @@ def test_graph_round_trip_equals_the_live_run(tmp_path):
     live = json.loads(done.stdout.strip().splitlines()[-1])
     script = f"""
 import json, sys
-from adl_slew import compare, offline
+from adl_slew.tools import compare
+from adl_slew.recording import offline
 rows = compare.table_rows([compare.load_run({str(path)!r})])
 est = offline.estimate_recording({str(path)!r})
 print(json.dumps({{'row': rows[0], 'est': est, 'rclpy': 'rclpy' in sys.modules}}))

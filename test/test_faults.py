@@ -9,8 +9,9 @@ from unittest import mock
 import numpy as np
 import pytest
 
-from adl_slew.core.faults import (DROP, FROZEN, KEEP, NAN, SPIKE, FaultInjector, FaultParams,
-                                  SampleGuard, StreamTracker, check_output_path, interpolate)
+from adl_slew.core.injection import DROP, FROZEN, KEEP, NAN, SPIKE, FaultInjector, FaultParams
+from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
+from adl_slew.recording.outputs import check_output_path
 
 
 # ----------------------------------------------------------------------------- injector
@@ -103,7 +104,7 @@ def test_output_path_checks(tmp_path):
     with pytest.raises(ValueError, match='cannot be written|not writable'):
         check_output_path('/proc/adl_slew_test.mcap')
     full = shutil._ntuple_diskusage(total=100, used=100, free=0)
-    with mock.patch('adl_slew.core.faults.shutil.disk_usage', return_value=full):
+    with mock.patch('adl_slew.recording.outputs.shutil.disk_usage', return_value=full):
         with pytest.raises(ValueError, match='0 bytes free.*1000 needed'):
             check_output_path(tmp_path / 'a.mcap', 1000)
 
@@ -242,7 +243,7 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
 
 
 def test_limit_monitor_flags_a_mean_above_the_level_the_same_in_any_chunking():
-    from adl_slew.core.faults import LimitMonitor
+    from adl_slew.core.guards import LimitMonitor
 
     rng = np.random.default_rng(4)
     noise = 0.001

@@ -9,8 +9,8 @@ import pytest
 pytest.importorskip('rclpy')
 pytest.importorskip('mcap_ros2')
 
-from adl_slew import faults  # noqa: E402
-from adl_slew.bringup import node_pids, ros_environment  # noqa: E402
+from adl_slew.graph import fault_matrix as faults  # noqa: E402
+from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 BY_NAME = {f.name: f for f in faults.FAULTS}
@@ -93,7 +93,7 @@ def test_a_killed_controller_leaves_the_plant_at_zero_torque(tmp_path):
     # Real time (the watchdog is a wall-clock one). Asserted: the fault is seen and the torque
     # is zero from 0.1 s after the kill to the end; how soon (the 10 ms goal) depends on the
     # machine's load and is measured by `adl-slew faults`, not asserted.
-    from adl_slew.recorder import read_recording
+    from adl_slew.recording.mcap_files import read_recording
 
     row = faults.run_fault(BY_NAME['controller_dead'], tmp_path)
     assert row['detected'] and row['killed_ns'] is not None, row

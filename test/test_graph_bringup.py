@@ -17,10 +17,10 @@ pytest.importorskip('rclpy')
 pytest.importorskip('mcap_ros2')
 rosbag2 = pytest.importorskip('rosbags.rosbag2')
 
-from adl_slew.bringup import node_pids, ros_environment  # noqa: E402
+from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
-from adl_slew.recorder import read_recording  # noqa: E402
+from adl_slew.recording.mcap_files import read_recording  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 ENV = ros_environment(domain_id=DOMAIN_ID)
@@ -31,7 +31,7 @@ RUN_TIMEOUT_S = 600
 
 
 def bringup_cmd(*args) -> list:
-    return [sys.executable, '-m', 'adl_slew.bringup', *args]
+    return [sys.executable, '-m', 'adl_slew.graph.bringup', *args]
 
 
 def node_processes() -> list:
@@ -233,7 +233,7 @@ def test_realtime_mode_runs_a_maneuver_at_the_wall_clock_rate(tmp_path):
     # ... paced by the wall clock: no sample is stamped later than it was received.
     from mcap.reader import make_reader
 
-    from adl_slew.recorder import header_stamp_ns
+    from adl_slew.recording.mcap_files import header_stamp_ns
     with open(path, 'rb') as stream:
         lags = [message.log_time - header_stamp_ns(message.data)
                 for _, _, message in make_reader(stream).iter_messages(topics=['/daq/raw'])]

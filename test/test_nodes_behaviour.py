@@ -25,7 +25,7 @@ from adl_slew.nodes.etfe_estimator import EtfeEstimator  # noqa: E402
 from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
 from adl_slew.nodes.recorder import Recorder  # noqa: E402
 from adl_slew.nodes.sensor_publisher import SensorPublisher  # noqa: E402
-from adl_slew.recorder import read_recording, recover_file  # noqa: E402
+from adl_slew.recording.mcap_files import read_recording, recover_file  # noqa: E402
 
 CFG = load_config()
 SEED = 5

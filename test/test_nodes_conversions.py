@@ -16,7 +16,8 @@ from adl_slew.core.estimators import FrequencyEstimate  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.sensors import Daq  # noqa: E402
 from adl_slew.nodes import contract, conversions  # noqa: E402
-from adl_slew.recorder import header_stamp_ns, message_definition, type_hash  # noqa: E402
+from adl_slew.recording.mcap_files import (header_stamp_ns, message_definition,  # noqa: E402
+                                           type_hash)
 
 CFG = load_config()
 

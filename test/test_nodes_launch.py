@@ -23,7 +23,7 @@ def test_launch_file_starts_the_bringup_nodes_with_its_overrides():
 
 
 def test_bringup_command_line():
-    from adl_slew import bringup
+    from adl_slew.graph import bringup
 
     args = bringup.build_parser().parse_args([
         '--controller', 'dl', '--mode', 'realtime', '--params-file', 'a.yaml',
@@ -37,7 +37,7 @@ def test_overrides_with_an_estimator_have_no_yaml_alias(tmp_path):
     # rcl refuses a parameter file with YAML aliases ("Will not support aliasing").
     import yaml
 
-    from adl_slew import bringup
+    from adl_slew.graph import bringup
     from adl_slew.core.params import load_config
 
     args = bringup.build_parser().parse_args(['--controller', 'adl', '--estimator', 'etfe'])

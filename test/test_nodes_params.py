@@ -15,7 +15,7 @@ from adl_slew.core.params import config_from_dict, load_config  # noqa: E402
 from adl_slew.nodes import contract  # noqa: E402
 from adl_slew.nodes.adl_controller import AdlControllerNode  # noqa: E402
 from adl_slew.nodes.base import LIVE_GROUPS, LIVE_PARAMETERS  # noqa: E402
-from adl_slew.nodes.docs import NODE_CLASSES  # noqa: E402
+from adl_slew.tools.contract_doc import NODE_CLASSES  # noqa: E402
 from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
 
 CFG = load_config()

@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from adl_slew.bringup import ros_environment  # noqa: E402
+from adl_slew.graph.bringup import ros_environment  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'table1.yaml'

@@ -12,12 +12,12 @@ import pytest
 
 pytest.importorskip('mcap_ros2')
 
-from adl_slew import bag, offline  # noqa: E402
-from adl_slew.cli import sweep, sweep_bag_name  # noqa: E402
+from adl_slew.recording import bag, offline  # noqa: E402
+from adl_slew.tools.sweep import sweep, sweep_bag_name  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
-from adl_slew.recorder import (RUN_METADATA_NAME, maneuver_result, read_recording,  # noqa: E402
-                               read_run_info, recover_file)
+from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, maneuver_result,  # noqa: E402
+                                           read_recording, read_run_info, recover_file)
 
 CFG = load_config()
 SEED = 3
@@ -235,7 +235,8 @@ def test_commands_run_without_rclpy(runs, tmp_path):
     cut.write_bytes(adl.read_bytes()[:300_000])
     script = f"""
 import contextlib, io, json, sys
-from adl_slew import bag, compare, offline
+from adl_slew.recording import bag, offline
+from adl_slew.tools import compare
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
     codes = [bag.main(['info', {str(adl)!r}]), bag.main(['info', {str(cut)!r}]),
@@ -266,7 +267,7 @@ print(json.dumps({{'codes': codes, 'rclpy': 'rclpy' in sys.modules,
     (['compare', '/nonexistent/x.mcap'], ['file', 'does not exist']),
 ])
 def test_bad_input_names_the_argument(argv, words, capsys):
-    from adl_slew.cli import main
+    from adl_slew.tools.cli import main
 
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -276,7 +277,7 @@ def test_bad_input_names_the_argument(argv, words, capsys):
 
 
 def test_bad_estimator_and_same_recover_output_are_refused(runs, capsys, tmp_path):
-    from adl_slew.cli import main
+    from adl_slew.tools.cli import main
 
     _, path = runs['adl']
     assert main(['estimate', str(path), '--estimator', 'nope']) == 2

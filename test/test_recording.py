@@ -18,11 +18,11 @@ pytest.importorskip('mcap_ros2')
 rosbag2 = pytest.importorskip('rosbags.rosbag2')
 
 from adl_slew import __version__  # noqa: E402
-from adl_slew.bringup import node_pids, ros_environment  # noqa: E402
+from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import estimation_window_ends, load_config  # noqa: E402
 from adl_slew.nodes import contract  # noqa: E402
-from adl_slew.recorder import (read_recording, read_run_info, recover_file,  # noqa: E402
-                               type_hash)
+from adl_slew.recording.mcap_files import (read_recording, read_run_info,  # noqa: E402
+                                           recover_file, type_hash)
 from conftest import DOMAIN_ID  # noqa: E402
 
 ENV = ros_environment(domain_id=DOMAIN_ID)
@@ -35,7 +35,7 @@ MAX_LOSS_S = 0.2
 
 
 def bringup_cmd(*args) -> list:
-    return [sys.executable, '-m', 'adl_slew.bringup', *args]
+    return [sys.executable, '-m', 'adl_slew.graph.bringup', *args]
 
 
 @pytest.fixture(scope='module')

@@ -15,11 +15,11 @@ import yaml
 pytest.importorskip('rclpy')
 pytest.importorskip('mcap_ros2')
 
-from adl_slew import replay  # noqa: E402
-from adl_slew.bringup import (NodeProcess, node_overrides, package_paths,  # noqa: E402
-                              ros_environment, stop_all)
+from adl_slew.graph import replay  # noqa: E402
+from adl_slew.graph.bringup import (NodeProcess, node_overrides, package_paths,  # noqa: E402
+                                    ros_environment, stop_all)
 from adl_slew.core.params import default_config_path, load_config  # noqa: E402
-from adl_slew.recorder import read_recording  # noqa: E402
+from adl_slew.recording.mcap_files import read_recording  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 ENV = ros_environment(domain_id=DOMAIN_ID)
@@ -33,7 +33,7 @@ ESTIMATOR_INPUTS = ('/torque_command', '/sensors/joint_states', '/controller/sta
 def live(tmp_path_factory):
     """A recorded lockstep ADL bringup: (mcap path, its JSON summary)."""
     path = tmp_path_factory.mktemp('live') / 'adl.mcap'
-    done = subprocess.run([sys.executable, '-m', 'adl_slew.bringup', '--controller', 'adl',
+    done = subprocess.run([sys.executable, '-m', 'adl_slew.graph.bringup', '--controller', 'adl',
                            '--seed', str(SEED), '--json', '--record', str(path)],
                           env=ENV, capture_output=True, text=True, timeout=TIMEOUT_S)
     assert done.returncode == 0, done.stderr
@@ -145,7 +145,7 @@ def test_replay_into_a_live_estimator_gives_the_live_estimate(live, tmp_path):
     try:
         estimator.start(ENV)
         player = subprocess.Popen(
-            [sys.executable, '-m', 'adl_slew.replay', str(path), '--clock',
+            [sys.executable, '-m', 'adl_slew.graph.replay', str(path), '--clock',
              '--wait-for-subscribers', '120', '--topics', *ESTIMATOR_INPUTS],
             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             start_new_session=True)
@@ -179,7 +179,7 @@ def test_ctrl_c_stops_a_replay_cleanly(live):
     path, _ = live
     listener = _EstimateListener()
     player = subprocess.Popen(
-        [sys.executable, '-m', 'adl_slew.replay', str(path), '--rate', '0.05', '--topics',
+        [sys.executable, '-m', 'adl_slew.graph.replay', str(path), '--rate', '0.05', '--topics',
          '/torque_command'],
         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True)

@@ -16,7 +16,7 @@ import numpy as np
 
 from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, estimate
-from .faults import LIMIT_FLAG, LimitMonitor
+from .guards import LIMIT_FLAG, LimitMonitor
 from .metrics import ManeuverMetrics, maneuver_metrics
 from .params import (ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice,
                      estimation_window_ends)
@@ -68,6 +68,21 @@ class SimulationResult:
             'plant_tip_mass_kg': self.plant.tip_mass_kg,
         })
         return out
+
+
+def table_row(result: SimulationResult, bb: SimulationResult | None) -> dict:
+    """``result.summary()`` with the max and residual moments in % of bang-bang ``bb`` on the
+    same plant and seed (None without it) and in % of the allowable level (Table 2's columns)."""
+    m = result.metrics
+    row = result.summary()
+    allow = m.allowable_root_moment_n_m
+    row['max_pct_of_bang_bang'] = (100 * m.max_root_moment_n_m / bb.metrics.max_root_moment_n_m
+                                   if bb else None)
+    row['residual_pct_of_bang_bang'] = (100 * m.residual_root_moment_n_m
+                                        / bb.metrics.residual_root_moment_n_m if bb else None)
+    row['max_pct_of_allowable'] = 100 * m.max_root_moment_n_m / allow
+    row['residual_pct_of_allowable'] = 100 * m.residual_root_moment_n_m / allow
+    return row
 
 
 def _concat(parts: list[Measurement]) -> Measurement:

@@ -57,8 +57,7 @@ from std_srvs.srv import Trigger
 
 from adl_slew.core import dl
 from adl_slew.core.controllers import ControllerStatus, TStarDetector, make_controller
-from adl_slew.core.faults import (LIMIT_FLAG, LimitMonitor, SampleGuard, StreamTracker,
-                                  interpolate)
+from adl_slew.core.guards import LIMIT_FLAG, LimitMonitor, SampleGuard, StreamTracker, interpolate
 from adl_slew.core.params import CONTROLLERS, estimation_window_ends
 from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement

@@ -37,7 +37,7 @@ from sensor_msgs.msg import JointState
 from adl_slew.core import dl
 from adl_slew.core.controllers import TStarDetector
 from adl_slew.core.estimators import EstimationWindow, estimate
-from adl_slew.core.faults import SampleGuard, StreamTracker, interpolate
+from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
 from adl_slew.core.params import estimation_window_ends
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import noise_std_n_m

@@ -39,7 +39,7 @@ from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from adl_slew.core.faults import DROP, FaultInjector, FaultParams
+from adl_slew.core.injection import DROP, FaultInjector, FaultParams
 from adl_slew.core.plant import Plant
 from adl_slew.core.sensors import Daq
 

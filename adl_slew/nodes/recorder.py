@@ -1,4 +1,6 @@
-"""``recorder``: records every testbed topic to one MCAP file (see :mod:`adl_slew.recorder`).
+"""``recorder``: records every testbed topic to one MCAP file.
+
+See :mod:`adl_slew.recording.mcap_files`.
 
 Raw subscriptions (the CDR bytes as received, no deserialization), reliable with a deep
 history on the streams and transient-local on the latched topics (so their value from before
@@ -11,7 +13,8 @@ many messages it recorded per topic and the state of the last controller status 
 that a bringup knows when everything is on disk.
 
 What produced the run goes into the file at start, as the ``adl_slew.run`` MCAP metadata
-record (:func:`adl_slew.recorder.run_metadata`): ``adl-slew bringup`` and the launch file give
+record (:func:`adl_slew.recording.mcap_files.run_metadata`): ``adl-slew bringup`` and the
+launch file give
 it whole in the ``run_info`` parameter (JSON of that string map: plant, model, controller,
 estimator, seed, mode). Without ``run_info`` (a lab's recorder started by hand) the recorder
 writes what it knows itself: the configuration from its own parameter files (the same files
@@ -35,8 +38,8 @@ import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
-from adl_slew.recorder import (RUN_METADATA_NAME, McapRecordingWriter, header_stamp_ns,
-                               qos_metadata, run_metadata)
+from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWriter, header_stamp_ns,
+                                           qos_metadata, run_metadata)
 
 from . import contract, conversions
 from .base import STEADY, NodeParameter, TestbedNode, main_for, range_parameter
@@ -54,7 +57,7 @@ def _check_run_info(value) -> None:
         data = json.loads(value)
     except ValueError as exc:
         raise ValueError(f'run_info = {value[:60]!r}... is not allowed: not JSON ({exc}); '
-                         'give the JSON of adl_slew.recorder.run_metadata or an empty '
+                         'give the JSON of adl_slew.recording.mcap_files.run_metadata or an empty '
                          'string') from None
     if not isinstance(data, dict):
         raise ValueError(f'run_info = {value[:60]!r} is not allowed; give a JSON object '
@@ -80,15 +83,16 @@ class Recorder(TestbedNode):
         range_parameter('chunk_size_bytes', 32 * 1024, 'Largest MCAP chunk '
                         '(uncompressed); a flush also closes one [bytes]', 1024, 2 ** 30),
         NodeParameter('run_info', '', 'What produced the run: JSON of the string map of '
-                      'adl_slew.recorder.run_metadata, written as the adl_slew.run metadata '
-                      'record; empty: the recorder describes the run from its own parameters',
+                      'adl_slew.recording.mcap_files.run_metadata, written as the adl_slew.run '
+                      'metadata record; empty: the recorder describes the run from its own '
+                      'parameters',
                       _check_run_info, 'a JSON object or an empty string'),
     )
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         # An unwritable path or a full disk is refused at start (exit status 2), by name.
-        from adl_slew.core.faults import check_output_path
+        from adl_slew.recording.outputs import check_output_path
         check_output_path(self.own('output_path'))
         self.writer = McapRecordingWriter(self.own('output_path'),
                                           chunk_size_bytes=self.own('chunk_size_bytes'))

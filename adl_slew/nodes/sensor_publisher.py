@@ -28,7 +28,8 @@ from __future__ import annotations
 
 from sensor_msgs.msg import JointState
 
-from adl_slew.core.faults import DROP, FaultInjector, SampleGuard, StreamTracker, interpolate
+from adl_slew.core.injection import DROP, FaultInjector
+from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
 from adl_slew.core.sensors import SensorProcessor
 
 from . import contract, conversions

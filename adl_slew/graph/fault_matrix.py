@@ -1,7 +1,7 @@
 """``adl-slew faults``: run the fault matrix of issue 5 through the node graph.
 
 Each fault is one ``adl-slew bringup`` of the ADL controller (in this process, through
-:func:`adl_slew.bringup.run_bringup` and its hooks) with fault parameters in an extra
+:func:`adl_slew.graph.bringup.run_bringup` and its hooks) with fault parameters in an extra
 parameter file, or with a node killed at a chosen moment, or one bad-input command line run
 as its own process. Every run is judged from its recording (MCAP; recovered first when the
 recorder was killed) and the command's exit status, never from the nodes' logs:
@@ -193,7 +193,7 @@ def run_fault(fault: Fault, folder: Path, seed: int = 0) -> dict:
     """Run one fault; its row of the table (see the module docstring)."""
     if fault.argv is not None:
         return _bad_input(fault, folder)
-    from adl_slew import bringup
+    from adl_slew.graph import bringup
 
     record = folder / f'{fault.name}.mcap'
     argv = ['--controller', 'adl', '--mode', fault.mode, '--seed', str(seed), '--record',
@@ -224,7 +224,7 @@ def run_fault(fault: Fault, folder: Path, seed: int = 0) -> dict:
 
 
 def _leftover_nodes(domain_id: str) -> list:
-    from adl_slew.bringup import node_pids
+    from adl_slew.graph.bringup import node_pids
 
     return node_pids(domain_id)
 
@@ -240,7 +240,7 @@ def _bad_input(fault: Fault, folder: Path) -> dict:
     t0 = time.monotonic()
     if fault.no_disk:
         argv = _no_disk_argv(argv, folder)
-    done = subprocess.run([sys.executable, '-m', 'adl_slew.bringup'] + argv,
+    done = subprocess.run([sys.executable, '-m', 'adl_slew.graph.bringup'] + argv,
                           capture_output=True, text=True, timeout=300)
     code, message = done.returncode, done.stderr
     wall = time.monotonic() - t0
@@ -280,7 +280,7 @@ def _diagnostics(path) -> dict:
 
 def _readable(record: Path) -> tuple:
     """(path to read, messages recovered or None) — recovers a file without footer."""
-    from adl_slew.recorder import read_recording, recover_file
+    from adl_slew.recording.mcap_files import read_recording, recover_file
 
     try:
         read_recording(record)
@@ -293,7 +293,7 @@ def _readable(record: Path) -> tuple:
 def evaluate(fault: Fault, record: Path, killed_ns: int | None) -> dict:
     """The row of one run from its recording (see the module docstring)."""
     from adl_slew.core.params import load_config
-    from adl_slew.recorder import read_recording
+    from adl_slew.recording.mcap_files import read_recording
 
     cfg = load_config()
     path, recovered = _readable(record)

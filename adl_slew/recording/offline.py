@@ -41,9 +41,9 @@ from adl_slew.core.params import (ESTIMATOR_NAMES, TestbedConfig, check_choice,
                                   estimation_window_ends, load_config)
 from adl_slew.core.plant import Plant, modal_model
 from adl_slew.core.simulate import SimulationResult, noise_std_n_m
-from adl_slew.recorder import (RUN_METADATA_NAME, McapRecordingWriter, RunInfo,
-                               check_mcap_file, message_definition, qos_metadata,
-                               read_recording, read_run_info, run_metadata, type_hash)
+from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWriter, RunInfo,
+                                           check_mcap_file, message_definition, qos_metadata,
+                                           read_recording, read_run_info, run_metadata, type_hash)
 
 NS_PER_S = 1_000_000_000
 #: Stamp of sample 0 of an offline bag [ns].
@@ -220,7 +220,8 @@ def _estimate_values(common: dict, result: FrequencyEstimate, k_star: int, cfg) 
 
 
 def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
-                      label: str | None = None, source: str = 'adl_slew.offline') -> Path:
+                      label: str | None = None,
+                      source: str = 'adl_slew.recording.offline') -> Path:
     """Write a simulated run as an MCAP file laid out as the graph's recording.
 
     Parameters
@@ -537,7 +538,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``adl-slew estimate FILE.mcap [--estimator NAME] [--config YAML] [--json]``."""
-    from adl_slew.cli import run_command
+    from adl_slew.command import run_command
 
     args = build_parser().parse_args(argv)
     return run_command('adl-slew estimate', _estimate_command, args)

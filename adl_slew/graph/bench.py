@@ -1,6 +1,7 @@
 """``adl-slew bench``: real-time and lockstep benchmark of the node graph.
 
-Every figure comes from runs made by this command, through :func:`adl_slew.bringup.run_bringup`
+Every figure comes from runs made by this command, through
+:func:`adl_slew.graph.bringup.run_bringup`
 (the same five processes as ``adl-slew bringup``), with ``ADL_SLEW_TIMING_DIR`` set so that
 ``plant_sim`` and ``adl_controller`` write their per-sample timing when they shut down:
 
@@ -38,8 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from adl_slew.core.params import CONTROLLERS
-from adl_slew.nodes.base import (EXECUTOR_ENV, EXECUTORS, STREAM_QOS_ENV, TIMING_DIR_ENV,
-                                 stream_qos)
+from adl_slew.nodes.base import EXECUTOR_ENV, EXECUTORS, STREAM_QOS_ENV, TIMING_DIR_ENV, stream_qos
 
 NODE_NAMES = ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controller', 'recorder')
 MODES = ('realtime', 'lockstep')
@@ -249,7 +249,7 @@ def cpu_table(before: dict, after: dict, wall_s: float) -> dict:
 
 # ----------------------------------------------------------------------------- runs
 def _hooks_class():
-    from adl_slew.bringup import BringupHooks
+    from adl_slew.graph.bringup import BringupHooks
 
     class Hooks(BringupHooks):
         """Times and CPU snapshots at start-up, start and done; the last status.
@@ -300,10 +300,10 @@ def _hooks_class():
 def run_once(variant: Variant, controller: str, seed: int) -> dict:
     """One bringup run of ``variant``; the figures of this run (see the module docstring).
 
-    A run whose graph fails (:class:`adl_slew.bringup.BringupError`, e.g. a real-time graph
+    A run whose graph fails (:class:`adl_slew.graph.bringup.BringupError`, e.g. a real-time graph
     that falls behind and stalls) has ``error`` set and the figures up to the failure.
     """
-    from adl_slew.bringup import BringupError, build_parser, run_bringup
+    from adl_slew.graph.bringup import BringupError, build_parser, run_bringup
 
     args = build_parser().parse_args(['--controller', controller, '--mode', variant.mode,
                                       '--seed', str(seed), '--json'])
@@ -474,9 +474,10 @@ def report(rows: list, out=sys.stdout) -> list:
 
 
 def measure_floor(chosen: list) -> list:
-    """The transport floor (:func:`adl_slew.bench_floor.measure`) in each mode of ``chosen``."""
-    from adl_slew.bench_floor import measure
-    from adl_slew.bringup import ros_environment
+    """The transport floor (:func:`adl_slew.graph.bench_floor.measure`) in each mode of
+    ``chosen``."""
+    from adl_slew.graph.bench_floor import measure
+    from adl_slew.graph.bringup import ros_environment
 
     out = []
     for mode in dict.fromkeys(v.mode for v in chosen):
@@ -529,7 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
                         + '; '.join(v.label for v in COMPARE) + ')')
     parser.add_argument('--floor', action='store_true',
                         help='also measure the transport floor: bare rclpy relays in the '
-                        "testbed's topology (adl_slew.bench_floor), for the ratios")
+                        "testbed's topology (adl_slew.graph.bench_floor), for the ratios")
     parser.add_argument('--json', action='store_true', help='print the runs as JSON')
     return parser
 
@@ -555,7 +556,7 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f'adl-slew bench: error: {exc}', file=sys.stderr)
         return 2
-    from adl_slew.bringup import BringupError, _Interrupted
+    from adl_slew.graph.bringup import BringupError, _Interrupted
 
     rows, failures = [], []
     t0 = time.monotonic()

@@ -45,7 +45,7 @@ FLUSH_TIMEOUT_S = 60.0
 DIAGNOSTICS_GRACE_S = 0.25
 STOP_DEADLINES_S = (10.0, 5.0, 5.0)  # after SIGINT, after SIGTERM, after SIGKILL
 #: Free space the recording's file system must have before a run starts [bytes]: ~10x a
-#: measured lockstep ADL recording (see adl_slew.faults).
+#: measured lockstep ADL recording (see adl_slew.graph.fault_matrix).
 RECORD_MIN_FREE_MB = 64.0
 
 
@@ -234,7 +234,8 @@ def node_overrides(args, plant, record: Path, run_info: str = '') -> dict:
 
     Given per node rather than with ``-p``: a node-specific entry of an earlier file
     (``testbed.yaml``) wins over a ``-p`` (wildcard) value, but a later file's entry for the
-    same node overrides it. ``run_info`` (JSON of :func:`adl_slew.recorder.run_metadata`)
+    same node overrides it. ``run_info`` (JSON of
+    :func:`adl_slew.recording.mcap_files.run_metadata`)
     goes to the recorder, which writes it into the file.
     """
     lockstep = args.mode == 'lockstep'
@@ -408,14 +409,14 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     record = Path(args.record).resolve() if args.record else work / 'testbed.mcap'
     # Before any node starts: an unwritable output or a full disk is bad input (fault 8).
-    from adl_slew.core.faults import check_output_path
+    from adl_slew.recording.outputs import check_output_path
     try:
         check_output_path(record, int(args.min_free_mb * 2 ** 20))
     except ValueError as exc:
         work.rmdir()
         raise ValueError(f'--record: {exc}') from None
     overrides = work / 'overrides.yaml'
-    from adl_slew.recorder import run_metadata
+    from adl_slew.recording.mcap_files import run_metadata
 
     run_info = run_metadata(cfg, plant, args.controller, args.estimator, args.seed, args.mode,
                             'adl-slew bringup')
@@ -441,7 +442,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
         if bad:
             raise BringupError('; '.join(f'{p.name} exited with code {codes[p.name]} on '
                                          f'shutdown:\n{p.log_tail()}' for p in bad))
-        from adl_slew.recorder import maneuver_result, read_recording
+        from adl_slew.recording.mcap_files import maneuver_result, read_recording
 
         result = maneuver_result(read_recording(record, args.namespace or '/'), cfg, plant,
                                  args.controller, args.seed)

@@ -9,7 +9,7 @@
 ``adl-slew bag recover IN OUT``
     Rewrites the readable part of ``IN`` (every complete chunk and the metadata records
     before the first torn record) into a complete MCAP file ``OUT``
-    (:func:`adl_slew.recorder.recover_file`) and prints what was recovered.
+    (:func:`adl_slew.recording.mcap_files.recover_file`) and prints what was recovered.
 """
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ import json
 import sys
 from pathlib import Path
 
-from adl_slew.recorder import (RUN_METADATA_NAME, StreamScan, check_mcap_file,
-                               decode_run_metadata, recover_file)
+from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, StreamScan, check_mcap_file,
+                                           decode_run_metadata, recover_file)
 
 
 def _scan(path: Path) -> dict:
@@ -193,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``adl-slew bag {info,recover} ...``; exit 0 ok, 2 bad input."""
-    from adl_slew.cli import run_command
+    from adl_slew.command import run_command
 
     args = build_parser().parse_args(argv)
     return run_command('adl-slew bag', args.func, args)

@@ -15,27 +15,27 @@ from pathlib import Path
 
 import numpy as np
 
-from .core import dl
-from .core.estimators import ESTIMATORS
-from .core.frequency_equation import free_hub_frequencies
-from .core.params import (CONTROLLERS, TestbedConfig, default_config_path, load_config,
-                          with_params_file)
-from .core.plant import modal_model
-from .core.simulate import SimulationResult, simulate
+from adl_slew.core import dl
+from adl_slew.core.estimators import ESTIMATORS
+from adl_slew.core.frequency_equation import free_hub_frequencies
+from adl_slew.core.params import CONTROLLERS, TestbedConfig, load_config
+from adl_slew.core.plant import modal_model
+from adl_slew.command import run_command
+from adl_slew.core.simulate import simulate, table_row
+from adl_slew.tools.sweep import default_runs, paper_variant, sweep
 
 #: The paper's Table 2 (volts at 1 V = allowable), for the side-by-side comparison.
 PAPER_TABLE2 = {'bang_bang': (2.9, 1.5), 'dl': (1.8, 0.6), 'adl_paper': (1.4, 0.4)}
-EI_SCALES = tuple(round(0.6 + 0.1 * i, 1) for i in range(9))
 #: Subcommands with their own module and parser: name -> (module, one-line help). Each
 #: module has ``main(argv) -> int`` taking the arguments after the subcommand's name.
 DELEGATED = {
-    'bringup': ('adl_slew.bringup', 'run one maneuver on the ROS 2 node graph'),
-    'bench': ('adl_slew.bench', 'real-time and lockstep benchmark of the node graph'),
-    'replay': ('adl_slew.replay', 'republish a recorded run onto the graph'),
-    'estimate': ('adl_slew.offline', 're-run an estimator on a recorded run'),
-    'compare': ('adl_slew.compare', "Table 2 and the paper's figures from recorded runs"),
-    'bag': ('adl_slew.bag', 'recording tools: bag recover IN OUT, bag info FILE'),
-    'faults': ('adl_slew.faults', 'run the fault matrix through the node graph'),
+    'bringup': ('adl_slew.graph.bringup', 'run one maneuver on the ROS 2 node graph'),
+    'bench': ('adl_slew.graph.bench', 'real-time and lockstep benchmark of the node graph'),
+    'replay': ('adl_slew.graph.replay', 'republish a recorded run onto the graph'),
+    'estimate': ('adl_slew.recording.offline', 're-run an estimator on a recorded run'),
+    'compare': ('adl_slew.tools.compare', "Table 2 and the paper's figures from recorded runs"),
+    'bag': ('adl_slew.recording.bag', 'recording tools: bag recover IN OUT, bag info FILE'),
+    'faults': ('adl_slew.graph.fault_matrix', 'run the fault matrix through the node graph'),
 }
 
 
@@ -46,12 +46,6 @@ def _config(args) -> TestbedConfig:
 def _plant(cfg: TestbedConfig, args):
     return cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
                                   tip_mass_kg=args.plant_tip_mass_kg)
-
-
-def paper_variant(cfg: TestbedConfig) -> TestbedConfig:
-    """The paper's ADL as printed (``config/paper_adl.yaml`` over ``cfg``): t* at 40 %,
-    eq (11), ETFE, no split, margin or refinement."""
-    return with_params_file(cfg, default_config_path().parent / 'paper_adl.yaml')
 
 
 def cmd_modes(args) -> int:
@@ -134,19 +128,6 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def _row(result: SimulationResult, bb: SimulationResult | None) -> dict:
-    m = result.metrics
-    row = result.summary()
-    allow = m.allowable_root_moment_n_m
-    row['max_pct_of_bang_bang'] = (100 * m.max_root_moment_n_m / bb.metrics.max_root_moment_n_m
-                                   if bb else None)
-    row['residual_pct_of_bang_bang'] = (100 * m.residual_root_moment_n_m
-                                        / bb.metrics.residual_root_moment_n_m if bb else None)
-    row['max_pct_of_allowable'] = 100 * m.max_root_moment_n_m / allow
-    row['residual_pct_of_allowable'] = 100 * m.residual_root_moment_n_m / allow
-    return row
-
-
 def _print_runs(results, cfg, labels=None, bb=None) -> list[dict]:
     gain = cfg.sensors.gauge_gain_v_per_n_m
     head = (f'{"run":14s} {"max [N m]":>10s} {"[V]":>6s} {"%BB":>6s} {"%allow":>7s} '
@@ -155,7 +136,7 @@ def _print_runs(results, cfg, labels=None, bb=None) -> list[dict]:
     print(head)
     rows = []
     for i, r in enumerate(results):
-        row = _row(r, bb)
+        row = table_row(r, bb)
         rows.append(row)
         m = r.metrics
         label = labels[i] if labels else r.controller
@@ -224,53 +205,6 @@ def _plot_runs(path: Path, results, labels, cfg) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def sweep_bag_name(label: str, ei_scale: float, seed: int) -> str:
-    """File name of one run of ``adl-slew sweep --record DIR``: ``<run>_ei<scale>_seed<seed>``."""
-    return f'{label}_ei{ei_scale:.2f}_seed{seed}.mcap'
-
-
-def sweep(cfg: TestbedConfig, controllers, seeds, scales=EI_SCALES, progress=None,
-          record: Path | None = None):
-    """Run every controller over plant EI scales and seeds; return a list of summary rows.
-
-    With ``record`` (a directory) every run is also written there as an offline bag
-    (:func:`adl_slew.offline.write_offline_bag`) named by :func:`sweep_bag_name`.
-    """
-    rows = []
-    total = len(controllers) * len(scales) * len(seeds)
-    done = 0
-    bb_cache = {}
-    for scale in scales:
-        plant = cfg.plant.with_changes(ei_scale=scale)
-        for seed in seeds:
-            bb = bb_cache.setdefault((scale, seed), simulate(cfg, 'bang_bang', plant=plant,
-                                                             seed=seed))
-            for label, c, name, est in controllers:
-                r = bb if name == 'bang_bang' else simulate(c, name, est, plant=plant,
-                                                            seed=seed)
-                row = _row(r, bb)
-                row.update({'run': label, 'ei_scale': scale})
-                if record is not None:
-                    from .offline import write_offline_bag
-
-                    bag = Path(record) / sweep_bag_name(label, scale, seed)
-                    write_offline_bag(bag, r, c, label=label, source='adl-slew sweep')
-                    row['bag'] = str(bag)
-                rows.append(row)
-                done += 1
-                if progress:
-                    progress(done, total)
-    return rows
-
-
-def default_runs(cfg: TestbedConfig):
-    """(label, config, controller, estimator) of the comparison set."""
-    runs = [(name, cfg, name, None) for name in ('bang_bang', 'zv', 'zvd', 'ei', 'dl')]
-    runs.append(('adl_paper', paper_variant(cfg), 'adl', 'etfe'))
-    runs.append(('adl', cfg, 'adl', cfg.estimator.name))
-    return runs
 
 
 def cmd_sweep(args) -> int:
@@ -404,17 +338,6 @@ def main(argv=None) -> int:
         return module.main(argv[1:])
     args = build_parser().parse_args(argv)
     return run_command('adl-slew', args.func, args)
-
-
-def run_command(prog: str, func, *args) -> int:
-    """``func(*args)`` as a command's exit status: its return value (0 for None), or 2 for bad
-    input (``ValueError``, ``FileNotFoundError``), printed as ``<prog>: error: <message>``."""
-    try:
-        status = func(*args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f'{prog}: error: {exc}', file=sys.stderr)
-        return 2
-    return 0 if status is None else status
 
 
 if __name__ == '__main__':

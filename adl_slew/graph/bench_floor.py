@@ -15,7 +15,7 @@ ratio of the two says how much of the loop the testbed's own work takes.
 - lockstep: the driver publishes the next sample as soon as the answer to the last one is
   in; the speed is simulated time / wall time at the testbed's 1 kHz sample rate.
 
-Run as ``python -m adl_slew.bench_floor relay|listen|drive ...`` by :func:`measure`.
+Run as ``python -m adl_slew.graph.bench_floor relay|listen|drive ...`` by :func:`measure`.
 """
 from __future__ import annotations
 
@@ -96,7 +96,7 @@ def _drive(mode: str, samples: int, rate_hz: float) -> None:
         pub.publish(serialize_message(message))
 
     def on_answer(data: bytes) -> None:
-        from adl_slew.recorder import header_stamp_ns
+        from adl_slew.recording.mcap_files import header_stamp_ns
 
         stamp = header_stamp_ns(data)
         k = stamp // 1_000_000_000 * 1000 + (stamp % 1_000_000_000)
@@ -143,7 +143,7 @@ def measure(mode: str, samples: int = 5000, rate_hz: float = 1000.0, env=None) -
     """
     import numpy as np
 
-    cmd = [sys.executable, '-m', 'adl_slew.bench_floor']
+    cmd = [sys.executable, '-m', 'adl_slew.graph.bench_floor']
     helpers = [subprocess.Popen(cmd + ['relay', HOPS[0], HOPS[1]], env=env,
                                 start_new_session=True),
                subprocess.Popen(cmd + ['relay', HOPS[1], HOPS[2]], env=env,
@@ -182,7 +182,7 @@ def measure(mode: str, samples: int = 5000, rate_hz: float = 1000.0, env=None) -
 
 
 def main(argv=None) -> int:
-    """``python -m adl_slew.bench_floor relay SRC DST | listen | drive MODE N RATE``."""
+    """``python -m adl_slew.graph.bench_floor relay SRC DST | listen | drive MODE N RATE``."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ['relay'] and len(argv) == 3:
         _relay(argv[1], argv[2])
@@ -191,7 +191,7 @@ def main(argv=None) -> int:
     elif argv[:1] == ['drive'] and len(argv) == 4 and argv[1] in ('realtime', 'lockstep'):
         _drive(argv[1], int(argv[2]), float(argv[3]))
     else:
-        print('usage: python -m adl_slew.bench_floor relay SRC DST | listen | '
+        print('usage: python -m adl_slew.graph.bench_floor relay SRC DST | listen | '
               'drive realtime|lockstep N RATE', file=sys.stderr)
         return 2
     return 0

@@ -2,7 +2,8 @@
 
 Each recording (a graph run of ``adl-slew bringup --record`` or an offline bag of
 ``adl-slew sweep --record``) is turned into the core ``SimulationResult`` by
-:func:`adl_slew.recorder.maneuver_result` with the configuration and plant of its run metadata,
+:func:`adl_slew.recording.mcap_files.maneuver_result` with the configuration and plant of its
+run metadata,
 so every number is the one the live run or the simulation reports (``summary()``); nothing is
 re-measured here. On top: percentages of bang-bang (when a bang-bang run of the same plant and
 seed is among the inputs) and of the allowable moment, and the estimate's error against the
@@ -29,8 +30,8 @@ import numpy as np
 
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import SimulationResult
-from adl_slew.recorder import (Recording, check_mcap_file, maneuver_result, read_recording,
-                               read_run_record)
+from adl_slew.recording.mcap_files import (Recording, check_mcap_file, maneuver_result,
+                                           read_recording, read_run_record)
 
 #: Print the full table up to this many runs (more: the worst case per label and EI scale).
 MAX_PRINTED_ROWS = 40
@@ -88,7 +89,7 @@ def load_run(path, config: str | None = None) -> LoadedRun:
     plant the model, the seed 0 and the controller the one of the controller status.
     """
     from adl_slew.core.params import load_config
-    from adl_slew.recorder import decode_run_metadata
+    from adl_slew.recording.mcap_files import decode_run_metadata
 
     path = check_mcap_file(path, 'file')
     raw = read_run_record(path)
@@ -117,7 +118,7 @@ def _ratio_error(value, true) -> float | None:
 
 def table_rows(runs: list) -> list:
     """One row per run: ``summary()`` plus percentages, EI scale and estimate errors."""
-    from adl_slew.cli import _row
+    from adl_slew.core.simulate import table_row
 
     bang_bang = {}
     for run in runs:
@@ -126,7 +127,7 @@ def table_rows(runs: list) -> list:
     rows = []
     for run in runs:
         row = {'run': run.label, 'file': str(run.path), 'ei_scale': run.ei_scale}
-        row.update(_row(run.result, bang_bang.get(run.group)))
+        row.update(table_row(run.result, bang_bang.get(run.group)))
         omega = modal_model(run.plant).flexible_omega_rad_s
         row['omega_2_true_rad_s'] = float(omega[1])
         row['omega_1_estimate_error_ratio'] = _ratio_error(row['omega_1_estimate_rad_s'],
@@ -308,7 +309,7 @@ def plot_spectrum(path: Path, runs: list) -> None:
     the ETFE, else recomputed by the core ETFE on the live window (the run's own pick, e.g.
     ``model_fit``'s, is marked too).
     """
-    from adl_slew.offline import recorded_maneuver, run_estimates
+    from adl_slew.recording.offline import recorded_maneuver, run_estimates
 
     plt = _pyplot()
     shown = _spectrum_runs(runs)
@@ -506,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``adl-slew compare A.mcap B.mcap ... | DIR [--out DIR]``; exit 0 ok, 2 bad input."""
-    from adl_slew.cli import run_command
+    from adl_slew.command import run_command
 
     args = build_parser().parse_args(argv)
     return run_command('adl-slew compare', _compare_command, args)

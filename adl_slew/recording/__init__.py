@@ -1,0 +1,1 @@
+"""MCAP recordings without a running graph: writing, reading, recovery, offline bags."""

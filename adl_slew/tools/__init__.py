@@ -1,0 +1,1 @@
+"""User commands: ``adl-slew`` (cli), comparison from recordings, the sweep, the contract doc."""
