@@ -115,7 +115,8 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.parameter import Parameter  # noqa: E402
 
 from adl_slew.core.params import load_config  # noqa: E402
-from adl_slew.nodes import contract, conversions  # noqa: E402
+from adl_slew import contract  # noqa: E402
+from adl_slew.nodes import conversions, ros_qos  # noqa: E402
 
 CFG = load_config()
 
@@ -140,7 +141,7 @@ def test_sensor_publisher_holds_bad_gauge_readings_and_counts_gaps(context):
         samples = [(k, 0.001 * gain) for k in range(5)] + [(5, math.nan), (6, 0.2 * gain),
                                                            (9, 0.001 * gain)]
         for k, volts in samples:
-            node._on_raw(conversions.daq_raw_cdr(k * 1_000_000, 0, volts))
+            node._on_raw(contract.daq_raw_cdr(k * 1_000_000, 0, volts))
         moments = [conversions.read_joint_state_values_cdr(m)[3] for m in sent]
         assert len(moments) == 8
         assert all(abs(m - 0.001) <= lsb / gain for m in moments)  # NaN and spike held
@@ -187,7 +188,7 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
     node = make(AdlControllerNode, context, mode='realtime', controller_name='bang_bang',
                 max_age_s=0.5, use_sim_time=True)
     clock_node = rclpy.create_node('fake_clock', context=context)
-    clock_pub = clock_node.create_publisher(Clock, '/clock', contract.CLOCK)
+    clock_pub = clock_node.create_publisher(Clock, '/clock', ros_qos.CLOCK)
     executor = EventsExecutor(context=context)
     executor.add_node(node)
     executor.add_node(clock_node)
@@ -210,14 +211,14 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
         clock(base)
         spin_until(lambda: node.get_clock().now().nanoseconds == base, 'sim time')
         node._on_start(None, type('R', (), {})())
-        meas = [conversions.joint_state_values_cdr(base + k * ms, 0.0, 0.0, 0.001)
+        meas = [contract.joint_state_values_cdr(base + k * ms, 0.0, 0.0, 0.001)
                 for k in range(6)]
         node._on_measurement(meas[0])  # starts the run: sample 0 at base + 1 ms
         assert node.state == 'running'
         for k in (1, 3):  # sample 2 is lost
             node._on_measurement(meas[k])
-        node._on_measurement(conversions.joint_state_values_cdr(base + 4 * ms, 0.0, 0.0,
-                                                                math.nan))
+        node._on_measurement(contract.joint_state_values_cdr(base + 4 * ms, 0.0, 0.0,
+                                                             math.nan))
         run = node.run
         assert run.k_observed == 4 and run.filled == 1  # samples 0..3, 1 filled
         assert run.guard.counts['non_finite'] == 1

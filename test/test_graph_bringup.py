@@ -233,7 +233,7 @@ def test_realtime_mode_runs_a_maneuver_at_the_wall_clock_rate(tmp_path):
     # ... paced by the wall clock: no sample is stamped later than it was received.
     from mcap.reader import make_reader
 
-    from adl_slew.recording.mcap_files import header_stamp_ns
+    from adl_slew.contract import header_stamp_ns
     with open(path, 'rb') as stream:
         lags = [message.log_time - header_stamp_ns(message.data)
                 for _, _, message in make_reader(stream).iter_messages(topics=['/daq/raw'])]

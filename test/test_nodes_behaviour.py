@@ -19,7 +19,8 @@ from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.plant import Plant, modal_model  # noqa: E402
 from adl_slew.core.sensors import Daq, SensorProcessor  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
-from adl_slew.nodes import contract, conversions  # noqa: E402
+from adl_slew import contract  # noqa: E402
+from adl_slew.nodes import conversions, ros_qos  # noqa: E402
 from adl_slew.nodes.adl_controller import AdlControllerNode  # noqa: E402
 from adl_slew.nodes.etfe_estimator import EtfeEstimator  # noqa: E402
 from adl_slew.nodes.plant_sim import PlantSim  # noqa: E402
@@ -83,12 +84,12 @@ def test_plant_and_sensors_reproduce_the_core_sample_for_sample(graph):
     n = 300
     torque = np.where(np.arange(n) < n // 2, 0.15, -0.15)
     got = {'raw': [], 'truth': [], 'meas': []}
-    cmd = probe.create_publisher(contract.TORQUE_COMMAND.msg_type, 'torque_command',
-                                 contract.STREAM)
+    cmd = probe.create_publisher(ros_qos.msg_type(contract.TORQUE_COMMAND), 'torque_command',
+                                 ros_qos.STREAM)
 
     def command(k):
         if k < n:
-            cmd.publish(conversions.command_cdr(k * 1_000_000, float(torque[k])))
+            cmd.publish(contract.command_cdr(k * 1_000_000, float(torque[k])))
 
     def on_meas(data):
         got['meas'].append(conversions.read_joint_state_values_cdr(data))
@@ -99,7 +100,7 @@ def test_plant_and_sensors_reproduce_the_core_sample_for_sample(graph):
             ('truth', 'ground_truth/joint_states',
              lambda d: got['truth'].append(conversions.read_joint_state_values_cdr(d))),
             ('meas', 'sensors/joint_states', on_meas)]:
-        probe.create_subscription(JointState, name, callback, contract.STREAM, raw=True)
+        probe.create_subscription(JointState, name, callback, ros_qos.STREAM, raw=True)
     graph.spin_until(lambda: cmd.get_subscription_count() >= 1
                      and plant._raw_pub.get_subscription_count() >= 2)
     command(0)
@@ -137,9 +138,9 @@ def _run_loop(graph, controller, **extra):
                     **params, **extra)
     probe = graph.plain_node('probe')
     torques = []
-    probe.create_subscription(contract.TORQUE_COMMAND.msg_type, 'torque_command',
+    probe.create_subscription(ros_qos.msg_type(contract.TORQUE_COMMAND), 'torque_command',
                               lambda d: torques.append(conversions.read_command_cdr(d)),
-                              contract.STREAM, raw=True)
+                              ros_qos.STREAM, raw=True)
     client = probe.create_client(Trigger, 'adl_controller/start')
     expected = contract.expected_matches(contract.NODES, recording=False)
     graph.spin_until(lambda: client.service_is_ready() and all(
@@ -181,15 +182,14 @@ def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
     path = tmp_path / 'rec.mcap'
     recorder = graph.add(Recorder, output_path=str(path))
     probe = graph.plain_node('probe')
-    pubs = {e.name: probe.create_publisher(e.msg_type, e.name, e.profile)
+    pubs = {e.name: probe.create_publisher(ros_qos.msg_type(e), e.name, ros_qos.profile(e))
             for e in (contract.GROUND_TRUTH, contract.TORQUE_COMMAND, contract.STATUS)}
     graph.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()))
     n = 50
     for k in range(n):
-        pubs[contract.GROUND_TRUTH.name].publish(conversions.joint_state_values_cdr(
+        pubs[contract.GROUND_TRUTH.name].publish(contract.joint_state_values_cdr(
             k * 1_000_000, 0.01 * k, 0.1, 0.001 * k, 0.15))
-        pubs[contract.TORQUE_COMMAND.name].publish(conversions.command_cdr(k * 1_000_000,
-                                                                           0.15))
+        pubs[contract.TORQUE_COMMAND.name].publish(contract.command_cdr(k * 1_000_000, 0.15))
     pubs[contract.STATUS.name].publish(conversions.diagnostic_array(
         0, 'controller/status', {'state': 'done', 'samples': n}))
     graph.spin_until(lambda: recorder.node_status.get('count torque_command') == n

@@ -14,10 +14,11 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from adl_slew.core.estimators import FrequencyEstimate  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
-from adl_slew.core.sensors import Daq  # noqa: E402
-from adl_slew.nodes import contract, conversions  # noqa: E402
-from adl_slew.recording.mcap_files import (header_stamp_ns, message_definition,  # noqa: E402
-                                           type_hash)
+from adl_slew.core.sensors import Daq, adc_code  # noqa: E402
+from adl_slew import contract  # noqa: E402
+from adl_slew.nodes import conversions  # noqa: E402
+from adl_slew.contract import header_stamp_ns  # noqa: E402
+from adl_slew.recording.mcap_files import message_definition, type_hash  # noqa: E402
 
 CFG = load_config()
 
@@ -35,7 +36,7 @@ def test_joint_state_cdr_both_ways_against_rclpy():
     rng = random.Random(7)
     for _ in range(200):
         stamp, names, (pos, vel, eff), frame = _random_joint_state(rng)
-        data = conversions.joint_state_cdr(stamp, names, pos, vel, eff, frame)
+        data = contract.joint_state_cdr(stamp, names, pos, vel, eff, frame)
         msg = JointState(name=names, position=pos, velocity=vel, effort=eff)
         msg.header.stamp = conversions.to_time(stamp)
         msg.header.frame_id = frame
@@ -50,27 +51,47 @@ def test_command_cdr_both_ways_against_rclpy():
         msg.header.stamp = conversions.to_time(stamp)
         msg.header.frame_id = contract.HUB_FRAME
         msg.wrench.torque.z = torque
-        assert deserialize_message(conversions.command_cdr(stamp, torque), WrenchStamped) == msg
+        assert deserialize_message(contract.command_cdr(stamp, torque), WrenchStamped) == msg
         assert conversions.read_command_cdr(serialize_message(msg)) == (stamp, torque)
-        assert header_stamp_ns(conversions.command_cdr(stamp, torque)) == stamp
+        assert header_stamp_ns(contract.command_cdr(stamp, torque)) == stamp
+
+
+def test_diagnostic_array_cdr_both_ways_against_rclpy():
+    """The ROS-free DiagnosticArray bytes (offline bags) equal rclpy's message, both ways."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    cases = [(0, 'estimate', {}, contract.LEVEL_OK, ''),
+             (2 ** 40 + 3, 'controller/status',
+              {'state': 'done', 'x': 0.1, 'flags': ['a', 'b'], 'none': None},
+              contract.LEVEL_WARN, 'done, phase done'),
+             (7, 'e', {'msg': 'naïve'}, contract.LEVEL_ERROR, 'ünïcode')]
+    for stamp, name, values, level, message in cases:
+        data = contract.diagnostic_array_cdr(stamp, name, values, level, message)
+        msg = conversions.diagnostic_array(stamp, name, values, bytes([level]), message)
+        assert deserialize_message(data, DiagnosticArray) == msg
+        got_stamp, statuses = contract.read_diagnostic_array_cdr(serialize_message(msg))
+        assert got_stamp == stamp
+        assert statuses == [(level, name, message, 'adl_slew', values)]
+    with pytest.raises(ValueError, match='DiagnosticArray'):
+        contract.read_diagnostic_array_cdr(data[:-3])
 
 
 def test_sample_messages_round_trip():
-    data = conversions.joint_state_values_cdr(5_000_000, 0.5, -0.25, 0.0123, 0.15)
+    data = contract.joint_state_values_cdr(5_000_000, 0.5, -0.25, 0.0123, 0.15)
     expected = (5_000_000, 0.5, -0.25, 0.0123, 0.15)
     assert conversions.read_joint_state_values_cdr(data) == expected
     stamp, angle, rate, moment, torque = conversions.read_joint_state_values_cdr(
-        conversions.joint_state_values_cdr(1, 0.1, 0.2, 0.3))
+        contract.joint_state_values_cdr(1, 0.1, 0.2, 0.3))
     assert (stamp, angle, rate, moment) == (1, 0.1, 0.2, 0.3) and math.isnan(torque)
-    assert conversions.read_daq_raw_cdr(conversions.daq_raw_cdr(9, -123456, 1.25)) == (
+    assert conversions.read_daq_raw_cdr(contract.daq_raw_cdr(9, -123456, 1.25)) == (
         9, -123456, 1.25)
 
 
 def test_daq_raw_rejects_missing_channel_and_fractional_counts():
-    data = conversions.joint_state_cdr(0, ['hub_encoder_counts'], [3.0])
+    data = contract.joint_state_cdr(0, ['hub_encoder_counts'], [3.0])
     with pytest.raises(ValueError, match='root_gauge_v'):
         conversions.read_daq_raw_cdr(data)
-    fractional = conversions.joint_state_cdr(0, ['hub_encoder_counts', 'root_gauge_v'],
+    fractional = contract.joint_state_cdr(0, ['hub_encoder_counts', 'root_gauge_v'],
                                              [0.5, 0.0])
     with pytest.raises(ValueError, match='not an integer'):
         conversions.read_daq_raw_cdr(fractional)
@@ -81,10 +102,10 @@ def test_adc_code_inverts_the_daq_coding_for_every_code():
     lsb = (sensors.adc_max_v - sensors.adc_min_v) / 2 ** sensors.adc_bits
     codes = np.arange(2 ** sensors.adc_bits)
     volts = sensors.adc_min_v + codes * lsb
-    assert [conversions.adc_code(float(v), sensors) for v in volts] == codes.tolist()
+    assert [adc_code(float(v), sensors) for v in volts] == codes.tolist()
     # And what the DAQ really publishes maps back to its codes.
     raw = Daq(sensors, seed=1).sample(np.linspace(-0.1, 0.1, 501), np.zeros(501))
-    assert [conversions.adc_code(float(v), sensors) for v in raw.gauge_v] == \
+    assert [adc_code(float(v), sensors) for v in raw.gauge_v] == \
         raw.adc_code.tolist()
 
 
@@ -99,11 +120,11 @@ def test_diagnostic_values_round_trip_exactly():
 
 def test_estimate_round_trip():
     estimate = FrequencyEstimate('model_fit', 7.123456789012345, 41.8, 0.0123, 117)
-    values = conversions.estimate_values(estimate)
-    assert conversions.estimate_from_values(conversions.diagnostic_values(
+    values = contract.estimate_values(estimate)
+    assert contract.estimate_from_values(conversions.diagnostic_values(
         conversions.diagnostic_array(0, 'estimate', values))) == estimate
     no_gain = FrequencyEstimate('etfe', 7.0, 41.0, None, 99)
-    assert conversions.estimate_from_values(conversions.estimate_values(no_gain)) == no_gain
+    assert contract.estimate_from_values(contract.estimate_values(no_gain)) == no_gain
 
 
 @pytest.mark.parametrize('entry', contract.RECORDED + (contract.CLOCK_TOPIC,),

@@ -12,7 +12,7 @@ from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from adl_slew.core.params import config_from_dict, load_config  # noqa: E402
-from adl_slew.nodes import contract  # noqa: E402
+from adl_slew import contract  # noqa: E402
 from adl_slew.nodes.adl_controller import AdlControllerNode  # noqa: E402
 from adl_slew.nodes.base import LIVE_GROUPS, LIVE_PARAMETERS  # noqa: E402
 from adl_slew.tools.contract_doc import NODE_CLASSES  # noqa: E402

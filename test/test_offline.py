@@ -12,6 +12,7 @@ import pytest
 
 pytest.importorskip('mcap_ros2')
 
+from adl_slew import contract  # noqa: E402
 from adl_slew.recording import bag, offline  # noqa: E402
 from adl_slew.tools.sweep import sweep, sweep_bag_name  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
@@ -94,7 +95,7 @@ def test_rosbags_reads_every_topic_with_its_type(runs):
     n = result.t_s.size
     with rosbags_reader.Reader(path) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
-        assert types == {topic: type_name for topic, type_name, _ in offline.RECORDED_TOPICS}
+        assert types == {t.resolved(): t.type_name for t in contract.RECORDED}
         decoded: dict = {}
         for connection, _, raw in reader.messages():
             msg = store.deserialize_cdr(raw, connection.msgtype)
@@ -113,34 +114,24 @@ def test_rosbags_reads_every_topic_with_its_type(runs):
     assert len(decoded['/estimate']) == len(decoded['/estimate/diagnostics']) == 3
 
 
-def test_layout_matches_the_graph_contract_and_its_cdr(runs):
-    """Topics, types and QoS of the contract; the nodes' own CDR bytes for each stream."""
-    pytest.importorskip('rclpy')
+def test_layout_is_the_contract_with_its_qos_metadata(runs):
+    """Channels, types and offered QoS of an offline bag are those of the contract (the bytes
+    are the contract's encoders, checked against rosbags above and rclpy in the node tests)."""
     from mcap.reader import make_reader
 
-    from adl_slew.nodes import contract, conversions
+    from adl_slew import contract
 
-    assert [(t, ty) for t, ty, _ in offline.RECORDED_TOPICS] == [
-        ('/' + t.name, t.type_name) for t in contract.RECORDED]
-    assert [q for _, _, q in offline.RECORDED_TOPICS] == [t.qos for t in contract.RECORDED]
-    for entry in contract.RECORDED:
-        reliable, transient, depth = offline.QOS[entry.qos]
-        assert depth == entry.profile.depth
-        assert transient == (entry.profile.durability.name == 'TRANSIENT_LOCAL')
-    result, path = runs['adl']
-    k = 321
-    expected = {
-        '/torque_command': conversions.command_cdr(k * 1_000_000, result.torque_n_m[k]),
-        '/sensors/joint_states': conversions.joint_state_values_cdr(
-            k * 1_000_000, result.measured.hub_angle_rad[k], result.measured.hub_rate_rad_s[k],
-            result.measured.root_moment_n_m[k]),
-        '/daq/raw': conversions.daq_raw_cdr(
-            k * 1_000_000, int(round(result.measured.hub_angle_rad[k] * 65536 / (2 * np.pi))),
-            result.measured.gauge_v[k])}
+    _, path = runs['adl']
     with open(path, 'rb') as stream:
-        for _, channel, message in make_reader(stream).iter_messages(topics=list(expected)):
-            if message.publish_time == k * 1_000_000:
-                assert message.data == expected[channel.topic], channel.topic
+        summary = make_reader(stream).get_summary()
+    channels = {c.topic: c for c in summary.channels.values()}
+    assert list(channels) == [t.resolved() for t in contract.RECORDED]
+    for entry in contract.RECORDED:
+        channel = channels[entry.resolved()]
+        assert summary.schemas[channel.schema_id].name == entry.type_name
+        qos = channel.metadata['offered_qos_profiles']
+        assert f'depth: {entry.qos_profile.depth}\n' in qos
+        assert ('transient_local' in qos) == entry.qos_profile.transient_local
 
 
 def test_estimate_from_the_bag_equals_the_recorded_and_simulated_estimates(runs):

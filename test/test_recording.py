@@ -20,7 +20,7 @@ rosbag2 = pytest.importorskip('rosbags.rosbag2')
 from adl_slew import __version__  # noqa: E402
 from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import estimation_window_ends, load_config  # noqa: E402
-from adl_slew.nodes import contract  # noqa: E402
+from adl_slew import contract  # noqa: E402
 from adl_slew.recording.mcap_files import (read_recording, read_run_info,  # noqa: E402
                                            recover_file, type_hash)
 from conftest import DOMAIN_ID  # noqa: E402
@@ -83,7 +83,7 @@ def test_the_file_is_a_native_rosbag2_mcap(lockstep):
             assert channel.metadata['topic_type_hash'] == type_hash(entry.type_name)
             qos = channel.metadata['offered_qos_profiles']
             latched = entry.qos == 'latched'
-            assert f'depth: {entry.profile.depth}\n' in qos
+            assert f'depth: {entry.qos_profile.depth}\n' in qos
             assert ('durability: transient_local' in qos) == latched
             assert stats.channel_message_counts[channel_id] > 0, channel.topic
         assert stats.message_count == sum(stats.channel_message_counts.values())

@@ -99,7 +99,8 @@ class _EstimateListener:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
 
-        from adl_slew.nodes import contract, conversions
+        from adl_slew import contract
+        from adl_slew.nodes import conversions
 
         self.rclpy = rclpy
         self.context = rclpy.Context()

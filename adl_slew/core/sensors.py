@@ -90,6 +90,16 @@ def _code_to_v(adc_code: np.ndarray, params: SensorParams) -> np.ndarray:
     return params.adc_min_v + adc_code * _adc_lsb_v(params)
 
 
+def adc_code(gauge_v: float, params: SensorParams) -> int:
+    """The ADC code a quantised bridge voltage stands for (inverse of :func:`_code_to_v`).
+
+    The DAQ publishes ``adc_min_v + code * lsb``; rounding recovers the code exactly as long
+    as the float error is below half an LSB, i.e. for any practical ADC.
+    """
+    code = int(round((gauge_v - params.adc_min_v) / _adc_lsb_v(params)))
+    return min(max(code, 0), 2 ** params.adc_bits - 1)
+
+
 def _float_vectors(**arrays) -> list[np.ndarray]:
     """Validate equal-length, finite 1-D float inputs, naming the offending argument."""
     out = []

@@ -96,7 +96,7 @@ def _drive(mode: str, samples: int, rate_hz: float) -> None:
         pub.publish(serialize_message(message))
 
     def on_answer(data: bytes) -> None:
-        from adl_slew.recording.mcap_files import header_stamp_ns
+        from adl_slew.contract import header_stamp_ns
 
         stamp = header_stamp_ns(data)
         k = stamp // 1_000_000_000 * 1000 + (stamp % 1_000_000_000)

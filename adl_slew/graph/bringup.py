@@ -295,11 +295,11 @@ class _Monitor:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import Trigger
 
-        from adl_slew.nodes import contract, conversions
+        from adl_slew import contract
+        from adl_slew.nodes import conversions, ros_qos
 
         self.rclpy, self.contract, self.conversions = rclpy, contract, conversions
         self.Trigger = Trigger
@@ -309,10 +309,8 @@ class _Monitor:
                                       context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST,
-                             depth=contract.LATCHED_READER_DEPTH,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = ros_qos.qos_profile(contract.QOS['latched'],
+                                      depth=contract.LATCHED_READER_DEPTH)
         self.diagnostics: dict = {}
         self.status: dict = {}
         self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,

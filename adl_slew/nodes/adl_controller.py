@@ -55,6 +55,7 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from adl_slew import contract
 from adl_slew.core import dl
 from adl_slew.core.controllers import ControllerStatus, TStarDetector, make_controller
 from adl_slew.core.guards import LIMIT_FLAG, LimitMonitor, SampleGuard, StreamTracker, interpolate
@@ -63,7 +64,7 @@ from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
 from adl_slew.core.simulate import MAX_MANEUVER_S, noise_std_n_m
 
-from . import contract, conversions
+from . import conversions
 from .base import STEADY, TestbedNode, choice_parameter, main_for, range_parameter
 from .plant_sim import MODES, watch_time_jumps
 from .sensor_publisher import INPUT_PARAMETERS
@@ -191,11 +192,11 @@ class AdlControllerNode(TestbedNode):
             if lag_ns > START_MAX_LAG_S * 1e9:
                 self.get_logger().warning(f'starting on a sample {lag_ns / 1e6:.0f} ms old: '
                                           'this graph does not keep up with the sample rate')
-            run.start_ns = stamp + int(round(conversions.NS_PER_S / run.rate_hz))
+            run.start_ns = stamp + int(round(contract.NS_PER_S / run.rate_hz))
             self.state = 'running'
             self._advance()
             return
-        k = conversions.sample_index(stamp, run.start_ns, run.rate_hz)
+        k = contract.sample_index(stamp, run.start_ns, run.rate_hz)
         if k < run.k_observed or k in run.pending:
             return  # before the start, or repeated
         values = (angle, rate, moment)
@@ -220,7 +221,7 @@ class AdlControllerNode(TestbedNode):
             return  # latched from an earlier maneuver, or before this one started
         n = values.get('n_samples')
         if msg.status[0].level == DiagnosticStatus.OK:
-            estimate = conversions.estimate_from_values(values)
+            estimate = contract.estimate_from_values(values)
         else:
             estimate = None
             self.get_logger().warning(f'estimator failed: {msg.status[0].message}')
@@ -261,7 +262,7 @@ class AdlControllerNode(TestbedNode):
                     if self.state != 'waiting_for_estimate':
                         self.state = 'waiting_for_estimate'
                         run.wait_until = (STEADY.now().nanoseconds + int(
-                            self.own('estimate_timeout_s') * conversions.NS_PER_S))
+                            self.own('estimate_timeout_s') * contract.NS_PER_S))
                         self._publish_status()
                     return
                 self.state = 'running'
@@ -272,8 +273,8 @@ class AdlControllerNode(TestbedNode):
                 if not math.isfinite(torque):
                     run.command_non_finite += 1
                     torque = 0.0
-                self._cmd_pub.publish(conversions.command_cdr(
-                    conversions.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz),
+                self._cmd_pub.publish(contract.command_cdr(
+                    contract.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz),
                     torque))
                 run.k_commanded += 1
                 self._publish_status()
@@ -326,7 +327,7 @@ class AdlControllerNode(TestbedNode):
         flags = values.get('flags') or ()
         level = DiagnosticStatus.WARN if flags else DiagnosticStatus.OK
         message = values['state'] + (f', phase {values["phase"]}' if 'phase' in values else '')
-        stamp = (conversions.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz)
+        stamp = (contract.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz)
                  if run is not None and run.start_ns is not None
                  else self.get_clock().now().nanoseconds)
         self._status_pub.publish(conversions.diagnostic_array(

@@ -39,10 +39,11 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from adl_slew import contract
 from adl_slew.core import params as core_params
 from adl_slew.core.params import TestbedConfig, config_from_dict
 
-from . import contract, conversions
+from . import conversions, ros_qos
 
 _PARAMETER_TYPES = {'float': ParameterType.PARAMETER_DOUBLE,
                     'int': ParameterType.PARAMETER_INTEGER,
@@ -281,7 +282,7 @@ class TestbedNode(Node):
         self._reported: dict | None = None
         self.node_status: dict = {}
         self._diagnostics = self.create_publisher(
-            conversions.DiagnosticArray, contract.DIAGNOSTICS.name, contract.LATCHED)
+            conversions.DiagnosticArray, contract.DIAGNOSTICS.name, ros_qos.LATCHED)
         self.create_timer(0.05, self._report_connections, clock=STEADY)
 
     # ------------------------------------------------------------------ parameters
@@ -353,11 +354,11 @@ class TestbedNode(Node):
     def _profile(self, entry: contract.Topic, writer: bool) -> QoSProfile:
         """The contract's QoS, or for a stream the :data:`STREAM_QOS_ENV` override."""
         if entry.qos != 'stream' or self._stream_qos is None:
-            return entry.profile
+            return ros_qos.profile(entry)
         reliability, depth = self._stream_qos
-        return QoSProfile(history=entry.profile.history, depth=depth,
-                          reliability=entry.profile.reliability if writer else reliability,
-                          durability=entry.profile.durability)
+        return ros_qos.qos_profile(
+            entry.qos_profile, depth=depth,
+            reliable=None if writer else reliability == ReliabilityPolicy.RELIABLE)
 
     def destroy_node(self):
         """Write :attr:`timing` (if on and filled) to ``$ADL_SLEW_TIMING_DIR/<name>.json``."""

@@ -34,6 +34,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
+from adl_slew import contract
 from adl_slew.core import dl
 from adl_slew.core.controllers import TStarDetector
 from adl_slew.core.estimators import EstimationWindow, estimate
@@ -42,7 +43,7 @@ from adl_slew.core.params import estimation_window_ends
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import noise_std_n_m
 
-from . import contract, conversions
+from . import conversions
 from .base import STEADY, TestbedNode, main_for, range_parameter
 from .plant_sim import watch_time_jumps
 from .sensor_publisher import INPUT_PARAMETERS
@@ -117,8 +118,8 @@ class EtfeEstimator(TestbedNode):
 
     # ------------------------------------------------------------------ buffers
     def _index(self, stamp_ns: int) -> int:
-        return conversions.sample_index(stamp_ns, self.start_ns,
-                                        self.cfg_run.maneuver.sample_rate_hz)
+        return contract.sample_index(stamp_ns, self.start_ns,
+                                     self.cfg_run.maneuver.sample_rate_hz)
 
     def _on_command(self, data: bytes) -> None:
         stamp, torque = conversions.read_command_cdr(data)
@@ -213,7 +214,7 @@ class EtfeEstimator(TestbedNode):
         k_star = self.detector.k_star
         window_name = 'initial' if self.runs_done == 0 else f'refined_{self.runs_done}'
         self.runs_done += 1
-        stamp = conversions.sample_time_ns(self.start_ns, n - 1, cfg.maneuver.sample_rate_hz)
+        stamp = contract.sample_time_ns(self.start_ns, n - 1, cfg.maneuver.sample_rate_hz)
         common = {'maneuver_start_ns': self.start_ns, 'window': window_name, 'n_samples': n,
                   't_star_s': k_star * dt, 'estimator': cfg.estimator.name}
         t0 = time.perf_counter()
@@ -229,7 +230,7 @@ class EtfeEstimator(TestbedNode):
                 stamp, 'estimate', common, DiagnosticStatus.ERROR, str(exc)))
             return
         values = dict(common)
-        values.update(conversions.estimate_values(result))
+        values.update(contract.estimate_values(result))
         values['dl_ratio'] = dl.dl_from_t_star(result.omega_1_rad_s, k_star * dt,
                                                cfg.controller.trigger_fraction)
         values['compute_time_s'] = time.perf_counter() - t0

@@ -39,11 +39,12 @@ from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from adl_slew import contract
 from adl_slew.core.injection import DROP, FaultInjector, FaultParams
 from adl_slew.core.plant import Plant
 from adl_slew.core.sensors import Daq
 
-from . import contract, conversions
+from . import conversions, ros_qos
 from .base import STEADY, TestbedNode, choice_parameter, main_for, range_parameter
 
 MODES = ('lockstep', 'realtime')
@@ -128,7 +129,7 @@ class PlantSim(TestbedNode):
         cfg = self.cfg
         self.lockstep = self.own('mode') == 'lockstep'
         self.rate_hz = cfg.maneuver.sample_rate_hz
-        self.dt_ns = conversions.NS_PER_S / self.rate_hz
+        self.dt_ns = contract.NS_PER_S / self.rate_hz
         self.plant = Plant(cfg.plant, cfg.maneuver.dt_s)
         self.daq = Daq(cfg.sensors, self.own('seed'))
         self.k = 0
@@ -160,7 +161,7 @@ class PlantSim(TestbedNode):
                                    raw=True)
         if self.lockstep:
             self._clock_pub = self.create_publisher(Clock, contract.CLOCK_TOPIC.name,
-                                                    contract.CLOCK)
+                                                    ros_qos.CLOCK)
             self._publish_clock()
             # While idle (no command), repeat the clock so that late joiners get the time.
             self.create_timer(0.2, self._idle_clock, clock=STEADY)
@@ -178,7 +179,7 @@ class PlantSim(TestbedNode):
 
     # ------------------------------------------------------------------ sample stepping
     def _stamp(self, k: int) -> int:
-        return conversions.sample_time_ns(self.start_ns, k, self.rate_hz)
+        return contract.sample_time_ns(self.start_ns, k, self.rate_hz)
 
     def _publish_raw(self) -> None:
         """The DAQ reading of the current sample (draws its gauge noise: once per sample)."""
@@ -195,7 +196,7 @@ class PlantSim(TestbedNode):
             if what == DROP:
                 return
             gauge_v = moment * gain
-        self._raw_pub.publish(conversions.daq_raw_cdr(
+        self._raw_pub.publish(contract.daq_raw_cdr(
             self._stamp(self.k), int(raw.encoder_counts[0]), gauge_v))
 
     def _step(self, torque_n_m: float) -> bytes:
@@ -208,7 +209,7 @@ class PlantSim(TestbedNode):
             self._publish_raw()
         applied = self.plant.saturate(torque_n_m)
         out = self._current
-        truth = conversions.joint_state_values_cdr(
+        truth = contract.joint_state_values_cdr(
             self._stamp(self.k), float(out.hub_angle_rad), float(out.hub_rate_rad_s),
             float(out.root_moment_n_m), applied)
         self.plant.advance(applied, 1)
@@ -267,7 +268,7 @@ class PlantSim(TestbedNode):
 
     def _watched_torque(self, now_ns: int) -> float:
         last = self._last_command_steady_ns
-        timeout_ns = self.own('command_timeout_s') * conversions.NS_PER_S
+        timeout_ns = self.own('command_timeout_s') * contract.NS_PER_S
         tripped = last is not None and now_ns - last > timeout_ns
         if tripped != self._watchdog_tripped:
             self._watchdog_tripped = tripped

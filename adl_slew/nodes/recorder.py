@@ -35,13 +35,13 @@ import json
 import sys
 
 import rclpy
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
-from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWriter, header_stamp_ns,
+from adl_slew import contract
+from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWriter,
                                            qos_metadata, run_metadata)
 
-from . import contract, conversions
+from . import conversions, ros_qos
 from .base import STEADY, NodeParameter, TestbedNode, main_for, range_parameter
 
 
@@ -122,17 +122,15 @@ class Recorder(TestbedNode):
 
     def _record(self, entry: contract.Topic) -> tuple:
         latched = entry.qos == 'latched'
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST,
-                         depth=contract.LATCHED_READER_DEPTH if latched else contract.STREAM_DEPTH,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                     else DurabilityPolicy.VOLATILE))
+        qos = ros_qos.qos_profile(entry.qos_profile, reliable=True,
+                                  depth=(contract.LATCHED_READER_DEPTH if latched
+                                         else contract.STREAM_DEPTH))
         topic = self._intake.resolve_topic_name(entry.name)
-        profile = entry.profile
+        offered = entry.qos_profile
         self.writer.add_channel(topic, entry.type_name, qos_metadata(
-            True, profile.durability == DurabilityPolicy.TRANSIENT_LOCAL, profile.depth))
-        sub = self._intake.create_subscription(entry.msg_type, entry.name, lambda _: None, qos,
-                                               raw=True)
+            True, offered.transient_local, offered.depth))
+        sub = self._intake.create_subscription(ros_qos.msg_type(entry), entry.name,
+                                               lambda _: None, qos, raw=True)
         self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
         return entry, topic, sub
 
@@ -155,7 +153,7 @@ class Recorder(TestbedNode):
                 continue
             now = self.get_clock().now().nanoseconds
             for data in taken:
-                self.writer.write(topic, data, now, header_stamp_ns(data))
+                self.writer.write(topic, data, now, contract.header_stamp_ns(data))
             if entry is contract.STATUS:
                 for data in taken:
                     self._note_status(data)
@@ -164,7 +162,7 @@ class Recorder(TestbedNode):
 
     def _note_status(self, data: bytes) -> None:
         values = conversions.diagnostic_values(
-            deserialize_message(data, contract.STATUS.msg_type))
+            deserialize_message(data, ros_qos.msg_type(contract.STATUS)))
         self.node_status['last_status_state'] = values.get('state')
         self.node_status['last_status_samples'] = values.get('samples')
 

@@ -28,11 +28,12 @@ from __future__ import annotations
 
 from sensor_msgs.msg import JointState
 
+from adl_slew import contract
 from adl_slew.core.injection import DROP, FaultInjector
 from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
-from adl_slew.core.sensors import SensorProcessor
+from adl_slew.core.sensors import SensorProcessor, adc_code
 
-from . import contract, conversions
+from . import conversions
 from .base import TestbedNode, main_for, range_parameter
 from .plant_sim import FAULT_PARAMETERS, fault_params, watch_time_jumps
 
@@ -116,7 +117,7 @@ class SensorPublisher(TestbedNode):
         if reason is not None:
             log.warning(f'DAQ gauge reading at t = {stamp / 1e9:.6f} s rejected ({reason}); '
                         'holding the last accepted one', throttle_duration_sec=1.0)
-        code = conversions.adc_code(volts, self.cfg.sensors)
+        code = adc_code(volts, self.cfg.sensors)
         raw = (float(code), float(counts))
         self._check_stuck(stamp, raw)
         block = ([] if not missing or self._last_raw is None
@@ -136,7 +137,7 @@ class SensorPublisher(TestbedNode):
             if what == DROP:
                 self._note()
                 return
-        self._pub.publish(conversions.joint_state_values_cdr(
+        self._pub.publish(contract.joint_state_values_cdr(
             stamp, float(meas.hub_angle_rad[-1]), float(meas.hub_rate_rad_s[-1]), moment))
         self.published += 1
         self._note()

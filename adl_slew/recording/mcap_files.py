@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import struct
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,15 +112,6 @@ def qos_metadata(reliable: bool, transient_local: bool, depth: int) -> str:
             f'  deadline: {infinite}\n  lifespan: {infinite}\n  liveliness: automatic\n'
             f'  liveliness_lease_duration: {infinite}\n'
             '  avoid_ros_namespace_conventions: false\n')
-
-
-def header_stamp_ns(cdr: bytes) -> int | None:
-    """The ``header.stamp`` of a CDR message whose first field is a ``std_msgs/Header``."""
-    if len(cdr) < 12:
-        return None
-    little = cdr[1] & 1
-    sec, nanosec = struct.unpack_from('<iI' if little else '>iI', cdr, 4)
-    return sec * 1_000_000_000 + nanosec
 
 
 # ----------------------------------------------------------------------------- writing

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from adl_slew import contract
 from adl_slew.core.controllers import TStarDetector
 from adl_slew.core.estimators import ESTIMATORS, EstimationWindow, FrequencyEstimate, estimate
 from adl_slew.core.params import (ESTIMATOR_NAMES, TestbedConfig, check_choice,
@@ -45,40 +46,10 @@ from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWrite
                                            check_mcap_file, message_definition, qos_metadata,
                                            read_recording, read_run_info, run_metadata, type_hash)
 
-NS_PER_S = 1_000_000_000
 #: Stamp of sample 0 of an offline bag [ns].
 OFFLINE_START_NS = 0
-JOINT_STATE = 'sensor_msgs/msg/JointState'
-WRENCH = 'geometry_msgs/msg/WrenchStamped'
-DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
-#: The recorded topics of ``adl_slew.nodes.contract`` (name as recorded, type, QoS class), in
-#: the recorder's order; a test checks this table against the contract.
-RECORDED_TOPICS = (
-    ('/daq/raw', JOINT_STATE, 'stream'),
-    ('/ground_truth/joint_states', JOINT_STATE, 'stream'),
-    ('/sensors/joint_states', JOINT_STATE, 'stream'),
-    ('/torque_command', WRENCH, 'stream'),
-    ('/estimate', DIAGNOSTIC_ARRAY, 'latched'),
-    ('/estimate/diagnostics', DIAGNOSTIC_ARRAY, 'latched'),
-    ('/controller/status', DIAGNOSTIC_ARRAY, 'latched'),
-    ('/diagnostics', DIAGNOSTIC_ARRAY, 'latched'),
-)
-#: Offered QoS of each class (``contract.STREAM`` / ``contract.LATCHED``): (reliable,
-#: transient local, depth).
-QOS = {'stream': (True, False, 1000), 'latched': (True, True, 1)}
-HUB_JOINT, BEAM_ROOT_JOINT = 'hub_joint', 'beam_root_joint'
-DAQ_CHANNELS = ('hub_encoder_counts', 'root_gauge_v')
-HUB_FRAME = 'hub'
-#: ``diagnostic_msgs/DiagnosticStatus`` levels.
-LEVEL_OK, LEVEL_WARN, LEVEL_ERROR = 0, 1, 2
 
 
-def sample_time_ns(start_ns: int, k: int, sample_rate_hz: float) -> int:
-    """Stamp of sample ``k`` of a stream that started at ``start_ns`` [ns] (as the nodes)."""
-    return int(start_ns) + int(round(k * NS_PER_S / sample_rate_hz))
-
-
-# ----------------------------------------------------------------------------- estimates
 @dataclass(frozen=True)
 class WindowResult:
     """One estimator run on a recorded (or simulated) window.
@@ -158,39 +129,6 @@ def run_estimates(cfg: TestbedConfig, estimator: str, torque_n_m: np.ndarray,
 
 
 # ----------------------------------------------------------------------------- writing
-def _jsonable(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, complex):
-        return [value.real, value.imag]
-    raise TypeError(f'{type(value).__name__} is not JSON serializable')
-
-
-def _diagnostic_array(stamp_ns: int, name: str, values: dict, level: int = LEVEL_OK,
-                      message: str = '') -> dict:
-    """A ``diagnostic_msgs/DiagnosticArray`` with one status, values JSON-encoded (as the
-    nodes' ``conversions.diagnostic_array``), as a message dict for ``mcap_ros2``."""
-    return {'header': _header(stamp_ns, ''), 'status': [{
-        'level': level, 'name': name, 'message': message, 'hardware_id': 'adl_slew',
-        'values': [{'key': str(k), 'value': json.dumps(v, default=_jsonable)}
-                   for k, v in values.items()]}]}
-
-
-def _header(stamp_ns: int, frame_id: str) -> dict:
-    stamp_ns = int(stamp_ns)
-    return {'stamp': {'sec': stamp_ns // NS_PER_S, 'nanosec': stamp_ns % NS_PER_S},
-            'frame_id': frame_id}
-
-
-def _joint_state(stamp_ns: int, angle: float, rate: float, moment: float,
-                 torque: float) -> dict:
-    nan = math.nan
-    return {'header': _header(stamp_ns, ''), 'name': [HUB_JOINT, BEAM_ROOT_JOINT],
-            'position': [angle, nan], 'velocity': [rate, nan], 'effort': [torque, moment]}
-
-
 def _true_rate(result: SimulationResult, dt_s: float) -> np.ndarray:
     """The plant's hub rate under the run's torque (the simulation does not keep it)."""
     plant = Plant(result.plant, dt_s)
@@ -244,8 +182,6 @@ def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
     Path
         The file written.
     """
-    from mcap_ros2._dynamic import serialize_dynamic
-
     path = Path(path)
     rate_hz = cfg.maneuver.sample_rate_hz
     dt = cfg.maneuver.dt_s
@@ -255,16 +191,16 @@ def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
                                                                      name=est_name))
     start = OFFLINE_START_NS
     n = result.t_s.size
-    stamps = [sample_time_ns(start, k, rate_hz) for k in range(n)]
-    encoders = {}
-    for _, type_name, _ in RECORDED_TOPICS:
-        if type_name not in encoders:
-            encoders[type_name] = serialize_dynamic(type_name,
-                                                    message_definition(type_name))[type_name]
-    records = []  # (log time, order, topic, message dict)
+    stamps = [contract.sample_time_ns(start, k, rate_hz) for k in range(n)]
+    records = []  # (log time, order, topic, CDR bytes)
 
-    def put(topic: str, stamp_ns: int, message: dict, order: int) -> None:
-        records.append((stamp_ns, order, topic, message))
+    def put(topic: contract.Topic, stamp_ns: int, data: bytes, order: int) -> None:
+        records.append((stamp_ns, order, topic.resolved(), data))
+
+    def diagnostics(topic: contract.Topic, stamp_ns: int, name: str, values: dict,
+                    level: int = contract.LEVEL_OK, message: str = '', order: int = 0):
+        put(topic, stamp_ns, contract.diagnostic_array_cdr(stamp_ns, name, values, level,
+                                                           message), order)
 
     meas = result.measured
     counts_per_rad = cfg.sensors.encoder_counts_per_rev / (2.0 * math.pi)
@@ -274,53 +210,49 @@ def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
     applied = np.clip(result.torque_n_m, -limit, limit)
     for k in range(n):
         stamp = stamps[k]
-        put('/torque_command', stamp, {
-            'header': _header(stamp, HUB_FRAME), 'wrench': {
-                'force': {'x': 0.0, 'y': 0.0, 'z': 0.0},
-                'torque': {'x': 0.0, 'y': 0.0, 'z': float(result.torque_n_m[k])}}}, 0)
-        put('/daq/raw', stamp, {'header': _header(stamp, ''), 'name': list(DAQ_CHANNELS),
-                                'position': [float(counts[k]), float(meas.gauge_v[k])],
-                                'velocity': [], 'effort': []}, 1)
-        put('/ground_truth/joint_states', stamp, _joint_state(
+        put(contract.TORQUE_COMMAND, stamp,
+            contract.command_cdr(stamp, float(result.torque_n_m[k])), 0)
+        put(contract.DAQ_RAW, stamp,
+            contract.daq_raw_cdr(stamp, int(counts[k]), float(meas.gauge_v[k])), 1)
+        put(contract.GROUND_TRUTH, stamp, contract.joint_state_values_cdr(
             stamp, float(result.hub_angle_rad[k]), float(true_rate[k]),
             float(result.root_moment_n_m[k]), float(applied[k])), 2)
-        put('/sensors/joint_states', stamp, _joint_state(
+        put(contract.MEASUREMENT, stamp, contract.joint_state_values_cdr(
             stamp, float(meas.hub_angle_rad[k]), float(meas.hub_rate_rad_s[k]),
-            float(meas.root_moment_n_m[k]), math.nan), 3)
+            float(meas.root_moment_n_m[k])), 3)
     applied_estimates = []
     if is_adl:
         k_star, windows = run_estimates(cfg_run, est_name, result.torque_n_m,
                                         meas.root_moment_n_m)
         for w in windows:
-            stamp = sample_time_ns(start, w.n_samples - 1, rate_hz)
+            stamp = contract.sample_time_ns(start, w.n_samples - 1, rate_hz)
             common = {'maneuver_start_ns': start, 'window': w.window,
                       'n_samples': w.n_samples, 't_star_s': k_star * dt, 'estimator': est_name}
             if w.estimate is None:
-                put('/estimate', stamp, _diagnostic_array(stamp, 'estimate', common,
-                                                          LEVEL_ERROR, w.error), 4)
+                diagnostics(contract.ESTIMATE, stamp, 'estimate', common, contract.LEVEL_ERROR,
+                            w.error, 4)
                 continue
             applied_estimates.append(w.estimate.omega_1_rad_s)
             values = _estimate_values(common, w.estimate, k_star, cfg_run)
             values['compute_time_s'] = w.compute_time_s
-            put('/estimate', stamp, _diagnostic_array(
-                stamp, 'estimate', values, LEVEL_OK,
-                f'{w.window}: omega_1 = {w.estimate.omega_1_rad_s:.4f} rad/s'), 4)
-            diagnostics = dict(common)
-            diagnostics.update(w.estimate.diagnostics)
-            put('/estimate/diagnostics', stamp, _diagnostic_array(
-                stamp, 'estimate/diagnostics', diagnostics, LEVEL_OK, w.window), 5)
+            diagnostics(contract.ESTIMATE, stamp, 'estimate', values, contract.LEVEL_OK,
+                        f'{w.window}: omega_1 = {w.estimate.omega_1_rad_s:.4f} rad/s', 4)
+            details = dict(common)
+            details.update(w.estimate.diagnostics)
+            diagnostics(contract.ESTIMATE_DIAGNOSTICS, stamp, 'estimate/diagnostics', details,
+                        contract.LEVEL_OK, w.window, 5)
     status = dataclasses.asdict(result.status)
     values = {'state': 'done', 'controller': result.controller,
               'estimator': est_name if is_adl else None, 'maneuver_start_ns': start,
               'samples': n}
     values.update(status)
     values['estimates_applied_omega_1_rad_s'] = applied_estimates
-    end = sample_time_ns(start, n, rate_hz)
-    put('/controller/status', end, _diagnostic_array(
-        end, 'controller/status', values, LEVEL_WARN if status['flags'] else LEVEL_OK,
-        f'done, phase {status["phase"]}'), 6)
-    put('/diagnostics', start, _diagnostic_array(start, 'simulate', {'mode': 'offline',
-                                                                     'source': source}), 7)
+    end = contract.sample_time_ns(start, n, rate_hz)
+    diagnostics(contract.STATUS, end, 'controller/status', values,
+                contract.LEVEL_WARN if status['flags'] else contract.LEVEL_OK,
+                f'done, phase {status["phase"]}', 6)
+    diagnostics(contract.DIAGNOSTICS, start, 'simulate', {'mode': 'offline', 'source': source},
+                order=7)
     records.sort(key=lambda r: (r[0], r[1]))
 
     writer = McapRecordingWriter(path)
@@ -329,17 +261,16 @@ def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
                                 est_name if is_adl else None, result.seed, 'offline', source)
         metadata['label'] = label or result.controller
         writer.add_metadata(RUN_METADATA_NAME, metadata)
-        types = {}
-        for topic, type_name, qos in RECORDED_TOPICS:
-            types[topic] = type_name
-            reliable, transient, depth = QOS[qos]
-            hashed = type_hash(type_name)
-            writer.add_raw_channel(topic, type_name, message_definition(type_name).encode(),
+        for entry in contract.RECORDED:
+            qos = entry.qos_profile
+            hashed = type_hash(entry.type_name)
+            writer.add_raw_channel(entry.resolved(), entry.type_name,
+                                   message_definition(entry.type_name).encode(),
                                    dict({'offered_qos_profiles': qos_metadata(
-                                       reliable, transient, depth)},
+                                       qos.reliable, qos.transient_local, qos.depth)},
                                        **({'topic_type_hash': hashed} if hashed else {})))
-        for stamp, _, topic, message in records:
-            writer.write(topic, encoders[types[topic]](message), stamp, stamp)
+        for stamp, _, topic, data in records:
+            writer.write(topic, data, stamp, stamp)
     finally:
         writer.close()
     return path
@@ -380,11 +311,11 @@ def recorded_maneuver(rec, cfg: TestbedConfig) -> RecordedManeuver:
     first = int(np.flatnonzero(moving)[0])
     start = int(stamps[first])
     rate = cfg.maneuver.sample_rate_hz
-    k = np.round((stamps[first:] - start) * rate / NS_PER_S).astype(np.int64)
+    k = np.round((stamps[first:] - start) * rate / contract.NS_PER_S).astype(np.int64)
     keep = np.concatenate([[True], np.diff(k) > 0])  # repeated commands: the first counts
     k, values = k[keep], torque[first:][keep]
     held = values[np.searchsorted(k, np.arange(k[-1] + 1), side='right') - 1]
-    km = np.round((meas['stamp_ns'] - start) * rate / NS_PER_S).astype(np.int64)
+    km = np.round((meas['stamp_ns'] - start) * rate / contract.NS_PER_S).astype(np.int64)
     km_keep = km >= 0
     km, moment = km[km_keep], meas['root_moment_n_m'][km_keep]
     _, first_of = np.unique(km, return_index=True)

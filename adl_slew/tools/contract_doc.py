@@ -14,7 +14,7 @@ import yaml
 
 from adl_slew.core.params import load_config
 
-from adl_slew.nodes import contract
+from adl_slew import contract
 from adl_slew.nodes.adl_controller import AdlControllerNode
 from adl_slew.nodes.base import LIVE_GROUPS, LIVE_PARAMETERS, core_parameter_table
 from adl_slew.nodes.etfe_estimator import EtfeEstimator

@@ -1,0 +1,542 @@
+"""The testbed's topic contract, ROS-free: names, types, QoS, field layouts and their CDR bytes.
+
+One module that the nodes, the recorder, offline bags, the recording reader, the bringup's
+readiness check and ``docs/topic_contract.md`` all read, so that they cannot disagree. It
+imports neither rclpy nor message packages: the node side only maps the QoS data to rclpy
+objects (:mod:`adl_slew.nodes.ros_qos`). Names are relative (so namespaces and remapping
+work) except ``/clock``, which ROS time requires at the root.
+
+QoS (REP 2003, sized for 1 kHz on a VM, see ``ROS_FROM_PYPI.md`` of the project's notes):
+
+- ``stream``: every 1 kHz stream (DAQ, measurements, ground truth, torque command): reliable,
+  volatile, KEEP_LAST 1000 (one second). Reliable because the lockstep loop stalls on a lost
+  sample and the rate differentiator needs consecutive samples; a deep history because a
+  reliable KEEP_LAST writer overwrites samples a slow reader has not acknowledged yet, and the
+  VM stalls a process for up to ~70 ms now and then (depth 1 lost samples even when reliable).
+- ``latched``: latest estimate, controller status and node diagnostics: reliable,
+  TRANSIENT_LOCAL, KEEP_LAST 1, so a late subscriber gets the latest value.
+- ``clock``: ``/clock`` best effort, KEEP_LAST 1, what rclpy's time source subscribes with.
+- Readers of latched topics (the recorder, a bringup) use transient local with
+  ``LATCHED_READER_DEPTH``; the recorder reads the streams with ``stream``.
+
+Field mapping (also in ``docs/topic_contract.md``):
+
+- ``daq/raw`` (``sensor_msgs/JointState``, raw DAQ channels, not joints): ``name`` =
+  ``[hub_encoder_counts, root_gauge_v]``, ``position`` = [encoder reading [counts] (an
+  integer held exactly in a float64), bridge voltage at the ADC output [V]]; velocity and
+  effort empty.
+- ``sensors/joint_states`` and ``ground_truth/joint_states`` (``sensor_msgs/JointState``):
+  ``name`` = ``[hub_joint, beam_root_joint]``; ``position[0]`` hub angle [rad],
+  ``velocity[0]`` hub rate [rad/s], ``effort[1]`` root bending moment [N m] (the moment the
+  hub applies to the beam root, positive about +z); ``effort[0]`` is the torque applied by the
+  motor [N m] in the ground truth and NaN in the measurement (not measured); the beam root
+  has no position or velocity of its own (NaN), as ros2_control's joint_state_broadcaster
+  fills interfaces that do not exist.
+- ``torque_command`` (``geometry_msgs/WrenchStamped``): ``wrench.torque.z`` [N m] about the
+  slew axis, frame ``hub``; ``header.stamp`` is the time of the sample it is meant for.
+- ``estimate``, ``estimate/diagnostics``, ``controller/status``, ``diagnostics``
+  (``diagnostic_msgs/DiagnosticArray``): one ``DiagnosticStatus`` whose ``values`` hold
+  JSON-encoded values (floats by ``repr``, so they round-trip exactly; ``null`` for None).
+
+Every sample message is stamped with its sample time ``t_start + k / sample_rate_hz``.
+
+The messages are built and read directly as CDR bytes (``*_cdr`` functions), the format
+rmw_fastrtps puts on the wire (XCDR1 with its alignment rules): an rclpy message object costs
+15-25 us to build and serialize or to deserialize, the CDR path 2-6 us, which is some 15 % of
+the graph's CPU per sample on a two-core machine. The tests check these bytes against
+``rclpy.serialization`` both ways. A reader raises ``ValueError`` on bytes that are not plain
+CDR; the node side then falls back on rclpy (:mod:`adl_slew.nodes.conversions`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from adl_slew.core.estimators import FrequencyEstimate
+
+#: Node (and executable) names.
+PLANT = 'plant_sim'
+SENSORS = 'sensor_publisher'
+ESTIMATOR = 'etfe_estimator'
+CONTROLLER = 'adl_controller'
+RECORDER = 'recorder'
+NODES = (PLANT, SENSORS, ESTIMATOR, CONTROLLER)
+
+NS_PER_S = 1_000_000_000
+NAN = float('nan')
+
+
+# ----------------------------------------------------------------------------- QoS
+@dataclass(frozen=True)
+class Qos:
+    """A QoS profile as plain data (KEEP_LAST history).
+
+    Attributes
+    ----------
+    reliable : bool
+        Reliable (else best effort).
+    transient_local : bool
+        Transient local durability (else volatile).
+    depth : int
+        History depth [messages].
+    """
+
+    reliable: bool
+    transient_local: bool
+    depth: int
+
+
+STREAM_DEPTH = 1000
+#: History of a reader of a latched topic: one sample per writer is kept by each writer, and
+#: several writers (``diagnostics``) or quick successive values (``estimate``) must all fit.
+LATCHED_READER_DEPTH = 100
+QOS = {'stream': Qos(True, False, STREAM_DEPTH), 'latched': Qos(True, True, 1),
+       'clock': Qos(False, False, 1)}
+
+
+# ----------------------------------------------------------------------------- topics
+#: Joint and channel names used in the JointState messages.
+HUB_JOINT = 'hub_joint'
+BEAM_ROOT_JOINT = 'beam_root_joint'
+ENCODER_CHANNEL = 'hub_encoder_counts'
+GAUGE_CHANNEL = 'root_gauge_v'
+DAQ_NAMES = (ENCODER_CHANNEL, GAUGE_CHANNEL)
+JOINT_NAMES = (HUB_JOINT, BEAM_ROOT_JOINT)
+#: frame_id of the torque command (the hub frame, z along the slew axis, REP 103).
+HUB_FRAME = 'hub'
+#: ``diagnostic_msgs/DiagnosticStatus`` levels.
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the contract.
+
+    Attributes
+    ----------
+    name : str
+        Topic name, relative unless it starts with '/'.
+    type_name : str
+        ``pkg/msg/Type``.
+    qos : str
+        ``stream``, ``latched`` or ``clock`` (see the module docstring).
+    publishers, subscribers : tuple of str
+        Node names; the recorder subscribes to every recorded topic in addition.
+    recorded : bool
+        Whether the recorder records it by default.
+    """
+
+    name: str
+    type_name: str
+    qos: str
+    publishers: tuple
+    subscribers: tuple
+    recorded: bool = True
+
+    @property
+    def qos_profile(self) -> Qos:
+        """The publisher's QoS."""
+        return QOS[self.qos]
+
+    def resolved(self, namespace: str = '/') -> str:
+        """The topic's full name in ``namespace`` (as a recording names it)."""
+        if self.name.startswith('/'):
+            return self.name
+        return namespace.rstrip('/') + '/' + self.name
+
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+WRENCH_STAMPED = 'geometry_msgs/msg/WrenchStamped'
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+
+DAQ_RAW = Topic('daq/raw', JOINT_STATE, 'stream', (PLANT,), (SENSORS,))
+GROUND_TRUTH = Topic('ground_truth/joint_states', JOINT_STATE, 'stream', (PLANT,), ())
+MEASUREMENT = Topic('sensors/joint_states', JOINT_STATE, 'stream', (SENSORS,),
+                    (ESTIMATOR, CONTROLLER))
+TORQUE_COMMAND = Topic('torque_command', WRENCH_STAMPED, 'stream', (CONTROLLER,),
+                       (PLANT, ESTIMATOR))
+ESTIMATE = Topic('estimate', DIAGNOSTIC_ARRAY, 'latched', (ESTIMATOR,), (CONTROLLER,))
+ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', DIAGNOSTIC_ARRAY, 'latched',
+                             (ESTIMATOR,), ())
+STATUS = Topic('controller/status', DIAGNOSTIC_ARRAY, 'latched', (CONTROLLER,), (ESTIMATOR,))
+DIAGNOSTICS = Topic('diagnostics', DIAGNOSTIC_ARRAY, 'latched', NODES + (RECORDER,), ())
+CLOCK_TOPIC = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'clock', (PLANT,), (),
+                    recorded=False)
+
+TOPICS = (DAQ_RAW, GROUND_TRUTH, MEASUREMENT, TORQUE_COMMAND, ESTIMATE, ESTIMATE_DIAGNOSTICS,
+          STATUS, DIAGNOSTICS, CLOCK_TOPIC)
+RECORDED = tuple(t for t in TOPICS if t.recorded)
+
+#: The controller's service that starts one maneuver (std_srvs/srv/Trigger), node-private.
+START_SERVICE = 'start'
+
+#: Keys of the per-node readiness diagnostics (values: matched endpoint counts).
+PUBLISHER_KEY = 'publisher '
+SUBSCRIPTION_KEY = 'subscription '
+
+
+def expected_matches(nodes, recording: bool) -> dict:
+    """Matched endpoint counts each node must report before a maneuver can start.
+
+    Parameters
+    ----------
+    nodes : iterable of str
+        The testbed nodes that run (a subset of :data:`NODES`).
+    recording : bool
+        Whether the recorder runs (it subscribes to every recorded topic).
+
+    Returns
+    -------
+    dict
+        ``{node: {'publisher <topic>': n, 'subscription <topic>': n}}`` for the 1 kHz loop
+        and the latched topics; ``diagnostics`` and ``/clock`` are left out (the first is how
+        the counts are reported, the second is best effort and only sets node clocks).
+    """
+    running = set(nodes)
+    out: dict = {node: {} for node in running}
+    if recording:
+        out[RECORDER] = {}
+    for entry in TOPICS:
+        if entry in (DIAGNOSTICS, CLOCK_TOPIC):
+            continue
+        subs = [n for n in entry.subscribers if n in running]
+        pubs = [n for n in entry.publishers if n in running]
+        readers = len(subs) + (1 if recording and entry.recorded else 0)
+        for node in pubs:
+            out[node][PUBLISHER_KEY + entry.name] = readers
+        for node in subs:
+            out[node][SUBSCRIPTION_KEY + entry.name] = len(pubs)
+        if recording and entry.recorded:
+            out[RECORDER][SUBSCRIPTION_KEY + entry.name] = len(pubs)
+    return out
+
+
+# ----------------------------------------------------------------------------- time
+def sample_time_ns(start_ns: int, k: int, sample_rate_hz: float) -> int:
+    """Stamp of sample ``k`` of a stream that started at ``start_ns`` [ns]."""
+    return int(start_ns) + int(round(k * NS_PER_S / sample_rate_hz))
+
+
+def sample_index(stamp_ns: int, start_ns: int, sample_rate_hz: float) -> int:
+    """Index of the sample stamped ``stamp_ns`` in a stream that started at ``start_ns``."""
+    return int(round((stamp_ns - start_ns) * sample_rate_hz / NS_PER_S))
+
+
+# ----------------------------------------------------------------------------- field values
+def _channels(names, values, what: str) -> dict:
+    if len(names) != len(values):
+        raise ValueError(f'{what}: {len(values)} values for {len(names)} names')
+    return dict(zip(names, values))
+
+
+def daq_channels(names, position) -> tuple[int, float]:
+    """(encoder counts, bridge voltage [V]) from the names and positions of ``daq/raw``.
+
+    Raises
+    ------
+    ValueError
+        If a channel is missing or the encoder reading is not an integer.
+    """
+    values = _channels(names, position, 'daq/raw position')
+    try:
+        counts_f, volts = values[ENCODER_CHANNEL], values[GAUGE_CHANNEL]
+    except KeyError as exc:
+        raise ValueError(f'daq/raw: channel {exc.args[0]!r} missing; got names '
+                         f'{list(names)}') from None
+    if not (math.isfinite(counts_f) and counts_f == int(counts_f)):
+        raise ValueError(f'daq/raw: {ENCODER_CHANNEL} = {counts_f!r} is not an integer count')
+    return int(counts_f), float(volts)
+
+
+def joint_values(names, position, velocity, effort) -> tuple[float, float, float, float]:
+    """(hub angle [rad], hub rate [rad/s], root moment [N m], hub torque [N m]).
+
+    Raises
+    ------
+    ValueError
+        If the joints or their fields are missing.
+    """
+    names = list(names)
+    try:
+        hub, root = names.index(HUB_JOINT), names.index(BEAM_ROOT_JOINT)
+    except ValueError:
+        raise ValueError(f'joint_states: need joints {HUB_JOINT!r} and '
+                         f'{BEAM_ROOT_JOINT!r}; got {names}') from None
+    if not (len(position) == len(velocity) == len(effort) == len(names)):
+        raise ValueError('joint_states: position, velocity and effort must each have one '
+                         f'value per name ({len(names)})')
+    return (float(position[hub]), float(velocity[hub]), float(effort[root]),
+            float(effort[hub]))
+
+
+def plain(value: Any) -> Any:
+    """JSON-ready copy: numpy arrays and scalars to lists and Python numbers."""
+    if isinstance(value, np.ndarray):
+        return [plain(v) for v in value.tolist()]
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, complex):
+        return [value.real, value.imag]
+    return value
+
+
+def encode_values(values: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """The (key, JSON text) pairs of a status's ``values``."""
+    return [(str(k), json.dumps(plain(v))) for k, v in values.items()]
+
+
+def decode_values(pairs) -> dict:
+    """The values of (key, JSON text) pairs (inverse of :func:`encode_values`)."""
+    return {k: json.loads(v) for k, v in pairs}
+
+
+def estimate_values(estimate: FrequencyEstimate) -> dict:
+    """The scalar fields of an estimate (its diagnostics go to ``estimate/diagnostics``)."""
+    return {'estimator': estimate.estimator, 'omega_1_rad_s': float(estimate.omega_1_rad_s),
+            'omega_2_rad_s': float(estimate.omega_2_rad_s),
+            'static_gain_n_m_per_n_m': (None if estimate.static_gain_n_m_per_n_m is None
+                                        else float(estimate.static_gain_n_m_per_n_m)),
+            'n_samples': int(estimate.n_samples)}
+
+
+def estimate_from_values(values: Mapping[str, Any]) -> FrequencyEstimate:
+    """Rebuild the :class:`FrequencyEstimate` of an ``estimate`` message (no diagnostics)."""
+    return FrequencyEstimate(values['estimator'], float(values['omega_1_rad_s']),
+                             float(values['omega_2_rad_s']),
+                             values['static_gain_n_m_per_n_m'], int(values['n_samples']))
+
+
+# ----------------------------------------------------------------------------- raw CDR
+_CDR_LE = b'\x00\x01\x00\x00'
+
+
+class _CdrWriter:
+    """Little-endian XCDR1 writer; offsets are relative to the end of the 4-byte header."""
+
+    def __init__(self):
+        self.parts = [_CDR_LE]
+        self.size = 0
+
+    def _align(self, n: int) -> None:
+        pad = -self.size % n
+        if pad:
+            self.parts.append(b'\x00' * pad)
+            self.size += pad
+
+    def put(self, data: bytes, align: int = 1) -> None:
+        self._align(align)
+        self.parts.append(data)
+        self.size += len(data)
+
+    def time(self, ns: int) -> None:
+        self.put(struct.pack('<iI', ns // NS_PER_S, ns % NS_PER_S), 4)
+
+    def octet(self, value: int) -> None:
+        self.put(struct.pack('<B', value))
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b'\x00'
+        self.put(struct.pack('<I', len(data)) + data, 4)
+
+    def strings(self, texts) -> None:
+        self.put(struct.pack('<I', len(texts)), 4)
+        for text in texts:
+            self.string(text)
+
+    def doubles(self, values) -> None:
+        self.put(struct.pack('<I', len(values)), 4)
+        if values:
+            self.put(struct.pack(f'<{len(values)}d', *values), 8)
+
+    def bytes(self) -> bytes:
+        return b''.join(self.parts)
+
+
+class _CdrReader:
+    """Reads what :class:`_CdrWriter` writes (either byte order)."""
+
+    def __init__(self, data: bytes):
+        if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+            raise ValueError('not plain CDR')
+        self.data = memoryview(data)[4:]
+        self.order = '<' if data[1] == 1 else '>'
+        self.pos = 0
+
+    def take(self, fmt: str, size: int, align: int) -> tuple:
+        self.pos += -self.pos % align
+        values = struct.unpack_from(self.order + fmt, self.data, self.pos)
+        self.pos += size
+        return values
+
+    def time(self) -> int:
+        sec, nanosec = self.take('iI', 8, 4)
+        return sec * NS_PER_S + nanosec
+
+    def octet(self) -> int:
+        return self.take('B', 1, 1)[0]
+
+    def string(self) -> str:
+        (n,) = self.take('I', 4, 4)
+        if n < 1 or self.pos + n > len(self.data):
+            raise ValueError('bad CDR string length')
+        text = bytes(self.data[self.pos:self.pos + n - 1]).decode()
+        self.pos += n
+        return text
+
+    def count(self) -> int:
+        (n,) = self.take('I', 4, 4)
+        if n > len(self.data):
+            raise ValueError('bad CDR sequence length')
+        return n
+
+    def strings(self) -> list:
+        return [self.string() for _ in range(self.count())]
+
+    def doubles(self) -> tuple:
+        n = self.count()
+        return self.take(f'{n}d', 8 * n, 8) if n else ()
+
+
+def _reading(what: str):
+    """Decorator: any malformed input becomes ``ValueError`` naming the message type."""
+    def wrap(func):
+        def read(data: bytes):
+            try:
+                return func(_CdrReader(data))
+            except (ValueError, struct.error, IndexError) as exc:
+                raise ValueError(f'{what}: malformed CDR ({exc})') from None
+        read.__doc__, read.__name__ = func.__doc__, func.__name__
+        return read
+    return wrap
+
+
+def header_stamp_ns(cdr: bytes) -> int | None:
+    """The ``header.stamp`` of a CDR message whose first field is a ``std_msgs/Header``."""
+    if len(cdr) < 12:
+        return None
+    little = cdr[1] & 1
+    sec, nanosec = struct.unpack_from('<iI' if little else '>iI', cdr, 4)
+    return sec * NS_PER_S + nanosec
+
+
+def joint_state_cdr(stamp_ns: int, names, position, velocity=(), effort=(),
+                    frame_id: str = '') -> bytes:
+    """A ``sensor_msgs/JointState`` as CDR bytes."""
+    w = _CdrWriter()
+    w.time(int(stamp_ns))
+    w.string(frame_id)
+    w.strings(names)
+    w.doubles(position)
+    w.doubles(velocity)
+    w.doubles(effort)
+    return w.bytes()
+
+
+@_reading('sensor_msgs/msg/JointState')
+def read_joint_state_cdr(r: _CdrReader) -> tuple:
+    """(stamp [ns], names, position, velocity, effort) of a CDR ``sensor_msgs/JointState``."""
+    stamp = r.time()
+    r.string()
+    return stamp, r.strings(), r.doubles(), r.doubles(), r.doubles()
+
+
+def command_cdr(stamp_ns: int, torque_n_m: float) -> bytes:
+    """The torque command (``geometry_msgs/WrenchStamped``) as CDR bytes."""
+    w = _CdrWriter()
+    w.time(int(stamp_ns))
+    w.string(HUB_FRAME)
+    w.put(struct.pack('<6d', 0.0, 0.0, 0.0, 0.0, 0.0, float(torque_n_m)), 8)
+    return w.bytes()
+
+
+@_reading('geometry_msgs/msg/WrenchStamped')
+def read_command_cdr(r: _CdrReader) -> tuple:
+    """(stamp [ns], torque about z [N m]) of a CDR ``geometry_msgs/WrenchStamped``."""
+    stamp = r.time()
+    r.string()
+    return stamp, r.take('6d', 48, 8)[5]
+
+
+def daq_raw_cdr(stamp_ns: int, encoder_counts: int, gauge_v: float) -> bytes:
+    """What a DAQ driver publishes on ``daq/raw`` for one sample, as CDR bytes."""
+    return joint_state_cdr(stamp_ns, DAQ_NAMES, (float(encoder_counts), float(gauge_v)))
+
+
+def daq_values(message: tuple) -> tuple:
+    """(stamp [ns], encoder counts, bridge voltage [V]) of a read ``daq/raw`` message."""
+    stamp, names, position, _, _ = message
+    return (stamp,) + daq_channels(names, position)
+
+
+def read_daq_raw_cdr(data: bytes) -> tuple:
+    """(stamp [ns], encoder counts, bridge voltage [V]) of a CDR ``daq/raw`` message."""
+    return daq_values(read_joint_state_cdr(data))
+
+
+def joint_state_values_cdr(stamp_ns: int, angle_rad: float, rate_rad_s: float,
+                           root_moment_n_m: float, hub_torque_n_m: float = NAN) -> bytes:
+    """Hub angle [rad] and rate [rad/s], root moment [N m] and, ground truth only, the
+    applied torque [N m] (else NaN) as a CDR ``sensor_msgs/JointState``."""
+    return joint_state_cdr(stamp_ns, JOINT_NAMES, (float(angle_rad), NAN),
+                           (float(rate_rad_s), NAN), (float(hub_torque_n_m),
+                                                      float(root_moment_n_m)))
+
+
+def joint_state_values(message: tuple) -> tuple:
+    """(stamp [ns], angle [rad], rate [rad/s], root moment [N m], hub torque [N m]) of a read
+    ``sensor_msgs/JointState``."""
+    stamp, names, position, velocity, effort = message
+    return (stamp,) + joint_values(names, position, velocity, effort)
+
+
+def read_joint_state_values_cdr(data: bytes) -> tuple:
+    """(stamp [ns], angle [rad], rate [rad/s], root moment [N m], hub torque [N m])."""
+    return joint_state_values(read_joint_state_cdr(data))
+
+
+def diagnostic_array_cdr(stamp_ns: int, name: str, values: Mapping[str, Any],
+                         level: int = LEVEL_OK, message: str = '',
+                         hardware_id: str = 'adl_slew') -> bytes:
+    """One ``DiagnosticStatus`` in a stamped ``diagnostic_msgs/DiagnosticArray``, each value
+    JSON-encoded, as CDR bytes."""
+    w = _CdrWriter()
+    w.time(int(stamp_ns))
+    w.string('')
+    w.put(struct.pack('<I', 1), 4)
+    w.octet(int(level))
+    w.string(name)
+    w.string(message)
+    w.string(hardware_id)
+    pairs = encode_values(values)
+    w.put(struct.pack('<I', len(pairs)), 4)
+    for key, text in pairs:
+        w.string(key)
+        w.string(text)
+    return w.bytes()
+
+
+@_reading('diagnostic_msgs/msg/DiagnosticArray')
+def read_diagnostic_array_cdr(r: _CdrReader) -> tuple:
+    """(stamp [ns], [(level, name, message, hardware_id, {key: value}), ...]) of a CDR
+    ``diagnostic_msgs/DiagnosticArray`` whose values are JSON (as the testbed writes them)."""
+    stamp = r.time()
+    r.string()
+    statuses = []
+    for _ in range(r.count()):
+        level, name, message, hardware_id = r.octet(), r.string(), r.string(), r.string()
+        pairs = [(r.string(), r.string()) for _ in range(r.count())]
+        try:
+            values = decode_values(pairs)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f'diagnostic value is not JSON ({exc})') from None
+        statuses.append((level, name, message, hardware_id, values))
+    return stamp, statuses
