@@ -57,7 +57,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from adl_slew.core import dl
 from adl_slew.core.estimators import FrequencyEstimate
+from adl_slew.core.maneuver import WindowResult
+from adl_slew.core.params import TestbedConfig
 
 #: Node (and executable) names.
 PLANT = 'plant_sim'
@@ -313,6 +316,31 @@ def estimate_from_values(values: Mapping[str, Any]) -> FrequencyEstimate:
     return FrequencyEstimate(values['estimator'], float(values['omega_1_rad_s']),
                              float(values['omega_2_rad_s']),
                              values['static_gain_n_m_per_n_m'], int(values['n_samples']))
+
+
+def estimate_message(start_ns: int, done: WindowResult, k_star: int, cfg: TestbedConfig
+                     ) -> tuple[dict, dict]:
+    """The values of the ``estimate`` and ``estimate/diagnostics`` messages of one window.
+
+    ``estimate`` holds the window (``maneuver_start_ns``, ``window``, ``n_samples``,
+    ``t_star_s``, ``estimator``), the estimate's scalars (:func:`estimate_values`), DL by
+    eq (11) and the compute time, or only the window when the estimator failed;
+    ``estimate/diagnostics`` the window and the estimator's own diagnostics (None on failure).
+    """
+    dt = cfg.maneuver.dt_s
+    common = {'maneuver_start_ns': start_ns, 'window': done.window,
+              'n_samples': done.n_samples, 't_star_s': k_star * dt,
+              'estimator': cfg.estimator.name}
+    if done.estimate is None:
+        return common, None
+    values = dict(common)
+    values.update(estimate_values(done.estimate))
+    values['dl_ratio'] = dl.dl_from_t_star(done.estimate.omega_1_rad_s, k_star * dt,
+                                           cfg.controller.trigger_fraction)
+    values['compute_time_s'] = done.compute_time_s
+    details = dict(common)
+    details.update(done.estimate.diagnostics)
+    return values, details
 
 
 # ----------------------------------------------------------------------------- raw CDR

@@ -18,7 +18,8 @@ from adl_slew.tools.sweep import EI_SCALES, default_runs, sweep
 from adl_slew.core.estimators import EstimationWindow, crb_omega_1
 from adl_slew.core.params import estimation_window_ends, load_config
 from adl_slew.core.plant import modal_model
-from adl_slew.core.simulate import noise_std_n_m, simulate
+from adl_slew.core.maneuver import noise_std_n_m
+from adl_slew.core.simulate import simulate
 
 
 def main() -> None:

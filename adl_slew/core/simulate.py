@@ -8,23 +8,17 @@ from there. Every object is chunk-invariant, so the result equals a sample-by-sa
 """
 from __future__ import annotations
 
-import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers import ControllerStatus, TStarDetector, make_controller
-from .estimators import EstimationWindow, FrequencyEstimate, estimate
-from .guards import LIMIT_FLAG, LimitMonitor
+from .controllers import ControllerStatus
+from .estimators import FrequencyEstimate
+from .maneuver import ManeuverSession, WindowResult
 from .metrics import ManeuverMetrics, maneuver_metrics
-from .params import (ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice,
-                     estimation_window_ends)
+from .params import ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice
 from .plant import Plant, modal_model
 from .sensors import Measurement, SensorChain
-
-#: A maneuver that has not finished after this long is stopped and flagged ``timeout``.
-MAX_MANEUVER_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -91,13 +85,6 @@ def _concat(parts: list[Measurement]) -> Measurement:
                                        'hub_rate_rad_s')})
 
 
-def noise_std_n_m(cfg: TestbedConfig) -> float:
-    """Moment noise standard deviation the sensors add, incl. ADC quantisation [N m]."""
-    s = cfg.sensors
-    lsb = (s.adc_max_v - s.adc_min_v) / 2 ** s.adc_bits
-    return math.sqrt(s.gauge_noise_v ** 2 + lsb ** 2 / 12.0) / s.gauge_gain_v_per_n_m
-
-
 def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None = None,
              plant: PlantParams | None = None, seed: int = 0,
              max_chunk_samples: int = 400) -> SimulationResult:
@@ -119,115 +106,51 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
         Largest chunk; 1 reproduces the sample-by-sample loop of the node graph.
     """
     plant_params = cfg.plant if plant is None else plant
-    model = modal_model(cfg.plant)
     dt = cfg.maneuver.dt_s
     sim = Plant(plant_params, dt)
     sensors = SensorChain(cfg.sensors, dt, seed)
-    ctrl = make_controller(controller, cfg, model)
-    is_adl = controller == 'adl'
-    est_name = (estimator or cfg.estimator.name) if is_adl else None
+    session = ManeuverSession(cfg, controller)
+    est_name = (estimator or cfg.estimator.name) if session.is_adl else None
     if est_name is not None:
         check_choice('estimator', est_name, ESTIMATOR_NAMES)
-    detector = TStarDetector(cfg.controller.trigger_fraction
-                             * cfg.controller.allowable_root_moment_n_m)
-    latency = int(round(cfg.controller.estimate_latency_s / dt))
-    # Estimator runs: (sample at which the window ends, exclusive) -> estimate, applied
-    # `latency` samples later (see estimation_window_ends).
-    runs_due: list[int] = []
-    to_apply: list[tuple[int, FrequencyEstimate]] = []
-    found: FrequencyEstimate | None = None
-    refined: FrequencyEstimate | None = None
-    failures: list[str] = []
-
+    results: list[WindowResult] = []
     torques: list[np.ndarray] = []
     truth: list = []
     measured: list[Measurement] = []
-    k = 0
-    k_max = int(MAX_MANEUVER_S / dt)
-    residual_samples = int(round(cfg.maneuver.residual_window_s / dt))
-    k_stop = None
-    timed_out = False
-    monitor = LimitMonitor(cfg.controller.allowable_root_moment_n_m, noise_std_n_m(cfg))
-    while k_stop is None or k < k_stop:
-        while to_apply and to_apply[0][0] == k:
-            ctrl.apply_estimate(to_apply.pop(0)[1])
-        limit = max_chunk_samples
-        for due in runs_due[:1] + [a for a, _ in to_apply[:1]]:
-            limit = min(limit, due - k)
-        if k_stop is not None:
-            limit = min(limit, k_stop - k)
-        torque, n = ctrl.command_run(limit)
-        n = min(n, limit)
+    while not session.done:
+        k = session.k_commanded
+        for _ in session.due_windows(k):
+            # The window ended `latency` samples ago: its data are all measured.
+            result = session.schedule.run(est_name, np.concatenate(torques),
+                                          np.concatenate([m.root_moment_n_m for m in measured]))
+            results.append(result)
+            session.apply(result.estimate)
+        torque, n = session.command_run(max_chunk_samples)
         states = sim.trajectory(torque, n)
         out = sim.outputs(states[:, :-1])
         snapshot = sensors.snapshot()
         meas = sensors.measure(out.root_moment_n_m, out.hub_angle_rad)
-        used = ctrl.observe(meas)
-        if is_adl and detector.k_star is None:
-            # The controller stops at its own t* (same detector), so both agree on the chunk.
-            used = detector.observe(meas.root_moment_n_m[:used])
-            if detector.k_star is not None:
-                runs_due = estimation_window_ends(detector.k_star, cfg.estimator, dt)
+        used = session.observe(meas)
         if used < n:
             sensors.restore(snapshot)
             meas = sensors.measure(out.root_moment_n_m[:used], out.hub_angle_rad[:used])
+        session.commanded(used)
         sim.state = states[:, used].copy()
-        monitor.observe(meas.root_moment_n_m)
         torques.append(np.full(used, torque))
         truth.append((out.hub_angle_rad[:used], out.root_moment_n_m[:used]))
         measured.append(meas)
-        k += used
-        if runs_due and k == runs_due[0]:
-            try:
-                result = _estimate(cfg, model, est_name, torques, measured, runs_due.pop(0))
-            except ValueError as exc:
-                # e.g. a window too short for the estimator: the controller falls back.
-                failures.append(str(exc))
-                result = None
-            if result is not None:
-                if found is None:
-                    found = result
-                else:
-                    refined = result
-                to_apply.append((k + latency, result))
-        if k_stop is None and ctrl.finished:
-            k_stop = k + residual_samples
-        elif k_stop is None and k >= k_max:
-            k_stop = k
-            timed_out = True
     torque_all = np.concatenate(torques)
     angle = np.concatenate([a for a, _ in truth])
     moment = np.concatenate([m for _, m in truth])
     t = np.arange(torque_all.size) * dt
-    status = ctrl.status()
-    if timed_out:
-        status = dataclasses.replace(status, flags=status.flags + ('timeout',))
-    if failures:
-        status = dataclasses.replace(status, flags=status.flags + ('estimator_failed',))
-    if monitor.exceeded:
-        status = dataclasses.replace(status, flags=status.flags + (LIMIT_FLAG,))
     metrics = maneuver_metrics(t, torque_all, moment, angle, cfg.maneuver.slew_angle_rad,
                                cfg.controller.allowable_root_moment_n_m,
                                cfg.maneuver.residual_window_s)
+    found = [r.estimate for r in results if r.estimate is not None]
     return SimulationResult(
         controller=controller, estimator=est_name, seed=seed, t_s=t, torque_n_m=torque_all,
         root_moment_n_m=moment, hub_angle_rad=angle, measured=_concat(measured),
-        status=status, estimate=found, metrics=metrics, refined_estimate=refined,
+        status=session.status(), estimate=found[0] if found else None, metrics=metrics,
+        refined_estimate=found[-1] if len(found) > 1 else None,
         omega_1_true_rad_s=float(modal_model(plant_params).flexible_omega_rad_s[0]),
-        plant=plant_params, extra={'estimator_errors': failures})
-
-
-def _slice(meas: Measurement, n: int) -> Measurement:
-    return Measurement(gauge_v=meas.gauge_v[:n], root_moment_n_m=meas.root_moment_n_m[:n],
-                       hub_angle_rad=meas.hub_angle_rad[:n],
-                       hub_rate_rad_s=meas.hub_rate_rad_s[:n])
-
-
-def _estimate(cfg: TestbedConfig, model, name: str, torques, measured, n: int
-              ) -> FrequencyEstimate:
-    """Run the estimator on samples 0..n-1 (the data up to and including t*)."""
-    torque = np.concatenate(torques)[:n]
-    moment = np.concatenate([m.root_moment_n_m for m in measured])[:n]
-    window = EstimationWindow(torque_n_m=torque, moment_n_m=moment, dt_s=cfg.maneuver.dt_s,
-                              noise_std_n_m=noise_std_n_m(cfg))
-    return estimate(name, window, model, cfg.estimator)
+        plant=plant_params, extra={'estimator_errors': [r.error for r in results if r.error]})

@@ -56,18 +56,16 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from adl_slew import contract
-from adl_slew.core import dl
-from adl_slew.core.controllers import ControllerStatus, TStarDetector, make_controller
-from adl_slew.core.guards import LIMIT_FLAG, LimitMonitor, SampleGuard, StreamTracker, interpolate
-from adl_slew.core.params import CONTROLLERS, estimation_window_ends
+from adl_slew.core.controllers import ControllerStatus
+from adl_slew.core.guards import LIMIT_FLAG, SampleGuard, StreamTracker, interpolate
+from adl_slew.core.maneuver import ManeuverSession, check_adl_feasible
+from adl_slew.core.params import CONTROLLERS
 from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
-from adl_slew.core.simulate import MAX_MANEUVER_S, noise_std_n_m
 
 from . import conversions
-from .base import STEADY, TestbedNode, choice_parameter, main_for, range_parameter
-from .plant_sim import MODES, watch_time_jumps
-from .sensor_publisher import INPUT_PARAMETERS
+from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_parameter, main_for,
+                   range_parameter, watch_time_jumps)
 
 NAN_ARRAY = np.array([np.nan])
 #: Real-time mode: the first command follows a measurement at most this old [s], waiting
@@ -118,26 +116,10 @@ class AdlControllerNode(TestbedNode):
         self._publish_status()
 
     def _validate(self, values: dict):
-        """The core's checks and, for ``adl``, a non-empty feasible DL band (eq 18).
-
-        The core refuses ``controller.dl_ratio`` outside (0, 0.5] (the torque cap A3 = 2 DL
-        <= 1, the band of the traditional DL shaper); ADL needs more: a DL above the trigger
-        fraction and above the bound of eq (17)-(18) for the model's frequency ratio, so a
-        ``controller.trigger_fraction`` that leaves no such DL is refused.
-        """
+        """The core's checks and, for ``adl``, a non-empty feasible DL band (eq 18)."""
         cfg = super()._validate(values)
-        ctl = cfg.controller
-        omega = modal_model(cfg.plant).flexible_omega_rad_s
-        if values.get('controller_name') == 'adl' and omega.size > 1:
-            ratio = float(omega[1] / omega[0])
-            low, high = (dl.feasible_dl_band(ratio, ctl.trigger_fraction)
-                         if ctl.trigger_fraction <= 0.5 else (ctl.trigger_fraction, 0.5))
-            if not low < high:
-                raise ValueError(
-                    f'controller.trigger_fraction = {ctl.trigger_fraction!r} leaves no '
-                    f'feasible DL for adl (eq 18: DL in ({low:.4g}, {high:.4g}] is empty for '
-                    f'omega_2/omega_1 = {ratio:.4g}); allowed range '
-                    f'({_min_trigger(ratio):.4g}, 0.5)')
+        if values.get('controller_name') == 'adl':
+            check_adl_feasible(cfg)
         return cfg
 
     # ------------------------------------------------------------------ start
@@ -276,10 +258,10 @@ class AdlControllerNode(TestbedNode):
                 self._cmd_pub.publish(contract.command_cdr(
                     contract.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz),
                     torque))
-                run.k_commanded += 1
+                run.commanded(1)
                 self._publish_status()
             elif run.k_observed in run.pending:
-                if run.observe(run.pending.pop(run.k_observed)):
+                if run.observe_one(run.pending.pop(run.k_observed)):
                     self.get_logger().warning(
                         f'measured root moment above the allowable level at sample '
                         f'{run.limit.exceeded_at} (moving mean {run.limit.peak_ratio:.3f} x '
@@ -338,29 +320,14 @@ class AdlControllerNode(TestbedNode):
 _STATUS_KEYS = tuple(f.name for f in dataclasses.fields(ControllerStatus) if f.name != 'sample')
 
 
-class _Run:
-    """One maneuver: the core generator and the bookkeeping of the offline loop."""
+class _Run(ManeuverSession):
+    """One maneuver: the core session and the node's input bookkeeping."""
 
     def __init__(self, cfg, name: str):
-        self.cfg = cfg
-        self.name = name
-        self.is_adl = name == 'adl'
+        super().__init__(cfg, name)
         self.rate_hz = cfg.maneuver.sample_rate_hz
-        self.ctrl = make_controller(name, cfg, modal_model(cfg.plant))
-        ctl = cfg.controller
-        self.detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
-        self.latency = int(round(ctl.estimate_latency_s * self.rate_hz))
-        self.residual = int(round(cfg.maneuver.residual_window_s * self.rate_hz))
-        self.k_max = int(MAX_MANEUVER_S * self.rate_hz)
         self.start_ns = None
-        self.k_commanded = 0
-        self.k_observed = 0
-        self.k_stop = None
-        self.timed_out = False
-        self.windows: list = []
         self.arrived: dict = {}
-        self.applied: list = []
-        self.failed = False
         self.pending: dict = {}
         self.wait_until = 0
         self.tracker = StreamTracker(self.rate_hz)
@@ -370,7 +337,6 @@ class _Run:
         self.command_non_finite = 0
         self.jumps: dict = {}
         self.jumps_at_start = 0
-        self.limit = LimitMonitor(ctl.allowable_root_moment_n_m, noise_std_n_m(cfg))
 
     def inputs(self) -> dict:
         """Counters of the bad input seen in this maneuver (and clock jumps back)."""
@@ -382,45 +348,16 @@ class _Run:
                                          - self.jumps_at_start)
         return counts
 
-    def due_windows(self, k: int) -> list:
-        """Estimator windows whose result must be applied before the command of sample k."""
-        return [n for n in self.windows if n + self.latency == k]
-
-    def apply(self, estimate) -> None:
-        """Hand an estimate (None: the estimator failed) to the generator."""
-        if estimate is None:
-            self.failed = True
-            return
-        self.applied.append(estimate)
-        self.ctrl.apply_estimate(estimate)
-
-    def observe(self, measurement: Measurement) -> bool:
+    def observe_one(self, measurement: Measurement) -> bool:
         """Feed one measurement; True if it first showed the allowable moment exceeded."""
-        self.ctrl.observe(measurement)
-        exceeded = self.limit.observe(measurement.root_moment_n_m)
-        if self.is_adl and self.detector.k_star is None:
-            self.detector.observe(measurement.root_moment_n_m)
-            if self.detector.k_star is not None:
-                self.windows = estimation_window_ends(self.detector.k_star,
-                                                      self.cfg.estimator, self.cfg.maneuver.dt_s)
-        self.k_observed += 1
-        if self.k_stop is None and self.ctrl.finished:
-            self.k_stop = self.k_observed + self.residual
-        elif self.k_stop is None and self.k_observed >= self.k_max:
-            self.k_stop = self.k_observed
-            self.timed_out = True
-        return exceeded
+        before = self.limit.exceeded
+        self.observe(measurement)
+        return self.limit.exceeded and not before
 
     def status(self):
-        status = self.ctrl.status()
-        extra = (('timeout',) if self.timed_out else ()) + (
-            ('estimator_failed',) if self.failed else ()) + (
-            (LIMIT_FLAG,) if self.limit.exceeded else ())
         counts = self.inputs()
-        for flag, keys in _INPUT_FLAGS:
-            if any(counts[key] for key in keys):
-                extra += (flag,)
-        return dataclasses.replace(status, flags=tuple(status.flags) + extra)
+        return super().status(tuple(flag for flag, keys in _INPUT_FLAGS
+                                    if any(counts[key] for key in keys)))
 
 
 #: Status flags raised by the input counters of :meth:`_Run.inputs`.
@@ -430,11 +367,6 @@ _INPUT_FLAGS = (('measurements_missing', ('missing',)),
                 ('rate_mismatch', ('rate_mismatch',)),
                 ('time_jump_backward', ('time_jumps_backward',)),
                 ('command_non_finite', ('command_non_finite',)))
-
-
-def _min_trigger(ratio: float) -> float:
-    """Smallest trigger fraction with a non-empty feasible DL band (eq 18) [-]."""
-    return (1.0 - math.cos(math.pi / ratio)) / (2.0 * dl.DL_TORQUE_CAP)
 
 
 def _measurement(values: tuple) -> Measurement:

@@ -41,6 +41,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from adl_slew import contract
 from adl_slew.core import params as core_params
+from adl_slew.core.injection import FaultParams
 from adl_slew.core.params import TestbedConfig, config_from_dict
 
 from . import conversions, ros_qos
@@ -243,6 +244,82 @@ def core_parameter_table(groups: Iterable[str]) -> list:
             rows.append((name, getattr(defaults, f.name), type_name, docs.get(f.name, ''),
                          rule))
     return rows
+
+
+# ----------------------------------------------------------------------------- shared
+#: The graph's modes: lockstep (simulation time, the plant waits for the controller) or
+#: realtime (the wall clock, as hardware runs).
+MODES = ('lockstep', 'realtime')
+
+#: The fault injection parameters, shared with ``sensor_publisher`` (see FaultParams).
+FAULT_PARAMETERS = (
+    range_parameter('fault_drop_ratio', 0.0, 'Fault injection: probability that a sample is '
+                    'not published (real time only) [-]', 0.0, 1.0),
+    range_parameter('fault_nan_ratio', 0.0, 'Fault injection: probability that the moment '
+                    'of a sample is NaN [-]', 0.0, 1.0),
+    range_parameter('fault_spike_ratio', 0.0, 'Fault injection: probability that the moment '
+                    'of a sample has a spike of fault_spike_n_m [-]', 0.0, 1.0),
+    range_parameter('fault_spike_n_m', 0.05, 'Fault injection: spike height (random sign), '
+                    'as root moment [N m]', 0.0, 1e6),
+    range_parameter('fault_noise_n_m', 0.0, 'Fault injection: extra white noise on the '
+                    'moment, standard deviation [N m]', 0.0, 1e6),
+    range_parameter('fault_freeze_start_s', -1.0, 'Fault injection: the moment freezes this '
+                    'long after the first torque command; negative: never [s]', -1.0, 3600.0),
+    range_parameter('fault_freeze_duration_s', 0.0, 'Fault injection: how long the moment '
+                    'stays frozen [s]', 0.0, 3600.0),
+    range_parameter('fault_seed', 0, 'Fault injection: seed of the draws [-]', 0,
+                    2 ** 63 - 1),
+)
+
+
+def fault_params(node, lockstep: bool) -> FaultParams:
+    """The node's ``fault_*`` parameters, refusing message loss in lockstep."""
+    params = FaultParams(**{p.name[len('fault_'):]: node.own(p.name) for p in FAULT_PARAMETERS})
+    if lockstep and params.drop_ratio > 0.0:
+        raise ValueError(f'fault_drop_ratio = {params.drop_ratio!r} is not allowed in lockstep '
+                         '(a lost sample stalls the loop); allowed range [0.0, 0.0] in '
+                         'lockstep, [0.0, 1.0] in real time')
+    return params
+
+
+def watch_time_jumps(node, status: dict, key: str = 'time_jumps_backward'):
+    """Count (in ``status[key]``) and warn about jumps backwards of the node's clock.
+
+    Under ``use_sim_time`` a /clock that goes back (a restarted simulator, a replayed bag) is
+    noted; the nodes keep ignoring samples older than the last one they accepted, so nothing
+    is taken twice. Returns the jump handle, which must be kept.
+    """
+    from rclpy.clock import JumpThreshold
+    from rclpy.duration import Duration
+
+    status.setdefault(key, 0)
+
+    def on_jump(jump) -> None:
+        if jump.delta.nanoseconds < 0:
+            status[key] += 1
+            node.get_logger().warning(f'time jumped back by {-jump.delta.nanoseconds / 1e9:.6f} '
+                                      's; older samples are ignored')
+    threshold = JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                              on_clock_change=False)
+    return node.get_clock().create_jump_callback(threshold, post_callback=on_jump)
+
+
+#: Input checks shared with the estimator and the controller.
+INPUT_PARAMETERS = (
+    range_parameter('spike_limit_n_m', 0.005, 'A root moment that differs from the last '
+                    'accepted one by more than this is a spike: replaced by the last accepted '
+                    'value (9 standard deviations of the gauge noise of table1.yaml) [N m]',
+                    0.0, 1e6, low_open=True),
+    range_parameter('spike_max_rejects', 5, 'After this many spikes in a row the new level '
+                    'is accepted [-]', 1, 1000000),
+    range_parameter('stuck_samples', 25, 'A gauge ADC code repeated this many times in a row '
+                    'is a frozen channel (checked only when the gauge noise is at least one '
+                    'LSB); 0 disables the check [-]', 0, 1000000),
+    range_parameter('max_age_s', 0.0, 'A sample whose stamp is older than this against the '
+                    "node's clock is stale and ignored; 0 disables the check (the clock must "
+                    'be the one the stamps come from: use_sim_time in lockstep) [s]', 0.0,
+                    3600.0),
+)
 
 
 class TestbedNode(Node):

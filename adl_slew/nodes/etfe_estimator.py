@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import collections
 import math
-import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -35,18 +34,13 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from adl_slew import contract
-from adl_slew.core import dl
-from adl_slew.core.controllers import TStarDetector
-from adl_slew.core.estimators import EstimationWindow, estimate
 from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
-from adl_slew.core.params import estimation_window_ends
+from adl_slew.core.maneuver import EstimationSchedule
 from adl_slew.core.plant import modal_model
-from adl_slew.core.simulate import noise_std_n_m
 
 from . import conversions
-from .base import STEADY, TestbedNode, main_for, range_parameter
-from .plant_sim import watch_time_jumps
-from .sensor_publisher import INPUT_PARAMETERS
+from .base import (INPUT_PARAMETERS, STEADY, TestbedNode, main_for, range_parameter,
+                   watch_time_jumps)
 
 #: Measurements kept from before a maneuver's first command (real time: they may overtake it).
 RECENT_SAMPLES = 1000
@@ -110,9 +104,7 @@ class EtfeEstimator(TestbedNode):
         self.cfg_run = self.cfg
         self.torque: list = []
         self.moment: list = []
-        self.detector = None
-        self.runs_due: list = []
-        self.runs_done = 0
+        self.schedule = None
         self.zero_samples = 0
         self._recent = collections.deque(maxlen=RECENT_SAMPLES)
 
@@ -129,9 +121,8 @@ class EtfeEstimator(TestbedNode):
             early = [r for r in self._recent if r[0] >= stamp]
             self._reset()
             self.start_ns = stamp
-            cfg = self.cfg_run = self.cfg
-            ctl = cfg.controller
-            self.detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
+            self.cfg_run = self.cfg
+            self.schedule = EstimationSchedule(self.cfg_run)
             self.get_logger().info(f'maneuver started at t = {stamp / 1e9:.6f} s')
             for sample in early:
                 self._add_moment(*sample)
@@ -192,57 +183,40 @@ class EtfeEstimator(TestbedNode):
 
     def _add_one(self, moment: float) -> None:
         self.moment.append(moment)
-        if self.detector.k_star is None:
-            self.detector.observe(np.array([moment]))
-            if self.detector.k_star is not None:
-                cfg = self.cfg_run
-                self.runs_due = estimation_window_ends(self.detector.k_star, cfg.estimator,
-                                                       cfg.maneuver.dt_s)
-                self.get_logger().info(f't* = {self.detector.k_star * cfg.maneuver.dt_s:.3f} s')
+        if self.schedule.k_star is None:
+            self.schedule.observe(np.array([moment]))
+            if self.schedule.k_star is not None:
+                dt = self.cfg_run.maneuver.dt_s
+                self.get_logger().info(f't* = {self.schedule.k_star * dt:.3f} s')
 
     # ------------------------------------------------------------------ estimation
     def _run_due(self) -> None:
-        while (self.runs_due and len(self.torque) >= self.runs_due[0]
-               and len(self.moment) >= self.runs_due[0]):
-            self._run(self.runs_due.pop(0))
-            if not self.runs_due:
+        due = self.schedule.due if self.schedule is not None else []
+        while due and len(self.torque) >= due[0] and len(self.moment) >= due[0]:
+            self._run()
+            if not due:
                 self._disarm_due = True
 
-    def _run(self, n: int) -> None:
+    def _run(self) -> None:
         cfg = self.cfg_run
-        dt = cfg.maneuver.dt_s
-        k_star = self.detector.k_star
-        window_name = 'initial' if self.runs_done == 0 else f'refined_{self.runs_done}'
-        self.runs_done += 1
-        stamp = contract.sample_time_ns(self.start_ns, n - 1, cfg.maneuver.sample_rate_hz)
-        common = {'maneuver_start_ns': self.start_ns, 'window': window_name, 'n_samples': n,
-                  't_star_s': k_star * dt, 'estimator': cfg.estimator.name}
-        t0 = time.perf_counter()
-        try:
-            window = EstimationWindow(torque_n_m=np.array(self.torque[:n]),
-                                      moment_n_m=np.array(self.moment[:n]), dt_s=dt,
-                                      noise_std_n_m=noise_std_n_m(cfg))
-            result = estimate(cfg.estimator.name, window, modal_model(cfg.plant),
-                              cfg.estimator)
-        except ValueError as exc:
-            self.get_logger().error(f'{window_name} estimate failed: {exc}')
+        done = self.schedule.run(cfg.estimator.name, self.torque, self.moment)
+        stamp = contract.sample_time_ns(self.start_ns, done.n_samples - 1,
+                                        cfg.maneuver.sample_rate_hz)
+        values, details = contract.estimate_message(self.start_ns, done, self.schedule.k_star,
+                                                    cfg)
+        if done.estimate is None:
+            self.get_logger().error(f'{done.window} estimate failed: {done.error}')
             self._publish(self._estimate_pub, conversions.diagnostic_array(
-                stamp, 'estimate', common, DiagnosticStatus.ERROR, str(exc)))
+                stamp, 'estimate', values, DiagnosticStatus.ERROR, done.error))
             return
-        values = dict(common)
-        values.update(contract.estimate_values(result))
-        values['dl_ratio'] = dl.dl_from_t_star(result.omega_1_rad_s, k_star * dt,
-                                               cfg.controller.trigger_fraction)
-        values['compute_time_s'] = time.perf_counter() - t0
+        result = done.estimate
         self._publish(self._estimate_pub, conversions.diagnostic_array(
             stamp, 'estimate', values, DiagnosticStatus.OK,
-            f'{window_name}: omega_1 = {result.omega_1_rad_s:.4f} rad/s'))
-        diagnostics = dict(common)
-        diagnostics.update(result.diagnostics)
+            f'{done.window}: omega_1 = {result.omega_1_rad_s:.4f} rad/s'))
         self._publish(self._diagnostics_pub, conversions.diagnostic_array(
-            stamp, 'estimate/diagnostics', diagnostics, DiagnosticStatus.OK, window_name))
-        self.get_logger().info(f'{window_name} estimate over {n} samples: omega_1 = '
-                               f'{result.omega_1_rad_s:.4f} rad/s, omega_2 = '
+            stamp, 'estimate/diagnostics', details, DiagnosticStatus.OK, done.window))
+        self.get_logger().info(f'{done.window} estimate over {done.n_samples} samples: '
+                               f'omega_1 = {result.omega_1_rad_s:.4f} rad/s, omega_2 = '
                                f'{result.omega_2_rad_s:.4f} rad/s')
 
     def _publish(self, publisher, msg) -> None:

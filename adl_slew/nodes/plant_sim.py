@@ -40,66 +40,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from adl_slew import contract
-from adl_slew.core.injection import DROP, FaultInjector, FaultParams
+from adl_slew.core.injection import DROP, FaultInjector
 from adl_slew.core.plant import Plant
 from adl_slew.core.sensors import Daq
 
 from . import conversions, ros_qos
-from .base import STEADY, TestbedNode, choice_parameter, main_for, range_parameter
-
-MODES = ('lockstep', 'realtime')
-
-#: The fault injection parameters, shared with ``sensor_publisher`` (see FaultParams).
-FAULT_PARAMETERS = (
-    range_parameter('fault_drop_ratio', 0.0, 'Fault injection: probability that a sample is '
-                    'not published (real time only) [-]', 0.0, 1.0),
-    range_parameter('fault_nan_ratio', 0.0, 'Fault injection: probability that the moment '
-                    'of a sample is NaN [-]', 0.0, 1.0),
-    range_parameter('fault_spike_ratio', 0.0, 'Fault injection: probability that the moment '
-                    'of a sample has a spike of fault_spike_n_m [-]', 0.0, 1.0),
-    range_parameter('fault_spike_n_m', 0.05, 'Fault injection: spike height (random sign), '
-                    'as root moment [N m]', 0.0, 1e6),
-    range_parameter('fault_noise_n_m', 0.0, 'Fault injection: extra white noise on the '
-                    'moment, standard deviation [N m]', 0.0, 1e6),
-    range_parameter('fault_freeze_start_s', -1.0, 'Fault injection: the moment freezes this '
-                    'long after the first torque command; negative: never [s]', -1.0, 3600.0),
-    range_parameter('fault_freeze_duration_s', 0.0, 'Fault injection: how long the moment '
-                    'stays frozen [s]', 0.0, 3600.0),
-    range_parameter('fault_seed', 0, 'Fault injection: seed of the draws [-]', 0,
-                    2 ** 63 - 1),
-)
-
-
-def fault_params(node, lockstep: bool) -> FaultParams:
-    """The node's ``fault_*`` parameters, refusing message loss in lockstep."""
-    params = FaultParams(**{p.name[len('fault_'):]: node.own(p.name) for p in FAULT_PARAMETERS})
-    if lockstep and params.drop_ratio > 0.0:
-        raise ValueError(f'fault_drop_ratio = {params.drop_ratio!r} is not allowed in lockstep '
-                         '(a lost sample stalls the loop); allowed range [0.0, 0.0] in '
-                         'lockstep, [0.0, 1.0] in real time')
-    return params
-
-
-def watch_time_jumps(node, status: dict, key: str = 'time_jumps_backward'):
-    """Count (in ``status[key]``) and warn about jumps backwards of the node's clock.
-
-    Under ``use_sim_time`` a /clock that goes back (a restarted simulator, a replayed bag) is
-    noted; the nodes keep ignoring samples older than the last one they accepted, so nothing
-    is taken twice. Returns the jump handle, which must be kept.
-    """
-    from rclpy.clock import JumpThreshold
-    from rclpy.duration import Duration
-
-    status.setdefault(key, 0)
-
-    def on_jump(jump) -> None:
-        if jump.delta.nanoseconds < 0:
-            status[key] += 1
-            node.get_logger().warning(f'time jumped back by {-jump.delta.nanoseconds / 1e9:.6f} '
-                                      's; older samples are ignored')
-    threshold = JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
-                              on_clock_change=False)
-    return node.get_clock().create_jump_callback(threshold, post_callback=on_jump)
+from .base import (FAULT_PARAMETERS, MODES, STEADY, TestbedNode, choice_parameter, fault_params,
+                   main_for, range_parameter)
 
 
 class PlantSim(TestbedNode):

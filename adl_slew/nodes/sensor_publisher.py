@@ -34,25 +34,8 @@ from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
 from adl_slew.core.sensors import SensorProcessor, adc_code
 
 from . import conversions
-from .base import TestbedNode, main_for, range_parameter
-from .plant_sim import FAULT_PARAMETERS, fault_params, watch_time_jumps
-
-#: Input checks shared with the estimator and the controller.
-INPUT_PARAMETERS = (
-    range_parameter('spike_limit_n_m', 0.005, 'A root moment that differs from the last '
-                    'accepted one by more than this is a spike: replaced by the last accepted '
-                    'value (9 standard deviations of the gauge noise of table1.yaml) [N m]',
-                    0.0, 1e6, low_open=True),
-    range_parameter('spike_max_rejects', 5, 'After this many spikes in a row the new level '
-                    'is accepted [-]', 1, 1000000),
-    range_parameter('stuck_samples', 25, 'A gauge ADC code repeated this many times in a row '
-                    'is a frozen channel (checked only when the gauge noise is at least one '
-                    'LSB); 0 disables the check [-]', 0, 1000000),
-    range_parameter('max_age_s', 0.0, 'A sample whose stamp is older than this against the '
-                    "node's clock is stale and ignored; 0 disables the check (the clock must "
-                    'be the one the stamps come from: use_sim_time in lockstep) [s]', 0.0,
-                    3600.0),
-)
+from .base import (FAULT_PARAMETERS, INPUT_PARAMETERS, TestbedNode, fault_params, main_for,
+                   watch_time_jumps)
 
 
 class SensorPublisher(TestbedNode):

@@ -29,103 +29,23 @@ import dataclasses
 import json
 import math
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from adl_slew import contract
-from adl_slew.core.controllers import TStarDetector
-from adl_slew.core.estimators import ESTIMATORS, EstimationWindow, FrequencyEstimate, estimate
-from adl_slew.core.params import (ESTIMATOR_NAMES, TestbedConfig, check_choice,
-                                  estimation_window_ends, load_config)
+from adl_slew.core.estimators import ESTIMATORS
+from adl_slew.core.maneuver import run_estimates
+from adl_slew.core.params import TestbedConfig, check_choice, load_config
 from adl_slew.core.plant import Plant, modal_model
-from adl_slew.core.simulate import SimulationResult, noise_std_n_m
+from adl_slew.core.simulate import SimulationResult
 from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWriter, RunInfo,
                                            check_mcap_file, message_definition, qos_metadata,
                                            read_recording, read_run_info, run_metadata, type_hash)
 
 #: Stamp of sample 0 of an offline bag [ns].
 OFFLINE_START_NS = 0
-
-
-@dataclass(frozen=True)
-class WindowResult:
-    """One estimator run on a recorded (or simulated) window.
-
-    Attributes
-    ----------
-    window : str
-        ``initial``, ``refined_1``, ... as the estimator node names them.
-    n_samples : int
-        Window length (samples 0..n-1 from the maneuver start) [-].
-    estimate : FrequencyEstimate or None
-        The result (None if the estimator refused the window).
-    error : str or None
-        The estimator's message when it failed.
-    compute_time_s : float
-        Wall time of the estimator call [s].
-    """
-
-    window: str
-    n_samples: int
-    estimate: FrequencyEstimate | None
-    error: str | None
-    compute_time_s: float
-
-
-def window_name(index: int) -> str:
-    """Name of the estimator node's window number ``index`` (0: ``initial``)."""
-    return 'initial' if index == 0 else f'refined_{index}'
-
-
-def run_estimates(cfg: TestbedConfig, estimator: str, torque_n_m: np.ndarray,
-                  moment_n_m: np.ndarray) -> tuple:
-    """t* and the estimator runs on the live windows of one maneuver.
-
-    The t* detector of the core runs over the measured moment from the maneuver start; the
-    windows end at :func:`adl_slew.core.params.estimation_window_ends`; a window that the
-    record does not cover is left out.
-
-    Parameters
-    ----------
-    cfg : TestbedConfig
-        The run's configuration (trigger level, windows, model, noise level).
-    estimator : str
-        A key of ``ESTIMATORS``.
-    torque_n_m, moment_n_m : np.ndarray
-        Commanded torque and measured root moment from the maneuver start [N m].
-
-    Returns
-    -------
-    tuple
-        ``(k_star, [WindowResult, ...])``; ``k_star`` is None if the moment never reached the
-        trigger level (then there is no window).
-    """
-    check_choice('estimator', estimator, ESTIMATOR_NAMES)
-    ctl = cfg.controller
-    detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
-    detector.observe(np.asarray(moment_n_m))
-    if detector.k_star is None:
-        return None, []
-    dt = cfg.maneuver.dt_s
-    model = modal_model(cfg.plant)
-    out = []
-    available = min(len(torque_n_m), len(moment_n_m))
-    for i, n in enumerate(estimation_window_ends(detector.k_star, cfg.estimator, dt)):
-        if n > available:
-            break
-        t0 = time.perf_counter()
-        try:
-            window = EstimationWindow(torque_n_m=np.asarray(torque_n_m[:n], dtype=float),
-                                      moment_n_m=np.asarray(moment_n_m[:n], dtype=float),
-                                      dt_s=dt, noise_std_n_m=noise_std_n_m(cfg))
-            result, error = estimate(estimator, window, model, cfg.estimator), None
-        except ValueError as exc:
-            result, error = None, str(exc)
-        out.append(WindowResult(window_name(i), n, result, error, time.perf_counter() - t0))
-    return detector.k_star, out
 
 
 # ----------------------------------------------------------------------------- writing
@@ -140,21 +60,6 @@ def _true_rate(result: SimulationResult, dt_s: float) -> np.ndarray:
         rate[a:b] = plant.outputs(states[:, :-1]).hub_rate_rad_s
         plant.state = states[:, -1].copy()
     return rate
-
-
-def _estimate_values(common: dict, result: FrequencyEstimate, k_star: int, cfg) -> dict:
-    from adl_slew.core import dl
-
-    values = dict(common)
-    values.update({'estimator': result.estimator,
-                   'omega_1_rad_s': float(result.omega_1_rad_s),
-                   'omega_2_rad_s': float(result.omega_2_rad_s),
-                   'static_gain_n_m_per_n_m': (None if result.static_gain_n_m_per_n_m is None
-                                               else float(result.static_gain_n_m_per_n_m)),
-                   'n_samples': int(result.n_samples)})
-    values['dl_ratio'] = dl.dl_from_t_star(result.omega_1_rad_s, k_star * cfg.maneuver.dt_s,
-                                           cfg.controller.trigger_fraction)
-    return values
 
 
 def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
@@ -226,19 +131,14 @@ def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
                                         meas.root_moment_n_m)
         for w in windows:
             stamp = contract.sample_time_ns(start, w.n_samples - 1, rate_hz)
-            common = {'maneuver_start_ns': start, 'window': w.window,
-                      'n_samples': w.n_samples, 't_star_s': k_star * dt, 'estimator': est_name}
+            values, details = contract.estimate_message(start, w, k_star, cfg_run)
             if w.estimate is None:
-                diagnostics(contract.ESTIMATE, stamp, 'estimate', common, contract.LEVEL_ERROR,
+                diagnostics(contract.ESTIMATE, stamp, 'estimate', values, contract.LEVEL_ERROR,
                             w.error, 4)
                 continue
             applied_estimates.append(w.estimate.omega_1_rad_s)
-            values = _estimate_values(common, w.estimate, k_star, cfg_run)
-            values['compute_time_s'] = w.compute_time_s
             diagnostics(contract.ESTIMATE, stamp, 'estimate', values, contract.LEVEL_OK,
                         f'{w.window}: omega_1 = {w.estimate.omega_1_rad_s:.4f} rad/s', 4)
-            details = dict(common)
-            details.update(w.estimate.diagnostics)
             diagnostics(contract.ESTIMATE_DIAGNOSTICS, stamp, 'estimate/diagnostics', details,
                         contract.LEVEL_OK, w.window, 5)
     status = dataclasses.asdict(result.status)

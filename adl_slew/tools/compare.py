@@ -285,7 +285,7 @@ def plot_runs(path: Path, runs: list) -> None:
 
 def _etfe(cfg, torque, moment, n_fft: int | None = None):
     from adl_slew.core.estimators import EstimationWindow, etfe
-    from adl_slew.core.simulate import noise_std_n_m
+    from adl_slew.core.maneuver import noise_std_n_m
 
     params = cfg.estimator
     if n_fft is not None:
@@ -309,7 +309,8 @@ def plot_spectrum(path: Path, runs: list) -> None:
     the ETFE, else recomputed by the core ETFE on the live window (the run's own pick, e.g.
     ``model_fit``'s, is marked too).
     """
-    from adl_slew.recording.offline import recorded_maneuver, run_estimates
+    from adl_slew.core.maneuver import run_estimates
+    from adl_slew.recording.offline import recorded_maneuver
 
     plt = _pyplot()
     shown = _spectrum_runs(runs)

@@ -1,0 +1,305 @@
+"""One maneuver, as the offline simulation, the controller node and the estimator node run it.
+
+Two small classes hold every rule of a maneuver that is not the physics or the command
+generator itself, so that :func:`adl_slew.core.simulate.simulate`, the ``adl_controller`` and
+``etfe_estimator`` nodes and the offline estimation of a recording drive the same code:
+
+:class:`EstimationSchedule` (the estimator's side)
+    t* detection on the measured root moment (step 1 of Sec. II.C) and the windows the
+    estimator runs on (:func:`~adl_slew.core.params.estimation_window_ends`): the first ends
+    just after t*, the refinements later. :func:`estimate_window` is the one place an
+    estimation window is built from a maneuver's torque and moment.
+:class:`ManeuverSession` (the controller's side)
+    The command generator, the latency model of the estimates (the estimate of the window
+    ending at sample n is applied before the command of sample n + L, L =
+    ``controller.estimate_latency_s``), the limit monitor, the stop rule (the maneuver ends
+    ``maneuver.residual_window_s`` after the command has gone to zero for good, or after
+    :data:`MAX_MANEUVER_S`, flag ``timeout``) and the flags of the run
+    (``estimator_failed``, ``limit_exceeded``, ``timeout``).
+
+Both consume measurements in chunks of any size with the same result (a chunk stops at the
+first sample that changes a decision), so a sample-by-sample node and the chunked simulation
+agree exactly.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import dl
+from .controllers import ControllerStatus, TStarDetector, make_controller
+from .estimators import EstimationWindow, FrequencyEstimate, estimate
+from .guards import LIMIT_FLAG, LimitMonitor
+from .params import ESTIMATOR_NAMES, TestbedConfig, check_choice, estimation_window_ends
+from .plant import modal_model
+from .sensors import Measurement
+
+#: A maneuver that has not finished after this long is stopped and flagged ``timeout`` [s].
+MAX_MANEUVER_S = 60.0
+
+
+def noise_std_n_m(cfg: TestbedConfig) -> float:
+    """Moment noise standard deviation the sensors add, incl. ADC quantisation [N m]."""
+    s = cfg.sensors
+    lsb = (s.adc_max_v - s.adc_min_v) / 2 ** s.adc_bits
+    return math.sqrt(s.gauge_noise_v ** 2 + lsb ** 2 / 12.0) / s.gauge_gain_v_per_n_m
+
+
+def trigger_detector(cfg: TestbedConfig) -> TStarDetector:
+    """The t* detector of a maneuver: |moment| >= ``trigger_fraction`` x allowable."""
+    ctl = cfg.controller
+    return TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
+
+
+def check_adl_feasible(cfg: TestbedConfig) -> None:
+    """Refuse a trigger fraction that leaves ADL no feasible DL (eq 18) for the model.
+
+    The core refuses ``controller.dl_ratio`` outside (0, 0.5] (the torque cap A3 = 2 DL <= 1,
+    the band of the traditional DL shaper); ADL needs more: a DL above the trigger fraction
+    and above the bound of eqs (17)-(18) for the model's frequency ratio.
+
+    Raises
+    ------
+    ValueError
+        Naming ``controller.trigger_fraction``, its value and the allowed range.
+    """
+    ctl = cfg.controller
+    omega = modal_model(cfg.plant).flexible_omega_rad_s
+    if omega.size < 2:
+        return
+    ratio = float(omega[1] / omega[0])
+    low, high = (dl.feasible_dl_band(ratio, ctl.trigger_fraction)
+                 if ctl.trigger_fraction <= 0.5 else (ctl.trigger_fraction, 0.5))
+    if not low < high:
+        smallest = (1.0 - math.cos(math.pi / ratio)) / (2.0 * dl.DL_TORQUE_CAP)
+        raise ValueError(
+            f'controller.trigger_fraction = {ctl.trigger_fraction!r} leaves no feasible DL '
+            f'for adl (eq 18: DL in ({low:.4g}, {high:.4g}] is empty for omega_2/omega_1 = '
+            f'{ratio:.4g}); allowed range ({smallest:.4g}, 0.5)')
+
+
+def estimate_window(cfg: TestbedConfig, estimator: str, torque_n_m, moment_n_m, n: int
+                    ) -> FrequencyEstimate:
+    """Run ``estimator`` on samples 0..n-1 of a maneuver (the data up to the window's end).
+
+    Raises
+    ------
+    ValueError
+        If the estimator refuses the window (e.g. too short).
+    """
+    window = EstimationWindow(torque_n_m=np.asarray(torque_n_m[:n], dtype=float),
+                              moment_n_m=np.asarray(moment_n_m[:n], dtype=float),
+                              dt_s=cfg.maneuver.dt_s, noise_std_n_m=noise_std_n_m(cfg))
+    return estimate(estimator, window, modal_model(cfg.plant), cfg.estimator)
+
+
+def window_name(index: int) -> str:
+    """Name of estimator window number ``index`` (0: ``initial``, then ``refined_1``, ...)."""
+    return 'initial' if index == 0 else f'refined_{index}'
+
+
+@dataclass(frozen=True)
+class WindowResult:
+    """One estimator run on a window of a maneuver.
+
+    Attributes
+    ----------
+    window : str
+        ``initial``, ``refined_1``, ... (:func:`window_name`).
+    n_samples : int
+        Window length (samples 0..n-1 from the maneuver start) [-].
+    estimate : FrequencyEstimate or None
+        The result (None if the estimator refused the window).
+    error : str or None
+        The estimator's message when it failed.
+    compute_time_s : float
+        Wall time of the estimator call [s].
+    """
+
+    window: str
+    n_samples: int
+    estimate: FrequencyEstimate | None
+    error: str | None
+    compute_time_s: float
+
+
+class EstimationSchedule:
+    """t* detection and the estimation windows of one maneuver (the estimator's side).
+
+    Parameters
+    ----------
+    cfg : TestbedConfig
+        The run's configuration (trigger level, windows).
+    """
+
+    def __init__(self, cfg: TestbedConfig):
+        self.cfg = cfg
+        self.detector = trigger_detector(cfg)
+        #: Window ends (exclusive) not yet run, in order; known from t* on.
+        self.due: list[int] = []
+        self.runs = 0
+
+    @property
+    def k_star(self) -> int | None:
+        """The t* sample, once found."""
+        return self.detector.k_star
+
+    def observe(self, root_moment_n_m) -> int:
+        """Consume measured moments up to and including t*; return how many were consumed."""
+        if self.detector.k_star is not None:
+            return np.asarray(root_moment_n_m).size
+        used = self.detector.observe(root_moment_n_m)
+        if self.detector.k_star is not None:
+            self.due = estimation_window_ends(self.detector.k_star, self.cfg.estimator,
+                                              self.cfg.maneuver.dt_s)
+        return used
+
+    def run(self, estimator: str, torque_n_m, moment_n_m) -> WindowResult:
+        """Run the next due window on the maneuver's data (which must cover it)."""
+        n = self.due.pop(0)
+        name = window_name(self.runs)
+        self.runs += 1
+        t0 = time.perf_counter()
+        try:
+            result, error = estimate_window(self.cfg, estimator, torque_n_m, moment_n_m, n), None
+        except ValueError as exc:
+            result, error = None, str(exc)
+        return WindowResult(name, n, result, error, time.perf_counter() - t0)
+
+
+def run_estimates(cfg: TestbedConfig, estimator: str, torque_n_m, moment_n_m) -> tuple:
+    """t* and the estimator runs on every window a recorded maneuver covers.
+
+    Returns
+    -------
+    tuple
+        ``(k_star, [WindowResult, ...])``; ``k_star`` is None if the moment never reached the
+        trigger level (then there is no window).
+    """
+    check_choice('estimator', estimator, ESTIMATOR_NAMES)
+    schedule = EstimationSchedule(cfg)
+    schedule.observe(np.asarray(moment_n_m))
+    available = min(len(torque_n_m), len(moment_n_m))
+    out = []
+    while schedule.due and schedule.due[0] <= available:
+        out.append(schedule.run(estimator, torque_n_m, moment_n_m))
+    return schedule.k_star, out
+
+
+class ManeuverSession:
+    """The controller's side of one maneuver (see the module docstring).
+
+    The caller alternates :meth:`command_run` (the torque of the next samples) and
+    :meth:`observe` (their measurements), handing over estimates with :meth:`apply` before
+    the command of each sample :meth:`due_windows` names.
+
+    Parameters
+    ----------
+    cfg : TestbedConfig
+        Scenario; ``cfg.plant`` is the model.
+    controller : str
+        Command generator name.
+    """
+
+    def __init__(self, cfg: TestbedConfig, controller: str):
+        self.cfg = cfg
+        self.name = controller
+        self.is_adl = controller == 'adl'
+        rate = cfg.maneuver.sample_rate_hz
+        self.ctrl = make_controller(controller, cfg, modal_model(cfg.plant))
+        ctl = cfg.controller
+        self.schedule = EstimationSchedule(cfg)
+        self.latency = int(round(ctl.estimate_latency_s * rate))
+        self.residual = int(round(cfg.maneuver.residual_window_s * rate))
+        self.k_max = int(MAX_MANEUVER_S * rate)
+        self.k_commanded = 0
+        self.k_observed = 0
+        self.k_stop: int | None = None
+        self.timed_out = False
+        self.failed = False
+        self.windows: list[int] = []
+        self.applied: list[FrequencyEstimate] = []
+        self.limit = LimitMonitor(ctl.allowable_root_moment_n_m, noise_std_n_m(cfg))
+
+    @property
+    def done(self) -> bool:
+        """Whether every sample of the maneuver (command and residual window) was observed."""
+        return self.k_stop is not None and self.k_observed >= self.k_stop
+
+    def due_windows(self, k: int) -> list[int]:
+        """Estimator windows whose result must be applied before the command of sample k."""
+        return [n for n in self.windows if n + self.latency == k]
+
+    def next_due(self) -> int | None:
+        """The next sample before whose command an estimate is due (None: none is)."""
+        later = [n + self.latency for n in self.windows if n + self.latency >= self.k_commanded]
+        return min(later) if later else None
+
+    def apply(self, estimate: FrequencyEstimate | None) -> None:
+        """Hand an estimate (None: the estimator failed) to the generator."""
+        if estimate is None:
+            self.failed = True
+            return
+        self.applied.append(estimate)
+        self.ctrl.apply_estimate(estimate)
+
+    def command_run(self, max_samples: int) -> tuple[float, int]:
+        """Torque of the next sample and for how many samples it holds (<= ``max_samples``,
+        never past an estimate due or the end of the maneuver)."""
+        limit = max_samples
+        due = self.next_due()
+        if due is not None and due > self.k_commanded:
+            limit = min(limit, due - self.k_commanded)
+        if self.k_stop is not None:
+            limit = min(limit, max(1, self.k_stop - self.k_commanded))
+        torque, n = self.ctrl.command_run(limit)
+        return torque, min(n, limit)
+
+    def commanded(self, n: int) -> None:
+        """Note that the next ``n`` samples were commanded."""
+        self.k_commanded += n
+
+    def observe(self, measurement: Measurement) -> int:
+        """Feed the measurements of the next samples; return how many were consumed.
+
+        A chunk stops after the first sample that changes a decision (the generator's
+        triggers, t*) and at the end of the maneuver.
+        """
+        moment = np.asarray(measurement.root_moment_n_m)
+        if self.k_stop is not None:
+            moment = moment[:max(0, self.k_stop - self.k_observed)]
+        used = self.ctrl.observe(_head(measurement, moment.size))
+        if self.is_adl and self.schedule.k_star is None:
+            # The generator stops at its own t* (the same detector), so both agree.
+            used = self.schedule.observe(moment[:used])
+            if self.schedule.k_star is not None:
+                self.windows = [n for n in self.schedule.due]
+        self.limit.observe(moment[:used])
+        self.k_observed += used
+        if self.k_stop is None and self.ctrl.finished:
+            self.k_stop = self.k_observed + self.residual
+        elif self.k_stop is None and self.k_observed >= self.k_max:
+            self.k_stop = self.k_observed
+            self.timed_out = True
+        return used
+
+    def status(self, extra_flags: tuple = ()) -> ControllerStatus:
+        """The generator's status with the run's own flags (and ``extra_flags``) added."""
+        status = self.ctrl.status()
+        extra = (('timeout',) if self.timed_out else ()) + (
+            ('estimator_failed',) if self.failed else ()) + (
+            (LIMIT_FLAG,) if self.limit.exceeded else ()) + tuple(extra_flags)
+        return dataclasses.replace(status, flags=tuple(status.flags) + extra)
+
+
+def _head(measurement: Measurement, n: int) -> Measurement:
+    if np.asarray(measurement.root_moment_n_m).size == n:
+        return measurement
+    return Measurement(gauge_v=measurement.gauge_v[:n],
+                       root_moment_n_m=measurement.root_moment_n_m[:n],
+                       hub_angle_rad=measurement.hub_angle_rad[:n],
+                       hub_rate_rad_s=measurement.hub_rate_rad_s[:n])
