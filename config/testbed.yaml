@@ -17,5 +17,5 @@
   ros__parameters:
     flush_period_s: 0.1           # MCAP chunks reach the file at least this often (at 1 kHz
                                   # a 32 KiB chunk fills in ~55 ms first): a killed recorder
-                                  # loses at most about this much (issue 4: <= 0.2 s)
+                                  # loses at most about this much (goal <= 0.2 s)
     poll_period_s: 0.01           # received messages are written every 10 ms

@@ -1,4 +1,4 @@
-"""Benchmark of the offline core: the issue's scenario, goals and speed, printed as figures.
+"""Benchmark of the offline core: the robustness scenario (EI x 0.6-1.4), its goals and speed, printed as figures.
 
 Scenario: Table 1, 60 deg, 1 kHz, default sensor noise, plant EI scale 0.6..1.4 in steps of
 0.1 (model fixed at Table 1), ``--seeds`` seeds each (default 5). Prints, per EI scale, the
@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from adl_slew.tools.sweep import EI_SCALES, default_runs, sweep
+from adl_slew.tools.runs import default_runs
+from adl_slew.tools.sweep import EI_SCALES, sweep
 from adl_slew.core.estimators import EstimationWindow, crb_omega_1
 from adl_slew.core.params import estimation_window_ends, load_config
 from adl_slew.core.plant import modal_model

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The node-graph benchmark in one command (issue 3):  bash scripts/bench_graph.sh [--runs N]
+# The node-graph benchmark in one command:  bash scripts/bench_graph.sh [--runs N]
 # Runs `adl-slew bench --compare --floor` (real time and lockstep with EventsExecutor and the
 # contract's QoS, then SingleThreadedExecutor and the 1 kHz QoS variants), printing the
 # figures with the machine load and the transport floor (bare rclpy relays, same run).

@@ -250,6 +250,16 @@ def test_frequency_estimate_validates_frequencies():
         FrequencyEstimate('etfe', 0.0, 40.0, None, 100)
 
 
-def test_every_configurable_estimator_name_has_an_estimator():
-    from adl_slew.core.params import ESTIMATOR_NAMES
-    assert sorted(ESTIMATOR_NAMES) == sorted(ESTIMATORS)
+def test_an_estimator_name_outside_the_registry_is_refused_by_name():
+    import dataclasses
+
+    from adl_slew.core.maneuver import ManeuverSession
+    from adl_slew.core.params import load_config
+
+    cfg = load_config()
+    bad = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, name='fft'))
+    with pytest.raises(ValueError, match=r"estimator.name = 'fft' is not allowed.*etfe"):
+        ManeuverSession(bad, 'adl')
+    ManeuverSession(bad, 'bang_bang')  # an estimator the run does not use is not looked up
+    with pytest.raises(ValueError, match='estimator.name'):
+        dataclasses.replace(cfg.estimator, name='')

@@ -225,7 +225,7 @@ def test_later_params_files_override_groups_and_skip_node_parameters(tmp_path):
 
 
 def test_paper_adl_file_is_the_paper_as_printed():
-    from adl_slew.tools.sweep import paper_variant
+    from adl_slew.tools.runs import paper_variant
 
     paper = paper_variant(load_config())
     assert paper.controller.adl_dl_rule == 'eq11'

@@ -21,6 +21,7 @@ rounds its switch time up to the grid and lowers the torque so the rigid slew is
 from __future__ import annotations
 
 import cmath
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -28,7 +29,7 @@ import numpy as np
 
 from . import dl
 from .estimators import FrequencyEstimate
-from .params import CONTROLLERS, TestbedConfig, check_choice
+from .params import TestbedConfig, check_choice
 from .plant import ModalModel
 from .sensors import Measurement
 from .shapers import SHAPERS, convolve_on_grid
@@ -167,10 +168,12 @@ def bang_bang_torque(cfg: TestbedConfig, model: ModalModel) -> np.ndarray:
 
 
 def _shaper_for(name: str, cfg: TestbedConfig, omega_rad_s: float):
-    zeta = cfg.plant.damping_ratio
-    if name == 'ei':
-        return SHAPERS[name](omega_rad_s, zeta, vtol_ratio=cfg.controller.ei_vtol_ratio)
-    return SHAPERS[name](omega_rad_s, zeta)
+    """The shaper ``name`` at the model's frequency and damping; its other design parameters
+    are the ``controller.<name>_<parameter>`` settings (e.g. ``ei_vtol_ratio``)."""
+    prefix = name + '_'
+    options = {f.name[len(prefix):]: getattr(cfg.controller, f.name)
+               for f in dataclasses.fields(cfg.controller) if f.name.startswith(prefix)}
+    return SHAPERS[name](omega_rad_s, cfg.plant.damping_ratio, **options)
 
 
 def dl_torque(cfg: TestbedConfig, model: ModalModel) -> np.ndarray:
@@ -631,13 +634,18 @@ class AdlController:
             end_time_s=None if end is None else end * self.dt_s)
 
 
+#: Every command generator: bang-bang, each shaper of :data:`~adl_slew.core.shapers.SHAPERS`
+#: convolved with it, traditional DL and ADL.
+CONTROLLERS = ('bang_bang',) + tuple(SHAPERS) + ('dl', 'adl')
+
+
 def make_controller(name: str, cfg: TestbedConfig, model: ModalModel):
     """Build the command generator ``name`` for the model the controllers assume.
 
     Parameters
     ----------
     name : str
-        One of ``bang_bang``, ``zv``, ``zvd``, ``ei``, ``dl``, ``adl``.
+        One of :data:`CONTROLLERS`.
     cfg : TestbedConfig
         Scenario; ``cfg.plant`` is the model.
     model : ModalModel

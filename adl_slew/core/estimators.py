@@ -474,6 +474,15 @@ ESTIMATORS: dict[str, Callable[[EstimationWindow, ModalModel, EstimatorParams],
                                FrequencyEstimate]] = {'etfe': etfe, 'model_fit': model_fit}
 
 
+#: The estimator names, in registry order.
+ESTIMATOR_NAMES = tuple(ESTIMATORS)
+
+
+def check_estimator(name: str, what: str = 'estimator.name') -> None:
+    """Refuse an estimator name that is not in :data:`ESTIMATORS`, naming ``what``."""
+    check_choice(what, name, ESTIMATORS)
+
+
 def estimate(name: str | None, window: EstimationWindow, model: ModalModel,
              params: EstimatorParams) -> FrequencyEstimate:
     """Run the estimator ``name`` (``params.name`` if None) from ``ESTIMATORS``.

@@ -32,9 +32,9 @@ import numpy as np
 
 from . import dl
 from .controllers import ControllerStatus, TStarDetector, make_controller
-from .estimators import EstimationWindow, FrequencyEstimate, estimate
+from .estimators import EstimationWindow, FrequencyEstimate, check_estimator, estimate
 from .guards import LIMIT_FLAG, LimitMonitor
-from .params import ESTIMATOR_NAMES, TestbedConfig, check_choice, estimation_window_ends
+from .params import TestbedConfig, estimation_window_ends
 from .plant import modal_model
 from .sensors import Measurement
 
@@ -180,7 +180,7 @@ def run_estimates(cfg: TestbedConfig, estimator: str, torque_n_m, moment_n_m) ->
         ``(k_star, [WindowResult, ...])``; ``k_star`` is None if the moment never reached the
         trigger level (then there is no window).
     """
-    check_choice('estimator', estimator, ESTIMATOR_NAMES)
+    check_estimator(estimator, 'estimator')
     schedule = EstimationSchedule(cfg)
     schedule.observe(np.asarray(moment_n_m))
     available = min(len(torque_n_m), len(moment_n_m))
@@ -211,6 +211,8 @@ class ManeuverSession:
         self.is_adl = controller == 'adl'
         rate = cfg.maneuver.sample_rate_hz
         self.ctrl = make_controller(controller, cfg, modal_model(cfg.plant))
+        if self.is_adl:
+            check_estimator(cfg.estimator.name)
         ctl = cfg.controller
         self.schedule = EstimationSchedule(cfg)
         self.latency = int(round(ctl.estimate_latency_s * rate))

@@ -12,7 +12,7 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, ClassVar, Mapping
 
 import yaml
 
@@ -34,10 +34,7 @@ def check_range(name: str, value: Any, low: float | None = None, high: float | N
     low_open, high_open : bool
         Whether the corresponding bound is excluded.
     """
-    lo_txt = '-inf' if low is None else repr(low)
-    hi_txt = 'inf' if high is None else repr(high)
-    allowed = f"{'(' if low_open or low is None else '['}{lo_txt}, {hi_txt}" \
-              f"{')' if high_open or high is None else ']'}"
+    allowed = _interval(low, high, low_open, high_open)
     try:
         number = float(value)
     except (TypeError, ValueError):
@@ -61,6 +58,92 @@ def _check_int(name: str, value: Any, low: int, high: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f'{name} = {value!r} is not an integer; allowed range [{low}, {high}]')
     check_range(name, value, low, high)
+
+
+def _interval(low, high, low_open: bool, high_open: bool) -> str:
+    lo = '-inf' if low is None else repr(low)
+    hi = 'inf' if high is None else repr(high)
+    return (f"{'(' if low_open or low is None else '['}{lo}, {hi}"
+            f"{')' if high_open or high is None else ']'}")
+
+
+@dataclass(frozen=True)
+class Rule:
+    """The allowed values of one parameter, as data (checked here, shown by the nodes).
+
+    Attributes
+    ----------
+    kind : str
+        ``range`` (a finite number in [low, high]), ``integer`` (an int in [low, high]),
+        ``boolean`` or ``choice`` (one of ``choices``).
+    low, high : float or None
+        Bounds (None: unbounded).
+    low_open, high_open : bool
+        Whether a bound is excluded.
+    choices : tuple
+        The allowed values of a ``choice``.
+    note : str
+        A further condition in words (checked by the dataclass itself).
+    """
+
+    kind: str
+    low: Any = None
+    high: Any = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple = ()
+    note: str = ''
+
+    @classmethod
+    def range(cls, low=None, high=None, low_open: bool = False, high_open: bool = False,
+              note: str = '') -> 'Rule':
+        """A number in [low, high] (open where said); ``note`` states a further condition
+        that ``__post_init__`` checks."""
+        return cls('range', low, high, low_open, high_open, note=note)
+
+    @classmethod
+    def integer(cls, low: int, high: int) -> 'Rule':
+        """An integer in [low, high]."""
+        return cls('integer', low, high)
+
+    @classmethod
+    def boolean(cls) -> 'Rule':
+        """True or false."""
+        return cls('boolean')
+
+    @classmethod
+    def choice(cls, choices) -> 'Rule':
+        """One of ``choices``."""
+        return cls('choice', choices=tuple(choices))
+
+    def check(self, name: str, value: Any) -> None:
+        """Raise ``ValueError`` naming ``name``, ``value`` and the allowed values."""
+        if self.kind == 'boolean':
+            if not isinstance(value, bool):
+                raise ValueError(f'{name} = {value!r} is not a boolean; allowed values '
+                                 '[true, false]')
+        elif self.kind == 'choice':
+            check_choice(name, value, self.choices)
+        elif self.kind == 'integer':
+            _check_int(name, value, self.low, self.high)
+        else:
+            check_range(name, value, self.low, self.high, self.low_open, self.high_open)
+
+    def text(self) -> str:
+        """The allowed values in words."""
+        if self.kind == 'boolean':
+            return 'true or false'
+        if self.kind == 'choice':
+            return f'one of {sorted(self.choices)}'
+        interval = _interval(self.low, self.high, self.low_open, self.high_open)
+        return (('integer, ' if self.kind == 'integer' else '') + 'allowed range ' + interval
+                + (f', {self.note}' if self.note else ''))
+
+
+def check_rules(params, group: str) -> None:
+    """Check every field of a parameter dataclass that has a :class:`Rule` in its ``RULES``."""
+    for name, rule in type(params).RULES.items():
+        rule.check(f'{group}.{name}', getattr(params, name))
 
 
 @dataclass(frozen=True)
@@ -102,19 +185,22 @@ class PlantParams:
     n_modes: int = 8
     max_torque_n_m: float = 0.15
 
+    #: Allowed value of each field (validated by check_rules; read by the node descriptors).
+    RULES: ClassVar[dict] = {
+        'beam_length_m': Rule.range(0.0, 100.0, low_open=True),
+        'flexural_rigidity_n_m2': Rule.range(0.0, 1e9, low_open=True),
+        'mass_per_length_kg_m': Rule.range(0.0, 1e6, low_open=True),
+        'hub_inertia_kg_m2': Rule.range(0.0, 1e9, low_open=True),
+        'hub_radius_m': Rule.range(0.0, 100.0),
+        'tip_mass_kg': Rule.range(0.0, 1e6),
+        'tip_inertia_kg_m2': Rule.range(0.0, 1e6),
+        'damping_ratio': Rule.range(0.0, 0.5),
+        'n_modes': Rule.integer(1, 40),
+        'max_torque_n_m': Rule.range(0.0, 1e6, low_open=True),
+    }
+
     def __post_init__(self):
-        check_range('plant.beam_length_m', self.beam_length_m, 0.0, 100.0, low_open=True)
-        check_range('plant.flexural_rigidity_n_m2', self.flexural_rigidity_n_m2, 0.0, 1e9,
-                    low_open=True)
-        check_range('plant.mass_per_length_kg_m', self.mass_per_length_kg_m, 0.0, 1e6,
-                    low_open=True)
-        check_range('plant.hub_inertia_kg_m2', self.hub_inertia_kg_m2, 0.0, 1e9, low_open=True)
-        check_range('plant.hub_radius_m', self.hub_radius_m, 0.0, 100.0)
-        check_range('plant.tip_mass_kg', self.tip_mass_kg, 0.0, 1e6)
-        check_range('plant.tip_inertia_kg_m2', self.tip_inertia_kg_m2, 0.0, 1e6)
-        check_range('plant.damping_ratio', self.damping_ratio, 0.0, 0.5)
-        _check_int('plant.n_modes', self.n_modes, 1, 40)
-        check_range('plant.max_torque_n_m', self.max_torque_n_m, 0.0, 1e6, low_open=True)
+        check_rules(self, 'plant')
 
     def with_changes(self, ei_scale: float = 1.0, tip_mass_kg: float | None = None
                      ) -> 'PlantParams':
@@ -158,16 +244,22 @@ class SensorParams:
     encoder_counts_per_rev: int = 65536
     rate_window_samples: int = 21
 
+    #: Allowed value of each field (validated by check_rules; read by the node descriptors).
+    RULES: ClassVar[dict] = {
+        'gauge_gain_v_per_n_m': Rule.range(0.0, 1e9, low_open=True),
+        'gauge_offset_v': Rule.range(-1e3, 1e3),
+        'gauge_noise_v': Rule.range(0.0, 1e3),
+        'adc_bits': Rule.integer(2, 32),
+        'adc_min_v': Rule.range(-1e3, 1e3),
+        'adc_max_v': Rule.range(-1e3, 1e3, note='above sensors.adc_min_v'),
+        'encoder_counts_per_rev': Rule.integer(4, 2 ** 40),
+        'rate_window_samples': Rule.integer(3, 1000),
+    }
+
     def __post_init__(self):
-        check_range('sensors.gauge_gain_v_per_n_m', self.gauge_gain_v_per_n_m, 0.0, 1e9,
-                    low_open=True)
-        check_range('sensors.gauge_offset_v', self.gauge_offset_v, -1e3, 1e3)
-        check_range('sensors.gauge_noise_v', self.gauge_noise_v, 0.0, 1e3)
-        _check_int('sensors.adc_bits', self.adc_bits, 2, 32)
-        check_range('sensors.adc_min_v', self.adc_min_v, -1e3, 1e3)
+        check_rules(self, 'sensors')
+        # The ADC range must not be empty.
         check_range('sensors.adc_max_v', self.adc_max_v, self.adc_min_v, 1e3, low_open=True)
-        _check_int('sensors.encoder_counts_per_rev', self.encoder_counts_per_rev, 4, 2 ** 40)
-        _check_int('sensors.rate_window_samples', self.rate_window_samples, 3, 1000)
 
 
 @dataclass(frozen=True)
@@ -188,11 +280,15 @@ class ManeuverParams:
     sample_rate_hz: float = 1000.0
     residual_window_s: float = 3.0
 
+    #: Allowed value of each field (validated by check_rules; read by the node descriptors).
+    RULES: ClassVar[dict] = {
+        'slew_angle_deg': Rule.range(0.0, 360.0, low_open=True),
+        'sample_rate_hz': Rule.range(10.0, 1e5),
+        'residual_window_s': Rule.range(0.0, 60.0, low_open=True),
+    }
+
     def __post_init__(self):
-        check_range('maneuver.slew_angle_deg', self.slew_angle_deg, 0.0, 360.0, low_open=True)
-        check_range('maneuver.sample_rate_hz', self.sample_rate_hz, 10.0, 1e5)
-        check_range('maneuver.residual_window_s', self.residual_window_s, 0.0, 60.0,
-                    low_open=True)
+        check_rules(self, 'maneuver')
 
     @property
     def slew_angle_rad(self) -> float:
@@ -205,9 +301,6 @@ class ManeuverParams:
         return 1.0 / self.sample_rate_hz
 
 
-CONTROLLERS = ('bang_bang', 'zv', 'zvd', 'ei', 'dl', 'adl')
-#: Estimator names (``adl_slew.core.estimators.ESTIMATORS`` has one function per name).
-ESTIMATOR_NAMES = ('etfe', 'model_fit')
 DL_RULES = ('eq11', 'estimator')
 
 
@@ -256,24 +349,23 @@ class ControllerParams:
     limit_margin_ratio: float = 0.0
     estimate_latency_s: float = 0.0
 
+    #: Allowed value of each field (validated by check_rules; read by the node descriptors).
+    RULES: ClassVar[dict] = {
+        'allowable_root_moment_n_m': Rule.range(0.0, 1e9, low_open=True),
+        'trigger_fraction': Rule.range(0.0, 1.0, low_open=True, high_open=True),
+        'dl_ratio': Rule.range(0.0, 0.5, low_open=True),
+        'ei_vtol_ratio': Rule.range(0.0, 0.5, low_open=True),
+        'adl_dl_rule': Rule.choice(DL_RULES),
+        'adl_mode2_shaping': Rule.boolean(),
+        'plausible_omega_min_ratio': Rule.range(0.0, 1.0, low_open=True),
+        'plausible_omega_max_ratio': Rule.range(1.0, 100.0),
+        'fallback_margin_ratio': Rule.range(1.0, 10.0),
+        'limit_margin_ratio': Rule.range(0.0, 0.5),
+        'estimate_latency_s': Rule.range(0.0, 1.0),
+    }
+
     def __post_init__(self):
-        check_range('controller.allowable_root_moment_n_m', self.allowable_root_moment_n_m,
-                    0.0, 1e9, low_open=True)
-        check_range('controller.trigger_fraction', self.trigger_fraction, 0.0, 1.0,
-                    low_open=True, high_open=True)
-        check_range('controller.dl_ratio', self.dl_ratio, 0.0, 0.5, low_open=True)
-        check_range('controller.ei_vtol_ratio', self.ei_vtol_ratio, 0.0, 0.5, low_open=True)
-        check_choice('controller.adl_dl_rule', self.adl_dl_rule, DL_RULES)
-        if not isinstance(self.adl_mode2_shaping, bool):
-            raise ValueError(f'controller.adl_mode2_shaping = {self.adl_mode2_shaping!r} '
-                             'is not a boolean; allowed values [true, false]')
-        check_range('controller.plausible_omega_min_ratio', self.plausible_omega_min_ratio,
-                    0.0, 1.0, low_open=True)
-        check_range('controller.plausible_omega_max_ratio', self.plausible_omega_max_ratio,
-                    1.0, 100.0)
-        check_range('controller.fallback_margin_ratio', self.fallback_margin_ratio, 1.0, 10.0)
-        check_range('controller.limit_margin_ratio', self.limit_margin_ratio, 0.0, 0.5)
-        check_range('controller.estimate_latency_s', self.estimate_latency_s, 0.0, 1.0)
+        check_rules(self, 'controller')
 
 
 @dataclass(frozen=True)
@@ -311,15 +403,23 @@ class EstimatorParams:
     refine_delay_s: float = 0.1
     refine_late_delay_s: float = 0.0
 
+    #: Allowed value of each field (validated by check_rules; read by the node descriptors).
+    RULES: ClassVar[dict] = {
+        'etfe_n_fft': Rule.integer(16, 2 ** 20),
+        'search_min_ratio': Rule.range(0.0, 1.0, low_open=True),
+        'search_max_ratio': Rule.range(1.0, 100.0),
+        'gain_prior_ratio': Rule.range(0.0, 1e6),
+        'refine_delay_s': Rule.range(0.0, 10.0),
+        'refine_late_delay_s': Rule.range(0.0, 10.0),
+    }
+
     def __post_init__(self):
-        check_choice('estimator.name', self.name, ESTIMATOR_NAMES)
-        _check_int('estimator.etfe_n_fft', self.etfe_n_fft, 16, 2 ** 20)
-        check_range('estimator.search_min_ratio', self.search_min_ratio, 0.0, 1.0,
-                    low_open=True)
-        check_range('estimator.search_max_ratio', self.search_max_ratio, 1.0, 100.0)
-        check_range('estimator.gain_prior_ratio', self.gain_prior_ratio, 0.0, 1e6)
-        check_range('estimator.refine_delay_s', self.refine_delay_s, 0.0, 10.0)
-        check_range('estimator.refine_late_delay_s', self.refine_late_delay_s, 0.0, 10.0)
+        check_rules(self, 'estimator')
+        # The name is checked against the registry where it is used
+        # (adl_slew.core.estimators.check_estimator), which this module cannot import.
+        if not (isinstance(self.name, str) and self.name.isidentifier()):
+            raise ValueError(f'estimator.name = {self.name!r} is not an estimator name '
+                             '(a non-empty identifier)')
         if 0.0 < self.refine_late_delay_s <= self.refine_delay_s:
             raise ValueError(f'estimator.refine_late_delay_s = {self.refine_late_delay_s!r} '
                              'is not allowed; allowed: 0 (off) or more than '

@@ -16,7 +16,8 @@ from .controllers import ControllerStatus
 from .estimators import FrequencyEstimate
 from .maneuver import ManeuverSession, WindowResult
 from .metrics import ManeuverMetrics, maneuver_metrics
-from .params import ESTIMATOR_NAMES, PlantParams, TestbedConfig, check_choice
+from .estimators import check_estimator
+from .params import PlantParams, TestbedConfig
 from .plant import Plant, modal_model
 from .sensors import Measurement, SensorChain
 
@@ -112,7 +113,7 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
     session = ManeuverSession(cfg, controller)
     est_name = (estimator or cfg.estimator.name) if session.is_adl else None
     if est_name is not None:
-        check_choice('estimator', est_name, ESTIMATOR_NAMES)
+        check_estimator(est_name, 'estimator')
     results: list[WindowResult] = []
     torques: list[np.ndarray] = []
     truth: list = []

@@ -38,12 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
-from adl_slew.core.params import CONTROLLERS
+from adl_slew.core.controllers import CONTROLLERS
 from adl_slew.nodes.base import EXECUTOR_ENV, EXECUTORS, STREAM_QOS_ENV, TIMING_DIR_ENV, stream_qos
 
 NODE_NAMES = ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controller', 'recorder')
 MODES = ('realtime', 'lockstep')
-#: Goals of issue 3.
+#: The figures the real-time graph aims at.
 GOAL_ON_TIME_RATIO = 0.999
 GOAL_LATENCY_P99_S = 1e-3
 GOAL_ESTIMATE_LATENCY_S = 2e-3

@@ -30,7 +30,8 @@ from pathlib import Path
 import yaml
 
 from adl_slew.core.estimators import ESTIMATORS
-from adl_slew.core.params import CONTROLLERS, default_config_path, load_config
+from adl_slew.core.controllers import CONTROLLERS
+from adl_slew.core.params import default_config_path, load_config
 
 MODES = ('lockstep', 'realtime')
 #: Deadlines [s] (wall clock).

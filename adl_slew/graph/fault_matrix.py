@@ -1,4 +1,4 @@
-"""``adl-slew faults``: run the fault matrix of issue 5 through the node graph.
+"""``adl-slew faults``: run the fault matrix (every defined fault) through the node graph.
 
 Each fault is one ``adl-slew bringup`` of the ADL controller (in this process, through
 :func:`adl_slew.graph.bringup.run_bringup` and its hooks) with fault parameters in an extra

@@ -59,7 +59,7 @@ from adl_slew import contract
 from adl_slew.core.controllers import ControllerStatus
 from adl_slew.core.guards import LIMIT_FLAG, SampleGuard, StreamTracker, interpolate
 from adl_slew.core.maneuver import ManeuverSession, check_adl_feasible
-from adl_slew.core.params import CONTROLLERS
+from adl_slew.core.controllers import CONTROLLERS
 from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
 

@@ -20,6 +20,7 @@ Readiness
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import json
 import os
@@ -27,7 +28,6 @@ import re
 import signal
 import sys
 import traceback
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -41,8 +41,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from adl_slew import contract
 from adl_slew.core import params as core_params
+from adl_slew.core.estimators import ESTIMATORS, check_estimator
 from adl_slew.core.injection import FaultParams
-from adl_slew.core.params import TestbedConfig, config_from_dict
+from adl_slew.core.params import Rule, TestbedConfig, config_from_dict
 
 from . import conversions, ros_qos
 
@@ -155,27 +156,20 @@ class NodeParameter:
 def range_parameter(name: str, default: float, description: str, low=None, high=None,
                     low_open: bool = False, high_open: bool = False,
                     read_only: bool = True) -> NodeParameter:
-    """A numeric :class:`NodeParameter` checked by the core's ``check_range``."""
-    def check(value):
-        core_params.check_range(name, value, low, high, low_open, high_open)
-    return NodeParameter(name, default, description, check,
-                         _range_text(low, high, low_open, high_open), read_only)
+    """A numeric :class:`NodeParameter` with the core's range :class:`Rule`."""
+    return _ruled(name, default, description, Rule.range(low, high, low_open, high_open),
+                  read_only)
 
 
 def choice_parameter(name: str, default: str, description: str, choices: Iterable[str],
                      read_only: bool = True) -> NodeParameter:
-    """A string :class:`NodeParameter` checked by the core's ``check_choice``."""
-    choices = tuple(choices)
-    return NodeParameter(name, default, description,
-                         lambda value: core_params.check_choice(name, value, choices),
-                         f'one of {sorted(choices)}', read_only)
+    """A string :class:`NodeParameter` with the core's choice :class:`Rule`."""
+    return _ruled(name, default, description, Rule.choice(choices), read_only)
 
 
-def _range_text(low, high, low_open, high_open) -> str:
-    lo = '-inf' if low is None else repr(low)
-    hi = 'inf' if high is None else repr(high)
-    return (f"allowed range {'(' if low_open or low is None else '['}{lo}, {hi}"
-            f"{')' if high_open or high is None else ']'}")
+def _ruled(name: str, default, description: str, rule: Rule, read_only: bool) -> NodeParameter:
+    return NodeParameter(name, default, description, functools.partial(rule.check, name),
+                         rule.text(), read_only)
 
 
 def field_docs(cls) -> dict:
@@ -195,54 +189,29 @@ def field_docs(cls) -> dict:
     return docs
 
 
-@contextmanager
-def _recording_checks(rules: dict):
-    """Record the core's range and choice checks while its dataclasses validate themselves.
-
-    The core states each field's allowed range once, in ``__post_init__``; recording those
-    calls on the defaults turns them into descriptor text without a second copy of the
-    ranges. (A range that depends on another field is recorded at the defaults.)
-    """
-    saved = (core_params.check_range, core_params.check_choice, core_params._check_int)
-
-    def check_range(name, value, low=None, high=None, low_open=False, high_open=False):
-        rules.setdefault(name, _range_text(low, high, low_open, high_open))
-        return saved[0](name, value, low, high, low_open, high_open)
-
-    def check_choice(name, value, choices):
-        rules.setdefault(name, f'one of {sorted(choices)}')
-        return saved[1](name, value, choices)
-
-    def check_int(name, value, low, high):
-        rules.setdefault(name, 'integer, ' + _range_text(low, high, False, False))
-        return saved[2](name, value, low, high)
-
-    core_params.check_range, core_params.check_choice = check_range, check_choice
-    core_params._check_int = check_int
-    try:
-        yield rules
-    finally:
-        core_params.check_range, core_params.check_choice, core_params._check_int = saved
+#: Rules the core checks where a value is used rather than in its dataclass: an estimator
+#: name is checked against the estimator registry (which the parameters cannot import).
+REGISTRY_RULES = {'estimator.name': Rule.choice(ESTIMATORS)}
 
 
 def core_parameter_table(groups: Iterable[str]) -> list:
     """(name, default, type, description, constraints) of every core parameter in ``groups``.
 
-    Used for the descriptors and for ``docs/topic_contract.md``.
+    Used for the descriptors and for ``docs/topic_contract.md``; the constraints are the
+    dataclasses' own :class:`~adl_slew.core.params.Rule` data.
     """
-    rules: dict = {}
     rows = []
     for group in groups:
         cls = GROUPS[group]
-        with _recording_checks(rules):
-            defaults = cls()
+        defaults = cls()
         docs = field_docs(cls)
         for f in dataclasses.fields(cls):
             name = f'{group}.{f.name}'
             type_name = f.type if isinstance(f.type, str) else f.type.__name__
-            rule = rules.get(name, 'true or false' if type_name == 'bool' else '')
+            rule = REGISTRY_RULES.get(name) or cls.RULES.get(f.name)
+            text = rule.text() if rule is not None else ''
             rows.append((name, getattr(defaults, f.name), type_name, docs.get(f.name, ''),
-                         rule))
+                         text))
     return rows
 
 
@@ -397,6 +366,8 @@ class TestbedNode(Node):
             if group in nested and key:
                 nested[group][key] = value
         cfg = config_from_dict(nested, source=self.get_name())
+        if 'estimator' in self.groups:
+            check_estimator(cfg.estimator.name)
         for name, p in self._own.items():
             p.check(values[name])
         return cfg

@@ -18,14 +18,18 @@ import numpy as np
 from adl_slew.core import dl
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.frequency_equation import free_hub_frequencies
-from adl_slew.core.params import CONTROLLERS, TestbedConfig, load_config
+from adl_slew.core.controllers import CONTROLLERS
+from adl_slew.core.params import TestbedConfig, load_config
 from adl_slew.core.plant import modal_model
 from adl_slew.command import run_command
 from adl_slew.core.simulate import simulate, table_row
-from adl_slew.tools.sweep import default_runs, paper_variant, sweep
+from adl_slew.tools.runs import default_runs, paper_variant
+from adl_slew.tools.sweep import sweep
 
 #: The paper's Table 2 (volts at 1 V = allowable), for the side-by-side comparison.
 PAPER_TABLE2 = {'bang_bang': (2.9, 1.5), 'dl': (1.8, 0.6), 'adl_paper': (1.4, 0.4)}
+#: The runs of ``adl-slew table2``: the paper's three and ours.
+PAPER_TABLE2_RUNS = tuple(PAPER_TABLE2) + ('adl',)
 #: Subcommands with their own module and parser: name -> (module, one-line help). Each
 #: module has ``main(argv) -> int`` taking the arguments after the subcommand's name.
 DELEGATED = {
@@ -36,6 +40,7 @@ DELEGATED = {
     'compare': ('adl_slew.tools.compare', "Table 2 and the paper's figures from recorded runs"),
     'bag': ('adl_slew.recording.bag', 'recording tools: bag recover IN OUT, bag info FILE'),
     'faults': ('adl_slew.graph.fault_matrix', 'run the fault matrix through the node graph'),
+    'demo': ('adl_slew.tools.demo', 'every controller through the graph, recorded, compared'),
 }
 
 
@@ -156,9 +161,7 @@ def cmd_table2(args) -> int:
     """Bang-bang, DL, the paper's ADL (ETFE) and our ADL on one plant: Table 2 and plots."""
     cfg = _config(args)
     plant = _plant(cfg, args)
-    runs = [('bang_bang', cfg, 'bang_bang', None), ('dl', cfg, 'dl', None),
-            ('adl_paper', paper_variant(cfg), 'adl', 'etfe'),
-            ('adl', cfg, 'adl', cfg.estimator.name)]
+    runs = [run for run in default_runs(cfg) if run[0] in PAPER_TABLE2_RUNS]
     results = [simulate(c, name, est, plant=plant, seed=args.seed) for _, c, name, est in runs]
     labels = [label for label, *_ in runs]
     print(f'Table 2 (simulated, plant EI x {args.plant_ei_scale:g}, seed {args.seed}; '

@@ -32,6 +32,7 @@ from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import SimulationResult
 from adl_slew.recording.mcap_files import (Recording, check_mcap_file, maneuver_result,
                                            read_recording, read_run_record)
+from adl_slew.tools.runs import RUN_LABELS
 
 #: Print the full table up to this many runs (more: the worst case per label and EI scale).
 MAX_PRINTED_ROWS = 40
@@ -419,7 +420,7 @@ def plot_sweep(path: Path, rows: list) -> None:
 
 
 #: Order of the known set-ups in tables and legends (others after them, by name).
-LABEL_ORDER = ('bang_bang', 'zv', 'zvd', 'ei', 'dl', 'adl_paper', 'adl')
+LABEL_ORDER = RUN_LABELS
 
 
 def run_order(run: LoadedRun) -> tuple:

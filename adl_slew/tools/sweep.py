@@ -7,17 +7,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from adl_slew.core.params import TestbedConfig, default_config_path, with_params_file
+from adl_slew.core.params import TestbedConfig
 from adl_slew.core.simulate import simulate, table_row
 
 #: Plant EI scales of the sweep (the model stays at Table 1).
 EI_SCALES = tuple(round(0.6 + 0.1 * i, 1) for i in range(9))
-
-
-def paper_variant(cfg: TestbedConfig) -> TestbedConfig:
-    """The paper's ADL as printed (``config/paper_adl.yaml`` over ``cfg``): t* at 40 %,
-    eq (11), ETFE, no split, margin or refinement."""
-    return with_params_file(cfg, default_config_path().parent / 'paper_adl.yaml')
 
 
 def sweep_bag_name(label: str, ei_scale: float, seed: int) -> str:
@@ -57,11 +51,3 @@ def sweep(cfg: TestbedConfig, controllers, seeds, scales=EI_SCALES, progress=Non
                 if progress:
                     progress(done, total)
     return rows
-
-
-def default_runs(cfg: TestbedConfig):
-    """(label, config, controller, estimator) of the comparison set."""
-    runs = [(name, cfg, name, None) for name in ('bang_bang', 'zv', 'zvd', 'ei', 'dl')]
-    runs.append(('adl_paper', paper_variant(cfg), 'adl', 'etfe'))
-    runs.append(('adl', cfg, 'adl', cfg.estimator.name))
-    return runs

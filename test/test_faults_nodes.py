@@ -1,0 +1,138 @@
+"""Fault handling in the nodes, in one process (private context): rejection of NaN and spikes,
+gap filling, stale samples, a clock jump back, parameter refusals."""
+import math
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.parameter import Parameter  # noqa: E402
+
+from adl_slew.core.params import load_config  # noqa: E402
+from adl_slew import contract  # noqa: E402
+from adl_slew.nodes import conversions, ros_qos  # noqa: E402
+
+CFG = load_config()
+
+
+def make(cls, context, **params):
+    values = {f'{g}.{k}': v for g, d in CFG.to_dict().items() if g in cls.groups
+              for k, v in d.items()}
+    values.update(params)
+    return cls(context=context, parameter_overrides=[Parameter(n, value=v)
+                                                     for n, v in values.items()])
+
+
+def test_sensor_publisher_holds_bad_gauge_readings_and_counts_gaps(context):
+    from adl_slew.nodes.sensor_publisher import SensorPublisher
+
+    node = make(SensorPublisher, context)
+    sent = []
+    node._pub.publish = sent.append  # capture instead of the network
+    try:
+        gain = CFG.sensors.gauge_gain_v_per_n_m
+        lsb = 10.0 / 4096
+        samples = [(k, 0.001 * gain) for k in range(5)] + [(5, math.nan), (6, 0.2 * gain),
+                                                           (9, 0.001 * gain)]
+        for k, volts in samples:
+            node._on_raw(contract.daq_raw_cdr(k * 1_000_000, 0, volts))
+        moments = [conversions.read_joint_state_values_cdr(m)[3] for m in sent]
+        assert len(moments) == 8
+        assert all(abs(m - 0.001) <= lsb / gain for m in moments)  # NaN and spike held
+        st = node.node_status
+        assert st['rejected non_finite'] == 1 and st['rejected spike'] == 1
+        assert st['input gaps'] == 1 and st['input missing'] == 2
+    finally:
+        node.destroy_node()
+
+
+def test_drop_refused_in_lockstep(context):
+    from adl_slew.nodes.plant_sim import PlantSim
+    from adl_slew.nodes.sensor_publisher import SensorPublisher
+
+    with pytest.raises(ValueError, match=r'fault_drop_ratio = 0.05 .*lockstep'):
+        make(PlantSim, context, mode='lockstep', fault_drop_ratio=0.05)
+    with pytest.raises(ValueError, match=r'fault_drop_ratio = 0.05 .*lockstep'):
+        make(SensorPublisher, context, use_sim_time=True, fault_drop_ratio=0.05)
+
+
+def test_controller_refuses_infeasible_trigger_for_adl(context):
+    from adl_slew.nodes.adl_controller import AdlControllerNode
+
+    with pytest.raises(ValueError, match=r'controller.trigger_fraction = 0.1 .*allowed range'):
+        make(AdlControllerNode, context, mode='realtime', **{'controller.trigger_fraction': 0.1})
+    node = make(AdlControllerNode, context, mode='realtime')
+    try:
+        result = node.set_parameters([Parameter('controller.trigger_fraction', value=0.12)])[0]
+        assert not result.successful and 'controller.trigger_fraction' in result.reason
+        result = node.set_parameters([Parameter('controller.dl_ratio', value=0.7)])[0]
+        assert not result.successful and 'controller.dl_ratio' in result.reason
+    finally:
+        node.destroy_node()
+
+
+def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(context):
+    """Real-time controller fed by hand: a lost sample is filled, NaN held, stale ignored;
+    a /clock jump back (use_sim_time) is counted and flagged."""
+    from rclpy.experimental import EventsExecutor
+    from rosgraph_msgs.msg import Clock
+
+    from adl_slew.nodes.adl_controller import AdlControllerNode
+
+    node = make(AdlControllerNode, context, mode='realtime', controller_name='bang_bang',
+                max_age_s=0.5, use_sim_time=True)
+    clock_node = rclpy.create_node('fake_clock', context=context)
+    clock_pub = clock_node.create_publisher(Clock, '/clock', ros_qos.CLOCK)
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(clock_node)
+    commands = []
+    node._cmd_pub.publish = commands.append
+
+    def spin_until(cond, what, timeout_s=20.0):
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            assert time.monotonic() < deadline, what
+            executor.spin_once(timeout_sec=0.05)
+
+    def clock(ns):
+        clock_pub.publish(Clock(clock=conversions.to_time(ns)))
+
+    try:
+        ms = 1_000_000
+        base = 10_000 * ms
+        spin_until(lambda: clock_pub.get_subscription_count() > 0, 'clock matched')
+        clock(base)
+        spin_until(lambda: node.get_clock().now().nanoseconds == base, 'sim time')
+        node._on_start(None, type('R', (), {})())
+        meas = [contract.joint_state_values_cdr(base + k * ms, 0.0, 0.0, 0.001)
+                for k in range(6)]
+        node._on_measurement(meas[0])  # starts the run: sample 0 at base + 1 ms
+        assert node.state == 'running'
+        for k in (1, 3):  # sample 2 is lost
+            node._on_measurement(meas[k])
+        node._on_measurement(contract.joint_state_values_cdr(base + 4 * ms, 0.0, 0.0,
+                                                             math.nan))
+        run = node.run
+        assert run.k_observed == 4 and run.filled == 1  # samples 0..3, 1 filled
+        assert run.guard.counts['non_finite'] == 1
+        # A stale sample (1 s old against the clock) is ignored.
+        clock(base + 1000 * ms)
+        spin_until(lambda: node.get_clock().now().nanoseconds == base + 1000 * ms, 'sim time')
+        node._on_measurement(meas[5])
+        assert run.tracker.counts['stale'] == 1 and run.k_observed == 4
+        # The clock jumps back: counted, flagged.
+        clock(base)
+        spin_until(lambda: run.inputs()['time_jumps_backward'] == 1, 'jump counted')
+        flags = run.status().flags
+        for flag in ('measurements_missing', 'measurements_rejected', 'measurements_stale',
+                     'time_jump_backward'):
+            assert flag in flags
+        torques = [conversions.read_command_cdr(c)[1] for c in commands]
+        assert len(torques) == run.k_commanded == 5 and all(math.isfinite(t) for t in torques)
+    finally:
+        executor.remove_node(node)
+        executor.remove_node(clock_node)
+        node.destroy_node()
+        clock_node.destroy_node()
