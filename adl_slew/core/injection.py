@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from .params import check_range
+from .params import Rule, check_rules
 
 #: What :meth:`FaultInjector.sample` returns for a sample.
 KEEP, DROP, NAN, SPIKE, FROZEN = 'keep', 'drop', 'nan', 'spike', 'frozen'
@@ -24,20 +25,20 @@ class FaultParams:
     Parameters
     ----------
     drop_ratio : float
-        Probability that a sample is not published [-].
+        Probability that a sample is not published (real time only) [-].
     nan_ratio : float
-        Probability that a sample's value is replaced by NaN [-].
+        Probability that the moment of a sample is NaN [-].
     spike_ratio : float
-        Probability that a sample's value gets a spike of ``spike_n_m`` (random sign) [-].
+        Probability that the moment of a sample has a spike of ``spike_n_m`` [-].
     spike_n_m : float
-        Spike height, as root bending moment [N m].
+        Spike height (random sign), as root moment [N m].
     noise_n_m : float
-        Standard deviation of extra white noise on the value, as root moment [N m].
+        Extra white noise on the moment, standard deviation [N m].
     freeze_start_s : float
-        Time after the stream's first active sample at which the value freezes (the last
-        value is repeated) [s]; negative disables the freeze.
+        The moment freezes (the last value is repeated) this long after the stream's first
+        active sample (the first torque command); negative: never [s].
     freeze_duration_s : float
-        How long the value stays frozen [s].
+        How long the moment stays frozen [s].
     seed : int
         Seed of the draws [-].
     """
@@ -51,18 +52,20 @@ class FaultParams:
     freeze_duration_s: float = 0.0
     seed: int = 0
 
+    #: Allowed value of each field; the node parameters are ``fault_<field>``.
+    RULES: ClassVar[dict] = {
+        'drop_ratio': Rule.range(0.0, 1.0), 'nan_ratio': Rule.range(0.0, 1.0),
+        'spike_ratio': Rule.range(0.0, 1.0), 'spike_n_m': Rule.range(0.0, 1e6),
+        'noise_n_m': Rule.range(0.0, 1e6), 'freeze_start_s': Rule.range(-1.0, 3600.0),
+        'freeze_duration_s': Rule.range(0.0, 3600.0), 'seed': Rule.range(0, 2 ** 63 - 1),
+    }
+
     def __post_init__(self):
-        for name in ('drop_ratio', 'nan_ratio', 'spike_ratio'):
-            check_range(f'fault_{name}', getattr(self, name), 0.0, 1.0)
+        check_rules(self, 'fault', separator='_')
         if self.drop_ratio + self.nan_ratio + self.spike_ratio > 1.0:
             raise ValueError('fault_drop_ratio + fault_nan_ratio + fault_spike_ratio = '
                              f'{self.drop_ratio + self.nan_ratio + self.spike_ratio!r} is out '
                              'of range; allowed range [0.0, 1.0]')
-        check_range('fault_spike_n_m', self.spike_n_m, 0.0, 1e6)
-        check_range('fault_noise_n_m', self.noise_n_m, 0.0, 1e6)
-        check_range('fault_freeze_start_s', self.freeze_start_s, -1.0, 3600.0)
-        check_range('fault_freeze_duration_s', self.freeze_duration_s, 0.0, 3600.0)
-        check_range('fault_seed', self.seed, 0, 2 ** 63 - 1)
 
     @property
     def active(self) -> bool:

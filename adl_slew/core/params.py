@@ -140,10 +140,11 @@ class Rule:
                 + (f', {self.note}' if self.note else ''))
 
 
-def check_rules(params, group: str) -> None:
-    """Check every field of a parameter dataclass that has a :class:`Rule` in its ``RULES``."""
+def check_rules(params, group: str, separator: str = '.') -> None:
+    """Check every field of a parameter dataclass that has a :class:`Rule` in its ``RULES``
+    (named ``<group><separator><field>`` in the messages)."""
     for name, rule in type(params).RULES.items():
-        rule.check(f'{group}.{name}', getattr(params, name))
+        rule.check(f'{group}{separator}{name}', getattr(params, name))
 
 
 @dataclass(frozen=True)

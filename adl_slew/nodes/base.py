@@ -220,25 +220,15 @@ def core_parameter_table(groups: Iterable[str]) -> list:
 #: realtime (the wall clock, as hardware runs).
 MODES = ('lockstep', 'realtime')
 
-#: The fault injection parameters, shared with ``sensor_publisher`` (see FaultParams).
-FAULT_PARAMETERS = (
-    range_parameter('fault_drop_ratio', 0.0, 'Fault injection: probability that a sample is '
-                    'not published (real time only) [-]', 0.0, 1.0),
-    range_parameter('fault_nan_ratio', 0.0, 'Fault injection: probability that the moment '
-                    'of a sample is NaN [-]', 0.0, 1.0),
-    range_parameter('fault_spike_ratio', 0.0, 'Fault injection: probability that the moment '
-                    'of a sample has a spike of fault_spike_n_m [-]', 0.0, 1.0),
-    range_parameter('fault_spike_n_m', 0.05, 'Fault injection: spike height (random sign), '
-                    'as root moment [N m]', 0.0, 1e6),
-    range_parameter('fault_noise_n_m', 0.0, 'Fault injection: extra white noise on the '
-                    'moment, standard deviation [N m]', 0.0, 1e6),
-    range_parameter('fault_freeze_start_s', -1.0, 'Fault injection: the moment freezes this '
-                    'long after the first torque command; negative: never [s]', -1.0, 3600.0),
-    range_parameter('fault_freeze_duration_s', 0.0, 'Fault injection: how long the moment '
-                    'stays frozen [s]', 0.0, 3600.0),
-    range_parameter('fault_seed', 0, 'Fault injection: seed of the draws [-]', 0,
-                    2 ** 63 - 1),
-)
+#: The fault injection parameters of ``plant_sim`` and ``sensor_publisher``: ``fault_<field>``
+#: of :class:`~adl_slew.core.injection.FaultParams`, with its rules and descriptions.
+def _fault_parameter(f: dataclasses.Field) -> NodeParameter:
+    doc = field_docs(FaultParams)[f.name].replace('``spike_n_m``', 'fault_spike_n_m')
+    return _ruled(f'fault_{f.name}', f.default, 'Fault injection: ' + doc[0].lower() + doc[1:],
+                  FaultParams.RULES[f.name], True)
+
+
+FAULT_PARAMETERS = tuple(_fault_parameter(f) for f in dataclasses.fields(FaultParams))
 
 
 def fault_params(node, lockstep: bool) -> FaultParams:
