@@ -1,4 +1,5 @@
-"""Benchmark of the offline core: the robustness scenario (EI x 0.6-1.4), its goals and speed, printed as figures.
+"""Benchmark of the offline core: the robustness scenario (EI x 0.6-1.4), its goals and speed,
+printed as figures.
 
 Scenario: Table 1, 60 deg, 1 kHz, default sensor noise, plant EI scale 0.6..1.4 in steps of
 0.1 (model fixed at Table 1), ``--seeds`` seeds each (default 5). Prints, per EI scale, the

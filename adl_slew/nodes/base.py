@@ -220,14 +220,15 @@ def core_parameter_table(groups: Iterable[str]) -> list:
 #: realtime (the wall clock, as hardware runs).
 MODES = ('lockstep', 'realtime')
 
-#: The fault injection parameters of ``plant_sim`` and ``sensor_publisher``: ``fault_<field>``
-#: of :class:`~adl_slew.core.injection.FaultParams`, with its rules and descriptions.
+
 def _fault_parameter(f: dataclasses.Field) -> NodeParameter:
     doc = field_docs(FaultParams)[f.name].replace('``spike_n_m``', 'fault_spike_n_m')
     return _ruled(f'fault_{f.name}', f.default, 'Fault injection: ' + doc[0].lower() + doc[1:],
                   FaultParams.RULES[f.name], True)
 
 
+#: The fault injection parameters of ``plant_sim`` and ``sensor_publisher``: ``fault_<field>``
+#: of :class:`~adl_slew.core.injection.FaultParams`, with its rules and descriptions.
 FAULT_PARAMETERS = tuple(_fault_parameter(f) for f in dataclasses.fields(FaultParams))
 
 
