@@ -142,6 +142,10 @@ class SampledCommand:
         """True once the command is zero for good."""
         return self.sample >= self.torque_n_m.size
 
+    def decision_key(self) -> object:
+        """What the generator has decided about its future command: open loop, nothing."""
+        return None
+
     def status(self) -> ControllerStatus:
         """Current status; the switch times are those of the whole command."""
         return ControllerStatus(
@@ -265,6 +269,10 @@ class AdlController:
         self.hub_offset_rad_per_n_m = float(np.sum(
             model.angle_gain[flex] * model.input_gain[flex] / model.omega_rad_s[flex] ** 2))
         self.detector = TStarDetector(ctl.trigger_fraction * ctl.allowable_root_moment_n_m)
+        # A decision changes the command no earlier than this many samples after the last
+        # sample it is based on, so that a plan the driver executes on its own clock can
+        # carry it in time (0: the next sample, as a sample-synchronous loop).
+        self.lead = int(round(ctl.plan_lead_s / self.dt_s))
         self.sample = 0
         self.schedule: list[tuple[int, str]] = [(0, 'accel')]
         # Output torque steps (sample, amplitude [N m]); the output is their running sum.
@@ -335,8 +343,11 @@ class AdlController:
                 <= omega <= ctl.plausible_omega_max_ratio * self.omega_model)
 
     def _dl_for(self, omega: float, estimate: FrequencyEstimate | None) -> float:
+        """DL of the hold: from the identified static gain (``adl_dl_rule: estimator``; the
+        model's gain without an estimate) or from t* by eq (11)."""
         ctl = self.cfg.controller
-        gain = estimate.static_gain_n_m_per_n_m if estimate is not None else None
+        gain = (estimate.static_gain_n_m_per_n_m if estimate is not None
+                else float(np.sum(self.model.static_moment_gain_n_m_per_n_m)))
         if ctl.adl_dl_rule == 'estimator' and gain is not None and gain > 0.0:
             # The hold moment is A3 T g; A3 = 2 DL.
             target = (1.0 - ctl.limit_margin_ratio) * ctl.allowable_root_moment_n_m
@@ -364,7 +375,7 @@ class AdlController:
             else:
                 self._refine(omega)
         if (self.omega is None and self.k2_deadline is not None
-                and self.sample >= self.k2_deadline):
+                and self.sample >= self.k2_deadline - self.lead):
             self._flag('fallback_model')
             self._commit_fallback()
 
@@ -381,11 +392,12 @@ class AdlController:
         self.omega_second = omega
         k2, k3 = self._start_of('coast_1'), self._start_of('hold')
         h = self.half_split_samples
-        if k3 is None or k3 - h <= self.sample or omega * k2 * self.dt_s >= math.pi:
+        earliest = self.sample + self.lead
+        if k3 is None or k3 - h <= earliest or omega * k2 * self.dt_s >= math.pi:
             return
         a3, k3_new = self._hold(omega, self.coast_steps)
         k3_new = max(self.coast_steps[-1][0] + h + 1, k3_new)
-        if k3_new - h <= self.sample:
+        if k3_new - h <= earliest:
             return
         # Replace the pending hold switch (the last one added) by the re-timed one.
         self.schedule.pop()
@@ -400,8 +412,7 @@ class AdlController:
 
     def _commit_fallback(self) -> None:
         omega = self._fallback_omega()
-        self._commit(omega, dl.dl_from_t_star(omega, self.t_star_s,
-                                              self.cfg.controller.trigger_fraction))
+        self._commit(omega, self._dl_for(omega, None))
 
     def _commit(self, omega: float, dl_ratio: float) -> None:
         """Fix omega_1, DL, A3, t2, the first-coast pulse, t3 (steps 4-5) and the splits."""
@@ -409,10 +420,10 @@ class AdlController:
             self._flag('dl_capped')
             dl_ratio = dl.DL_TORQUE_CAP
         k2 = self._k2_for(omega, dl_ratio)
-        late = k2 < self.sample
+        late = k2 < self.sample + self.lead
         if late:
             self._flag('estimate_late')
-            k2 = self.sample
+            k2 = self.sample + self.lead
         self.coast_steps = self._co_design(omega, k2, min(2.0 * dl_ratio, 1.0), late)
         a3, k3 = self._hold(omega, self.coast_steps)
         k3 = max(self.coast_steps[-1][0] + self.half_split_samples + 1, k3)
@@ -457,7 +468,7 @@ class AdlController:
         # The pulse moves A3 by omega_1 x its impulse, a few per cent, i.e. t2 by a few
         # samples: a mode-2 quarter period either side is ample.
         reach = 0 if late else self.half_split_samples
-        for k in range(max(self.sample, 1, k2 - reach), k2 + reach + 1):
+        for k in range(max(self.sample + self.lead, 1, k2 - reach), k2 + reach + 1):
             if omega * k * dt >= math.pi:
                 break
             t2_steps = self._split_3(k, -1.0)
@@ -520,7 +531,7 @@ class AdlController:
     def _next_change(self, k: int) -> int | None:
         later = [start for start, _ in self.edges if start > k]
         if self.omega is None and self.k2_deadline is not None:
-            later.append(self.k2_deadline)
+            later.append(max(k + 1, self.k2_deadline - self.lead))
         return min(later) if later else None
 
     def _output(self, k: int) -> float:
@@ -560,9 +571,10 @@ class AdlController:
     def _on_t_star(self, k_star: int) -> None:
         self.t_star_s = k_star * self.dt_s
         omega = self._fallback_omega()
-        dl_fb = dl.dl_from_t_star(omega, self.t_star_s, self.cfg.controller.trigger_fraction)
-        # The sample at which the fallback's own t2 falls: the last moment to wait.
-        self.k2_deadline = max(k_star + 1, self._k2_for(omega, dl_fb))
+        dl_fb = self._dl_for(omega, None)
+        # The sample at which the fallback's own t2 falls: the last moment to wait (its
+        # decision is taken `lead` samples before).
+        self.k2_deadline = max(k_star + 1 + self.lead, self._k2_for(omega, dl_fb))
 
     def _no_trigger(self, k_switch: int) -> None:
         """Half the slew reached before t*: deflection limiting is not needed (Sec. II.C).
@@ -572,6 +584,7 @@ class AdlController:
         """
         self._flag('no_trigger')
         self.a3 = 1.0
+        k_switch += self.lead
         self._add(k_switch, NO_TRIGGER_DECEL, 'sharp')
         self._add(2 * k_switch, 'done', 'sharp')
 
@@ -583,7 +596,8 @@ class AdlController:
         (the middle of the coast): theta + rate (pi/(2 w) + D/2) + a A3 D pi / (4 w), theta
         being the hub angle less the quasi-static beam offset (eq 14 when D = 0). The switch
         is commanded one sample after the measurement, hence the extra lead, and the crossing
-        is rounded to the nearest sample.
+        is rounded to the nearest sample. With a plan lead of L samples the decision is taken
+        L samples earlier still, from the rigid state L dt ahead under the hold torque.
         """
         omega = self.omega_second
         dt = self.dt_s
@@ -593,13 +607,18 @@ class AdlController:
         lead = math.pi / (2.0 * omega) + 0.5 * delay + 1.5 * dt
         extra = self.accel_rad_s2 * self.a3 * delay * math.pi / (4.0 * omega)
         angle = np.asarray(measurement.hub_angle_rad) - offset
-        predicted = angle + np.asarray(measurement.hub_rate_rad_s) * lead + extra
+        rate = np.asarray(measurement.hub_rate_rad_s)
+        if self.lead:
+            ahead, accel = self.lead * dt, self.accel_rad_s2 * self.a3
+            angle = angle + rate * ahead + 0.5 * accel * ahead ** 2
+            rate = rate + accel * ahead
+        predicted = angle + rate * lead + extra
         index = np.arange(k, k + predicted.size)
         hits = np.flatnonzero((index >= hold - 1)
                               & (predicted >= 0.5 * self.cfg.maneuver.slew_angle_rad))
         if hits.size == 0:
             return predicted.size
-        self._schedule_second_half(k + int(hits[0]) + 1 + self.half_split_samples)
+        self._schedule_second_half(k + int(hits[0]) + 1 + self.lead + self.half_split_samples)
         return int(hits[0]) + 1
 
     def _schedule_second_half(self, k4: int) -> None:
@@ -622,6 +641,11 @@ class AdlController:
     def finished(self) -> bool:
         """True once the command is zero for good."""
         return self.end_sample is not None and self.sample >= self.end_sample
+
+    def decision_key(self) -> object:
+        """What the generator has decided about its future command (the output steps, the
+        fallback deadline and the frequencies in use), for comparing two generators."""
+        return (tuple(self.edges), self.k2_deadline, self.omega, self.omega_second)
 
     def status(self) -> ControllerStatus:
         """Current decisions (phase, switch times, DL, A3, omega_1, flags)."""

@@ -35,6 +35,7 @@ from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, check_estimator, estimate
 from .guards import LIMIT_FLAG, LimitMonitor
 from .params import TestbedConfig, estimation_window_ends
+from .plan import Planner, TorquePlan
 from .plant import modal_model
 from .sensors import Measurement
 
@@ -305,3 +306,61 @@ def _head(measurement: Measurement, n: int) -> Measurement:
                        root_moment_n_m=measurement.root_moment_n_m[:n],
                        hub_angle_rad=measurement.hub_angle_rad[:n],
                        hub_rate_rad_s=measurement.hub_rate_rad_s[:n])
+
+
+class PlanningSession(ManeuverSession):
+    """A maneuver whose commands go out as time-stamped torque plans (the graph's controller).
+
+    Feed the measurements in sample order with :meth:`step`; each call returns the plan
+    revision to publish (None: the published plan holds). The driver executes the plans on
+    its own clock; as long as each revision reaches it before its first sample, it executes
+    exactly the generator's commands, so the run equals :func:`~adl_slew.core.simulate.simulate`.
+
+    Parameters
+    ----------
+    cfg : TestbedConfig
+        Scenario; ``cfg.plant`` is the model.
+    controller : str
+        Command generator name.
+    """
+
+    def __init__(self, cfg: TestbedConfig, controller: str):
+        super().__init__(cfg, controller)
+        self.lead = int(round(cfg.controller.plan_lead_s * cfg.maneuver.sample_rate_hz))
+        self.planner = Planner(modal_model(cfg.plant), cfg.plant, cfg.maneuver.dt_s)
+        # A model that predicts a decision early would make a new plan at every sample:
+        # at most every half lead (any change it implies lies at least the lead ahead).
+        self.replan_interval = max(1, self.lead // 2)
+
+    def first_plan(self) -> TorquePlan:
+        """The complete plan from sample 0, before any measurement."""
+        return self.planner.revision(self.ctrl, 0)
+
+    def step(self, measurement: Measurement) -> TorquePlan | None:
+        """Observe the measurement of the next sample (after applying the estimates due at it,
+        see :meth:`due_windows`); return the revision to publish, if any."""
+        k = self.k_observed
+        torque, _ = self.ctrl.command_run(1)
+        self.planner.executed(torque, 1)
+        self.commanded(1)
+        self.observe(measurement)
+        if self.done:
+            return None
+        return self.planner.revision(self.ctrl, k + 1, self.replan_interval)
+
+    @property
+    def deciding(self) -> bool:
+        """Whether the generator may still change its command (on data not yet seen)."""
+        return self.ctrl.decision_key() is not None and getattr(self.ctrl, 'end_sample',
+                                                                None) is None
+
+    def final_until(self) -> int:
+        """Samples before this one are final: the plan will not change them (the lockstep
+        plant may run up to here without waiting)."""
+        end = self.k_stop
+        if end is None:
+            plan_end = self.planner.published.end() if self.planner.published else 0
+            end = min(plan_end + self.residual, self.k_max)
+        if self.deciding:
+            end = min(end, self.k_observed + self.lead)
+        return end

@@ -334,8 +334,14 @@ class ControllerParams:
         With ``adl_dl_rule: estimator`` the hold level is designed for
         (1 - limit_margin_ratio) x the allowable moment, a margin for estimation error [-].
     estimate_latency_s : float
-        Offline simulation only: delay between t* and the estimate reaching the controller,
-        standing in for the estimator process and the transport [s].
+        Modelled delay from the end of an estimation window to its estimate reaching the
+        controller (the estimator's compute time and the transport): the estimate is applied
+        this long after its window in every mode (offline, lockstep, real time) [s].
+    plan_lead_s : float
+        A decision changes the torque plan no earlier than this long after the last sample
+        it is based on, so that the revision reaches the driver before it takes effect (the
+        transport from the sensors to the controller and from the controller to the driver
+        must fit in it); it is also how far the lockstep plant may run ahead [s].
     """
 
     allowable_root_moment_n_m: float = 1.0
@@ -349,6 +355,7 @@ class ControllerParams:
     fallback_margin_ratio: float = 1.0
     limit_margin_ratio: float = 0.0
     estimate_latency_s: float = 0.0
+    plan_lead_s: float = 0.0
 
     #: Allowed value of each field (validated by check_rules; read by the node descriptors).
     RULES: ClassVar[dict] = {
@@ -363,6 +370,7 @@ class ControllerParams:
         'fallback_margin_ratio': Rule.range(1.0, 10.0),
         'limit_margin_ratio': Rule.range(0.0, 0.5),
         'estimate_latency_s': Rule.range(0.0, 1.0),
+        'plan_lead_s': Rule.range(0.0, 1.0),
     }
 
     def __post_init__(self):

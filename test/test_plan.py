@@ -1,0 +1,137 @@
+"""Torque plans (core.plan): the plan type, the driver's executor, and the planning session
+flown against the plant with a transport delay, sample by sample, as the graph does."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from adl_slew.core.maneuver import PlanningSession
+from adl_slew.core.params import load_config
+from adl_slew.core.plan import PlanExecutor, TorquePlan
+from adl_slew.core.plant import Plant
+from adl_slew.core.sensors import SensorChain
+from adl_slew.core.simulate import simulate
+
+CFG = load_config()
+
+
+def test_plan_values_tail_and_difference():
+    plan = TorquePlan((0, 10, 20), (0.15, -0.05, 0.0))
+    assert math.isnan(plan.value_at(-1))
+    assert [plan.value_at(k) for k in (0, 9, 10, 19, 20, 99)] == [0.15, 0.15, -0.05, -0.05,
+                                                                  0.0, 0.0]
+    assert plan.complete and plan.end() == 20
+    assert plan.tail(15) == TorquePlan((15, 20), (-0.05, 0.0))
+    other = TorquePlan((0, 12, 20), (0.15, -0.05, 0.0))
+    assert plan.first_difference(other, 0) == 10
+    assert plan.first_difference(other, 12) is None
+    assert TorquePlan.from_runs(5, [(0.1, 3), (0.1, 2), (0.0, 4)]) == TorquePlan((5, 10),
+                                                                                 (0.1, 0.0))
+    assert TorquePlan.from_runs(0, [(0.1, 3)]).samples == (0, 3)
+
+
+@pytest.mark.parametrize('plan, match', [
+    (TorquePlan((0, 5), (math.nan, 0.0)), 'not finite'),
+    (TorquePlan((0, 5), (math.inf, 0.0)), 'not finite'),
+    (TorquePlan((0, 5), (0.2, 0.0)), r'out of range; allowed range \[-0.15, 0.15\]'),
+    (TorquePlan((0, 5), (0.1, 0.05)), 'must end at zero'),
+    (TorquePlan((5, 5), (0.1, 0.0)), 'time order'),
+])
+def test_the_driver_refuses_a_bad_plan_whole_and_names_it(plan, match):
+    executor = PlanExecutor(0.15)
+    executor.revise(TorquePlan((0, 100), (0.1, 0.0)), 0)
+    late, reason = executor.revise(plan, 3)
+    assert reason is not None and __import__('re').search(match, reason)
+    assert executor.counts['refused'] == 1
+    assert executor.torque_at(50) == 0.1  # the plan in force is unchanged
+
+
+def test_a_late_revision_applies_from_the_next_sample_and_is_counted():
+    executor = PlanExecutor(0.15)
+    executor.revise(TorquePlan((0, 100), (0.1, 0.0)), 0)
+    late, reason = executor.revise(TorquePlan((40, 60), (-0.1, 0.0)), 45)
+    assert (late, reason) == (5, None)
+    assert executor.torque_at(44) == 0.1 and executor.torque_at(45) == -0.1
+    assert executor.torque_at(60) == 0.0
+    assert executor.counts['late'] == 1 and executor.counts['late_samples'] == 5
+    executor.stop()
+    assert executor.torque_at(46) == 0.0 and executor.counts['stops'] == 1
+
+
+def fly(cfg, controller, delay_samples, seed=0, plant=None):
+    """The graph in one process: the driver executes the plans, the controller sees each
+    measurement and its revisions reach the driver `delay_samples` later."""
+    dt = cfg.maneuver.dt_s
+    session = PlanningSession(cfg, controller)
+    executor = PlanExecutor(cfg.plant.max_torque_n_m)
+    sim = Plant(plant or cfg.plant, dt)
+    sensors = SensorChain(cfg.sensors, dt, seed)
+    executor.revise(session.first_plan(), 0)
+    in_flight = []
+    torques, moments, measured = [], [], []
+    k = 0
+    while not session.done:
+        for item in [i for i in in_flight if i[0] <= k]:
+            executor.revise(item[1], k)
+            in_flight.remove(item)
+        torque = executor.torque_at(k)
+        states = sim.trajectory(torque, 1)
+        out = sim.outputs(states[:, :-1])
+        sim.state = states[:, 1].copy()
+        meas = sensors.measure(out.root_moment_n_m, out.hub_angle_rad)
+        torques.append(torque)
+        moments.append(float(out.root_moment_n_m[0]))
+        measured.append(float(meas.root_moment_n_m[0]))
+        for _ in session.due_windows(session.k_observed):
+            session.apply(session.schedule.run(cfg.estimator.name, torques, measured).estimate)
+        revision = session.step(meas)
+        if revision is not None:
+            in_flight.append((k + 1 + delay_samples, revision))
+        k += 1
+    return np.array(torques), np.array(moments), session, executor
+
+
+@pytest.fixture(scope='module')
+def lead_cfg():
+    ctl = dataclasses.replace(CFG.controller, plan_lead_s=0.01, estimate_latency_s=0.01,
+                              trigger_fraction=0.25)
+    return dataclasses.replace(CFG, controller=ctl)
+
+
+@pytest.mark.parametrize('controller', ['bang_bang', 'zv', 'dl', 'adl'])
+def test_plans_in_time_fly_exactly_the_simulation(lead_cfg, controller):
+    reference = simulate(lead_cfg, controller, seed=3, max_chunk_samples=400)
+    for delay in (0, 4, 10):
+        torque, moment, session, executor = fly(lead_cfg, controller, delay, seed=3)
+        assert executor.counts['late'] == 0 and executor.counts['refused'] == 0
+        np.testing.assert_array_equal(torque, reference.torque_n_m)
+        # The plant propagated per sample instead of per run: equal to rounding.
+        np.testing.assert_allclose(moment, reference.root_moment_n_m, rtol=0, atol=1e-13)
+        assert session.status().switch_times_s == reference.status.switch_times_s
+    if controller != 'adl':
+        assert executor.counts['revisions'] == 1  # open loop: the first plan is the whole one
+    else:
+        assert executor.counts['revisions'] >= 2
+
+
+def test_revisions_later_than_the_lead_are_counted_and_still_finish_the_slew(lead_cfg):
+    torque, moment, session, executor = fly(lead_cfg, 'adl', 25, seed=3)
+    assert executor.counts['late'] > 0 and executor.counts['late_samples'] > 0
+    assert torque[-1] == 0.0 and session.ctrl.finished
+
+
+def test_a_dead_controller_leaves_a_plan_that_finishes_the_slew(lead_cfg):
+    """Only the first plan (the model's contingency) reaches the driver: the hub still comes
+    to rest near theta_f, with the torque at zero from the plan's end."""
+    session = PlanningSession(lead_cfg, 'adl')
+    plan = session.first_plan()
+    sim = Plant(lead_cfg.plant, lead_cfg.maneuver.dt_s)
+    executor = PlanExecutor(0.15)
+    executor.revise(plan, 0)
+    end = plan.end()
+    for torque, n in executor.runs(0, end + 3000):
+        sim.state = sim.trajectory(torque, n)[:, -1].copy()
+    angle = float(sim.outputs(sim.state[:, None]).hub_angle_rad[0])
+    assert abs(angle - lead_cfg.maneuver.slew_angle_rad) < 0.05
+    assert executor.torque_at(end) == 0.0
