@@ -16,6 +16,8 @@ QoS (REP 2003, sized for 1 kHz on a VM, see ``ROS_FROM_PYPI.md`` of the project'
 - ``latched``: latest estimate, controller status and node diagnostics: reliable,
   TRANSIENT_LOCAL, KEEP_LAST 1, so a late subscriber gets the latest value.
 - ``clock``: ``/clock`` best effort, KEEP_LAST 1, what rclpy's time source subscribes with.
+- ``plan``: torque plans and the driver's plan events: reliable, volatile, KEEP_LAST 100 (a
+  run has a handful of revisions; none may be lost).
 - Readers of latched topics (the recorder, a bringup) use transient local with
   ``LATCHED_READER_DEPTH``; the recorder reads the streams with ``stream``.
 
@@ -29,11 +31,22 @@ Field mapping (also in ``docs/topic_contract.md``):
   ``name`` = ``[hub_joint, beam_root_joint]``; ``position[0]`` hub angle [rad],
   ``velocity[0]`` hub rate [rad/s], ``effort[1]`` root bending moment [N m] (the moment the
   hub applies to the beam root, positive about +z); ``effort[0]`` is the torque applied by the
-  motor [N m] in the ground truth and NaN in the measurement (not measured); the beam root
+  motor [N m] (as the driver reports it); the beam root
   has no position or velocity of its own (NaN), as ros2_control's joint_state_broadcaster
   fills interfaces that do not exist.
-- ``torque_command`` (``geometry_msgs/WrenchStamped``): ``wrench.torque.z`` [N m] about the
-  slew axis, frame ``hub``; ``header.stamp`` is the time of the sample it is meant for.
+- ``torque_plan`` (``trajectory_msgs/JointTrajectory``): a time-stamped torque plan
+  (:mod:`adl_slew.core.plan`). ``header.stamp`` is the maneuver's sample 0 on the driver's
+  clock, ``header.frame_id`` ``hub``, ``joint_names`` ``[hub_joint]``; each point holds
+  ``effort[0]`` [N m] from ``header.stamp + time_from_start`` (a sample time) until the next
+  point; positions, velocities and accelerations are empty. A message is a revision: it
+  replaces the plan from its first point on; the last point's effort is 0 (a complete plan).
+- ``torque_plan/final_until`` (``builtin_interfaces/Time``, lockstep only): samples stamped
+  before this time are final in the plan; the lockstep plant runs up to there.
+- ``daq/raw`` carries a third channel ``hub_torque_n_m``: the torque the driver applied from
+  that sample on [N m]; ``sensors/joint_states`` passes it on in ``effort[0]``.
+- ``driver/plan_events`` (``diagnostic_msgs/DiagnosticArray``, one per revision the driver
+  received): ``first_sample``, ``arrival_sample`` (the next sample to execute when it
+  arrived), ``late_samples``, ``refused`` (the reason, or null).
 - ``estimate``, ``estimate/diagnostics``, ``controller/status``, ``diagnostics``
   (``diagnostic_msgs/DiagnosticArray``): one ``DiagnosticStatus`` whose ``values`` hold
   JSON-encoded values (floats by ``repr``, so they round-trip exactly; ``null`` for None).
@@ -61,6 +74,7 @@ from adl_slew.core import dl
 from adl_slew.core.estimators import FrequencyEstimate
 from adl_slew.core.maneuver import WindowResult
 from adl_slew.core.params import TestbedConfig
+from adl_slew.core.plan import TorquePlan
 
 #: Node (and executable) names.
 PLANT = 'plant_sim'
@@ -99,7 +113,7 @@ STREAM_DEPTH = 1000
 #: several writers (``diagnostics``) or quick successive values (``estimate``) must all fit.
 LATCHED_READER_DEPTH = 100
 QOS = {'stream': Qos(True, False, STREAM_DEPTH), 'latched': Qos(True, True, 1),
-       'clock': Qos(False, False, 1)}
+       'clock': Qos(False, False, 1), 'plan': Qos(True, False, 100)}
 
 
 # ----------------------------------------------------------------------------- topics
@@ -108,7 +122,8 @@ HUB_JOINT = 'hub_joint'
 BEAM_ROOT_JOINT = 'beam_root_joint'
 ENCODER_CHANNEL = 'hub_encoder_counts'
 GAUGE_CHANNEL = 'root_gauge_v'
-DAQ_NAMES = (ENCODER_CHANNEL, GAUGE_CHANNEL)
+TORQUE_CHANNEL = 'hub_torque_n_m'
+DAQ_NAMES = (ENCODER_CHANNEL, GAUGE_CHANNEL, TORQUE_CHANNEL)
 JOINT_NAMES = (HUB_JOINT, BEAM_ROOT_JOINT)
 #: frame_id of the torque command (the hub frame, z along the slew axis, REP 103).
 HUB_FRAME = 'hub'
@@ -132,6 +147,8 @@ class Topic:
         Node names; the recorder subscribes to every recorded topic in addition.
     recorded : bool
         Whether the recorder records it by default.
+    lockstep_only : bool
+        Whether it exists only in lockstep mode.
     """
 
     name: str
@@ -140,6 +157,7 @@ class Topic:
     publishers: tuple
     subscribers: tuple
     recorded: bool = True
+    lockstep_only: bool = False
 
     @property
     def qos_profile(self) -> Qos:
@@ -154,15 +172,19 @@ class Topic:
 
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
-WRENCH_STAMPED = 'geometry_msgs/msg/WrenchStamped'
+JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
+TIME = 'builtin_interfaces/msg/Time'
 DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 
 DAQ_RAW = Topic('daq/raw', JOINT_STATE, 'stream', (PLANT,), (SENSORS,))
 GROUND_TRUTH = Topic('ground_truth/joint_states', JOINT_STATE, 'stream', (PLANT,), ())
 MEASUREMENT = Topic('sensors/joint_states', JOINT_STATE, 'stream', (SENSORS,),
                     (ESTIMATOR, CONTROLLER))
-TORQUE_COMMAND = Topic('torque_command', WRENCH_STAMPED, 'stream', (CONTROLLER,),
-                       (PLANT, ESTIMATOR))
+#: Plans are few and each one counts: reliable, deep enough for every revision of a run.
+TORQUE_PLAN = Topic('torque_plan', JOINT_TRAJECTORY, 'plan', (CONTROLLER,), (PLANT,))
+FINAL_UNTIL = Topic('torque_plan/final_until', TIME, 'stream', (CONTROLLER,), (PLANT,),
+                    lockstep_only=True)
+PLAN_EVENTS = Topic('driver/plan_events', DIAGNOSTIC_ARRAY, 'plan', (PLANT,), ())
 ESTIMATE = Topic('estimate', DIAGNOSTIC_ARRAY, 'latched', (ESTIMATOR,), (CONTROLLER,))
 ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', DIAGNOSTIC_ARRAY, 'latched',
                              (ESTIMATOR,), ())
@@ -171,19 +193,21 @@ DIAGNOSTICS = Topic('diagnostics', DIAGNOSTIC_ARRAY, 'latched', NODES + (RECORDE
 CLOCK_TOPIC = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'clock', (PLANT,), (),
                     recorded=False)
 
-TOPICS = (DAQ_RAW, GROUND_TRUTH, MEASUREMENT, TORQUE_COMMAND, ESTIMATE, ESTIMATE_DIAGNOSTICS,
-          STATUS, DIAGNOSTICS, CLOCK_TOPIC)
+TOPICS = (DAQ_RAW, GROUND_TRUTH, MEASUREMENT, TORQUE_PLAN, FINAL_UNTIL, PLAN_EVENTS, ESTIMATE,
+          ESTIMATE_DIAGNOSTICS, STATUS, DIAGNOSTICS, CLOCK_TOPIC)
 RECORDED = tuple(t for t in TOPICS if t.recorded)
 
 #: The controller's service that starts one maneuver (std_srvs/srv/Trigger), node-private.
 START_SERVICE = 'start'
+#: The driver's service that zeroes the torque at once and drops the plan (std_srvs/Trigger).
+STOP_SERVICE = 'stop'
 
 #: Keys of the per-node readiness diagnostics (values: matched endpoint counts).
 PUBLISHER_KEY = 'publisher '
 SUBSCRIPTION_KEY = 'subscription '
 
 
-def expected_matches(nodes, recording: bool) -> dict:
+def expected_matches(nodes, recording: bool, lockstep: bool = True) -> dict:
     """Matched endpoint counts each node must report before a maneuver can start.
 
     Parameters
@@ -192,6 +216,8 @@ def expected_matches(nodes, recording: bool) -> dict:
         The testbed nodes that run (a subset of :data:`NODES`).
     recording : bool
         Whether the recorder runs (it subscribes to every recorded topic).
+    lockstep : bool
+        Whether the graph runs in lockstep (else the lockstep-only topics are left out).
 
     Returns
     -------
@@ -205,7 +231,7 @@ def expected_matches(nodes, recording: bool) -> dict:
     if recording:
         out[RECORDER] = {}
     for entry in TOPICS:
-        if entry in (DIAGNOSTICS, CLOCK_TOPIC):
+        if entry in (DIAGNOSTICS, CLOCK_TOPIC) or (entry.lockstep_only and not lockstep):
             continue
         subs = [n for n in entry.subscribers if n in running]
         pubs = [n for n in entry.publishers if n in running]
@@ -237,8 +263,9 @@ def _channels(names, values, what: str) -> dict:
     return dict(zip(names, values))
 
 
-def daq_channels(names, position) -> tuple[int, float]:
-    """(encoder counts, bridge voltage [V]) from the names and positions of ``daq/raw``.
+def daq_channels(names, position) -> tuple[int, float, float]:
+    """(encoder counts, bridge voltage [V], applied torque [N m]) from the names and
+    positions of ``daq/raw``; the torque is NaN when the DAQ does not report it.
 
     Raises
     ------
@@ -253,7 +280,7 @@ def daq_channels(names, position) -> tuple[int, float]:
                          f'{list(names)}') from None
     if not (math.isfinite(counts_f) and counts_f == int(counts_f)):
         raise ValueError(f'daq/raw: {ENCODER_CHANNEL} = {counts_f!r} is not an integer count')
-    return int(counts_f), float(volts)
+    return int(counts_f), float(volts), float(values.get(TORQUE_CHANNEL, NAN))
 
 
 def joint_values(names, position, velocity, effort) -> tuple[float, float, float, float]:
@@ -477,36 +504,16 @@ def read_joint_state_cdr(r: _CdrReader) -> tuple:
     return stamp, r.strings(), r.doubles(), r.doubles(), r.doubles()
 
 
-def command_cdr(stamp_ns: int, torque_n_m: float) -> bytes:
-    """The torque command (``geometry_msgs/WrenchStamped``) as CDR bytes."""
-    w = _CdrWriter()
-    w.time(int(stamp_ns))
-    w.string(HUB_FRAME)
-    w.put(struct.pack('<6d', 0.0, 0.0, 0.0, 0.0, 0.0, float(torque_n_m)), 8)
-    return w.bytes()
-
-
-@_reading('geometry_msgs/msg/WrenchStamped')
-def read_command_cdr(r: _CdrReader) -> tuple:
-    """(stamp [ns], torque about z [N m]) of a CDR ``geometry_msgs/WrenchStamped``."""
-    stamp = r.time()
-    r.string()
-    return stamp, r.take('6d', 48, 8)[5]
-
-
-def daq_raw_cdr(stamp_ns: int, encoder_counts: int, gauge_v: float) -> bytes:
-    """What a DAQ driver publishes on ``daq/raw`` for one sample, as CDR bytes."""
-    return joint_state_cdr(stamp_ns, DAQ_NAMES, (float(encoder_counts), float(gauge_v)))
-
-
 def daq_values(message: tuple) -> tuple:
-    """(stamp [ns], encoder counts, bridge voltage [V]) of a read ``daq/raw`` message."""
+    """(stamp [ns], encoder counts, bridge voltage [V], applied torque [N m]) of a read
+    ``daq/raw`` message."""
     stamp, names, position, _, _ = message
     return (stamp,) + daq_channels(names, position)
 
 
 def read_daq_raw_cdr(data: bytes) -> tuple:
-    """(stamp [ns], encoder counts, bridge voltage [V]) of a CDR ``daq/raw`` message."""
+    """(stamp [ns], encoder counts, bridge voltage [V], applied torque [N m]) of a CDR
+    ``daq/raw`` message."""
     return daq_values(read_joint_state_cdr(data))
 
 
@@ -568,3 +575,87 @@ def read_diagnostic_array_cdr(r: _CdrReader) -> tuple:
             raise ValueError(f'diagnostic value is not JSON ({exc})') from None
         statuses.append((level, name, message, hardware_id, values))
     return stamp, statuses
+
+
+def daq_raw_cdr(stamp_ns: int, encoder_counts: int, gauge_v: float,
+                hub_torque_n_m: float) -> bytes:
+    """What a DAQ driver publishes on ``daq/raw`` for one sample, as CDR bytes: the encoder,
+    the bridge voltage and the torque the driver applied from this sample on."""
+    return joint_state_cdr(stamp_ns, DAQ_NAMES, (float(encoder_counts), float(gauge_v),
+                                                 float(hub_torque_n_m)))
+
+
+def time_cdr(stamp_ns: int) -> bytes:
+    """A ``builtin_interfaces/Time`` as CDR bytes."""
+    w = _CdrWriter()
+    w.time(int(stamp_ns))
+    return w.bytes()
+
+
+@_reading('builtin_interfaces/msg/Time')
+def read_time_cdr(r: _CdrReader) -> int:
+    """Nanoseconds of a CDR ``builtin_interfaces/Time``."""
+    return r.time()
+
+
+def plan_cdr(origin_ns: int, plan, sample_rate_hz: float) -> bytes:
+    """A torque plan (``adl_slew.core.plan.TorquePlan``, samples from the maneuver start) as a
+    CDR ``trajectory_msgs/JointTrajectory`` stamped at ``origin_ns`` (sample 0)."""
+    w = _CdrWriter()
+    w.time(int(origin_ns))
+    w.string(HUB_FRAME)
+    w.strings([HUB_JOINT])
+    w.put(struct.pack('<I', len(plan.samples)), 4)
+    for k, torque in zip(plan.samples, plan.torque_n_m):
+        for _ in range(3):
+            w.doubles(())
+        w.doubles((float(torque),))
+        w.time(sample_time_ns(0, k, sample_rate_hz))
+    return w.bytes()
+
+
+@_reading('trajectory_msgs/msg/JointTrajectory')
+def read_plan_cdr(r: _CdrReader) -> tuple:
+    """(stamp [ns], frame_id, joint names, [(time_from_start [ns], effort), ...]) of a CDR
+    ``trajectory_msgs/JointTrajectory``; ``effort`` is the point's effort tuple."""
+    stamp = r.time()
+    frame = r.string()
+    names = r.strings()
+    points = []
+    for _ in range(r.count()):
+        r.doubles()
+        r.doubles()
+        r.doubles()
+        effort = r.doubles()
+        sec, nanosec = r.take('iI', 8, 4)
+        points.append((sec * NS_PER_S + nanosec, effort))
+    return stamp, frame, names, points
+
+
+def plan_from_message(message: tuple, driver_origin_ns: int, sample_rate_hz: float):
+    """The ``TorquePlan`` (samples of the driver's own grid from ``driver_origin_ns``) of a
+    read ``torque_plan`` message.
+
+    Raises
+    ------
+    ValueError
+        If the message is not a plan for ``hub_joint`` with one effort per point, or a point
+        is not on the sample grid.
+    """
+    stamp, _, names, points = message
+    if list(names) != [HUB_JOINT]:
+        raise ValueError(f'torque_plan: joint_names = {list(names)}; allowed [{HUB_JOINT!r}]')
+    if not points:
+        raise ValueError('torque_plan: no point; a plan needs at least one')
+    samples, torques = [], []
+    for i, (offset_ns, effort) in enumerate(points):
+        if len(effort) != 1:
+            raise ValueError(f'torque_plan point {i}: {len(effort)} efforts; allowed 1')
+        exact = (stamp + offset_ns - driver_origin_ns) * sample_rate_hz / NS_PER_S
+        k = int(round(exact))
+        if abs(exact - k) > 1e-3:
+            raise ValueError(f'torque_plan point {i}: time {(stamp + offset_ns) / 1e9:.9f} s '
+                             'is not on the sample grid')
+        samples.append(k)
+        torques.append(float(effort[0]))
+    return TorquePlan(tuple(samples), tuple(torques))

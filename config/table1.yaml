@@ -36,7 +36,7 @@
       allowable_root_moment_n_m: 0.01769
       # t* at 35 % of the allowable moment (the paper: 40 %): with the 7 % margin and the t3
       # split our t2 comes when the moment is at ~37 %, so 40 % would always be late.
-      trigger_fraction: 0.35
+      trigger_fraction: 0.22          # t* early enough for the estimate and the plan lead
       dl_ratio: 0.5                   # traditional DL
       ei_vtol_ratio: 0.05
       adl_dl_rule: estimator          # 'eq11' is the paper's rule
@@ -45,7 +45,8 @@
       plausible_omega_max_ratio: 2.0
       fallback_margin_ratio: 1.0
       limit_margin_ratio: 0.07         # design the hold for 93 % of the allowable moment
-      estimate_latency_s: 0.0
+      estimate_latency_s: 0.015       # the estimate is applied 15 ms after its window
+      plan_lead_s: 0.015              # decisions take effect 15 ms after their data
     estimator:
       name: model_fit                 # 'etfe' is the paper's estimator
       etfe_n_fft: 1024

@@ -7,7 +7,6 @@
 # give a later --params-file, not `-p`.
 /**/plant_sim:
   ros__parameters:
-    command_timeout_s: 0.008      # realtime: torque zeroed after this long without commands
                                   # (released when they come back; trips counted)
     clock_period_s: 0.01          # lockstep: /clock every 10 ms of simulation time
 /**/adl_controller:

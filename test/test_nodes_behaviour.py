@@ -77,34 +77,40 @@ def graph(context):
     g.close()
 
 
-def test_plant_and_sensors_reproduce_the_core_sample_for_sample(graph):
+def test_plant_executes_a_plan_and_sensors_reproduce_the_core_sample_for_sample(graph):
+    """A plan and its horizon published by hand: the plant executes the plan's torque on its
+    own sample clock, and the DAQ, the ground truth and the sensors are the core's."""
+    from adl_slew.core.plan import TorquePlan
+
     plant = graph.add(PlantSim, mode='lockstep', seed=SEED)
     graph.add(SensorPublisher)
     probe = graph.plain_node('probe')
     n = 300
-    torque = np.where(np.arange(n) < n // 2, 0.15, -0.15)
+    plan = TorquePlan((0, n // 2, n), (0.15, -0.15, 0.0))
+    torque = np.array([plan.value_at(k) for k in range(n)])
     got = {'raw': [], 'truth': [], 'meas': []}
-    cmd = probe.create_publisher(ros_qos.msg_type(contract.TORQUE_COMMAND), 'torque_command',
-                                 ros_qos.STREAM)
-
-    def command(k):
-        if k < n:
-            cmd.publish(contract.command_cdr(k * 1_000_000, float(torque[k])))
-
-    def on_meas(data):
-        got['meas'].append(conversions.read_joint_state_values_cdr(data))
-        command(len(got['meas']))  # the command of k + 1 follows measurement k
-
+    plans = probe.create_publisher(ros_qos.msg_type(contract.TORQUE_PLAN),
+                                   contract.TORQUE_PLAN.name,
+                                   ros_qos.profile(contract.TORQUE_PLAN))
+    final = probe.create_publisher(ros_qos.msg_type(contract.FINAL_UNTIL),
+                                   contract.FINAL_UNTIL.name, ros_qos.STREAM)
     for key, name, callback in [
             ('raw', 'daq/raw', lambda d: got['raw'].append(conversions.read_daq_raw_cdr(d))),
             ('truth', 'ground_truth/joint_states',
              lambda d: got['truth'].append(conversions.read_joint_state_values_cdr(d))),
-            ('meas', 'sensors/joint_states', on_meas)]:
+            ('meas', 'sensors/joint_states',
+             lambda d: got['meas'].append(conversions.read_joint_state_values_cdr(d)))]:
         probe.create_subscription(JointState, name, callback, ros_qos.STREAM, raw=True)
-    graph.spin_until(lambda: cmd.get_subscription_count() >= 1
+    graph.spin_until(lambda: plans.get_subscription_count() >= 1
+                     and final.get_subscription_count() >= 1
                      and plant._raw_pub.get_subscription_count() >= 2)
-    command(0)
+    plans.publish(contract.plan_cdr(0, plan, 1000.0))
+    graph.spin_until(lambda: plant.plans.counts['revisions'] == 1)
+    final.publish(conversions.to_time(n * 1_000_000))
     graph.spin_until(lambda: len(got['truth']) >= n and len(got['meas']) >= n)
+    for _ in range(20):
+        graph.executor.spin_once(timeout_sec=0.01)
+    assert len(got['truth']) == n  # the plant stops where the plan is final
 
     sim = Plant(CFG.plant, CFG.maneuver.dt_s)
     daq = Daq(CFG.sensors, SEED)
@@ -114,11 +120,11 @@ def test_plant_and_sensors_reproduce_the_core_sample_for_sample(graph):
         raw = daq.sample(np.array([out.root_moment_n_m]), np.array([out.hub_angle_rad]))
         meas = processor.process(raw.adc_code, raw.encoder_counts)
         stamp = k * 1_000_000
-        assert got['raw'][k] == (stamp, int(raw.encoder_counts[0]), float(raw.gauge_v[0]))
+        assert got['raw'][k] == (stamp, int(raw.encoder_counts[0]), float(raw.gauge_v[0]),
+                                 torque[k])
         assert got['meas'][k] == (stamp, float(meas.hub_angle_rad[0]),
                                   float(meas.hub_rate_rad_s[0]),
-                                  float(meas.root_moment_n_m[0]), got['meas'][k][4])
-        assert np.isnan(got['meas'][k][4])
+                                  float(meas.root_moment_n_m[0]), torque[k])
         assert got['truth'][k][0] == stamp and got['truth'][k][4] == torque[k]
         np.testing.assert_allclose(got['truth'][k][1:4], [out.hub_angle_rad,
                                                           out.hub_rate_rad_s,
@@ -138,9 +144,10 @@ def _run_loop(graph, controller, **extra):
                     **params, **extra)
     probe = graph.plain_node('probe')
     torques = []
-    probe.create_subscription(ros_qos.msg_type(contract.TORQUE_COMMAND), 'torque_command',
-                              lambda d: torques.append(conversions.read_command_cdr(d)),
-                              ros_qos.STREAM, raw=True)
+    probe.create_subscription(
+        JointState, contract.GROUND_TRUTH.name,
+        lambda d: torques.append(conversions.read_joint_state_values_cdr(d)[::4]),
+        ros_qos.STREAM, raw=True)
     client = probe.create_client(Trigger, 'adl_controller/start')
     expected = contract.expected_matches(contract.NODES, recording=False)
     graph.spin_until(lambda: client.service_is_ready() and all(
@@ -183,16 +190,18 @@ def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
     recorder = graph.add(Recorder, output_path=str(path))
     probe = graph.plain_node('probe')
     pubs = {e.name: probe.create_publisher(ros_qos.msg_type(e), e.name, ros_qos.profile(e))
-            for e in (contract.GROUND_TRUTH, contract.TORQUE_COMMAND, contract.STATUS)}
+            for e in (contract.GROUND_TRUTH, contract.TORQUE_PLAN, contract.STATUS)}
     graph.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()))
     n = 50
     for k in range(n):
         pubs[contract.GROUND_TRUTH.name].publish(contract.joint_state_values_cdr(
             k * 1_000_000, 0.01 * k, 0.1, 0.001 * k, 0.15))
-        pubs[contract.TORQUE_COMMAND.name].publish(contract.command_cdr(k * 1_000_000, 0.15))
+    from adl_slew.core.plan import TorquePlan
+    pubs[contract.TORQUE_PLAN.name].publish(contract.plan_cdr(
+        0, TorquePlan((0, n), (0.15, 0.0)), 1000.0))
     pubs[contract.STATUS.name].publish(conversions.diagnostic_array(
         0, 'controller/status', {'state': 'done', 'samples': n}))
-    graph.spin_until(lambda: recorder.node_status.get('count torque_command') == n
+    graph.spin_until(lambda: recorder.node_status.get('count torque_plan') == 1
                      and recorder.node_status.get('count ground_truth/joint_states') == n
                      and recorder.node_status['last_status_state'] == 'done')
     graph.executor.remove_node(recorder)
@@ -209,7 +218,7 @@ def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
         reader = make_reader(stream)
         assert reader.get_header().profile == 'ros2'
         summary = reader.get_summary()
-        assert summary.statistics.message_count >= 2 * n + 1
+        assert summary.statistics.message_count >= n + 2
         schemas = {s.name: s for s in summary.schemas.values()}
         assert schemas['sensor_msgs/msg/JointState'].encoding == 'ros2msg'
         assert b'MSG: std_msgs/Header' in schemas['sensor_msgs/msg/JointState'].data
@@ -223,10 +232,11 @@ def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
     store = get_typestore(Stores.ROS2_JAZZY)
     with rosbags_reader.Reader(path) as bag:
         topics = {c.topic: c.msgtype for c in bag.connections}
-        assert topics['/torque_command'] == 'geometry_msgs/msg/WrenchStamped'
-        torques = [store.deserialize_cdr(raw, c.msgtype).wrench.torque.z
-                   for c, _, raw in bag.messages() if c.topic == '/torque_command']
-        assert torques == [0.15] * n
+        assert topics['/torque_plan'] == 'trajectory_msgs/msg/JointTrajectory'
+        plans = [store.deserialize_cdr(raw, c.msgtype)
+                 for c, _, raw in bag.messages() if c.topic == '/torque_plan']
+        assert [[p.effort[0] for p in plan.points] for plan in plans] == [[0.15, 0.0]]
+        assert plans[0].points[1].time_from_start.nanosec == n * 1_000_000
 
     # A recorder killed before it finishes leaves no footer; the flushed chunks are kept.
     truncated = tmp_path / 'killed.mcap'

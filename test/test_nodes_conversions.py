@@ -8,7 +8,6 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
@@ -45,15 +44,49 @@ def test_joint_state_cdr_both_ways_against_rclpy():
             stamp, names, tuple(pos), tuple(vel), tuple(eff))
 
 
-def test_command_cdr_both_ways_against_rclpy():
-    for stamp, torque in [(0, 0.0), (1_000_000, 0.15), (2 ** 40 + 7, -0.0375)]:
-        msg = WrenchStamped()
-        msg.header.stamp = conversions.to_time(stamp)
-        msg.header.frame_id = contract.HUB_FRAME
-        msg.wrench.torque.z = torque
-        assert deserialize_message(contract.command_cdr(stamp, torque), WrenchStamped) == msg
-        assert conversions.read_command_cdr(serialize_message(msg)) == (stamp, torque)
-        assert header_stamp_ns(contract.command_cdr(stamp, torque)) == stamp
+def test_plan_cdr_both_ways_against_rclpy():
+    """A torque plan as trajectory_msgs/JointTrajectory: rclpy reads the contract's bytes as the
+    message the contract documents, and the contract reads rclpy's bytes back to the plan."""
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from adl_slew.core.plan import TorquePlan
+
+    plan = TorquePlan((0, 116, 223, 1452), (0.15, 0.075, 0.0, -0.0375))
+    origin = 2 ** 40 + 7_000_000
+    data = contract.plan_cdr(origin, plan, 1000.0)
+    msg = JointTrajectory(joint_names=[contract.HUB_JOINT])
+    msg.header.stamp = conversions.to_time(origin)
+    msg.header.frame_id = contract.HUB_FRAME
+    for k, torque in zip(plan.samples, plan.torque_n_m):
+        point = JointTrajectoryPoint(effort=[torque])
+        point.time_from_start.sec, point.time_from_start.nanosec = divmod(k * 1_000_000,
+                                                                          1_000_000_000)
+        msg.points.append(point)
+    assert deserialize_message(data, JointTrajectory) == msg
+    read = conversions.read_plan_cdr(serialize_message(msg))
+    assert read == contract.read_plan_cdr(data)
+    # On a driver whose sample 0 is 5 ms before the plan's, every point is 5 samples later.
+    assert contract.plan_from_message(read, origin - 5_000_000, 1000.0) == TorquePlan(
+        (5, 121, 228, 1457), plan.torque_n_m)
+    assert header_stamp_ns(data) == origin
+    assert conversions.read_time_cdr(contract.time_cdr(origin)) == origin
+
+
+@pytest.mark.parametrize('change, match', [
+    (lambda m: setattr(m, 'joint_names', ['elbow']), 'joint_names'),
+    (lambda m: m.points.clear(), 'no point'),
+    (lambda m: setattr(m.points[0], 'effort', [0.1, 0.2]), '2 efforts'),
+    (lambda m: setattr(m.points[0].time_from_start, 'nanosec', 500_000), 'sample grid'),
+])
+def test_a_plan_message_off_the_contract_is_refused_by_name(change, match):
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    msg = JointTrajectory(joint_names=[contract.HUB_JOINT],
+                          points=[JointTrajectoryPoint(effort=[0.1])])
+    change(msg)
+    with pytest.raises(ValueError, match=match):
+        contract.plan_from_message(conversions.read_plan_cdr(serialize_message(msg)), 0,
+                                   1000.0)
 
 
 def test_diagnostic_array_cdr_both_ways_against_rclpy():
@@ -83,8 +116,11 @@ def test_sample_messages_round_trip():
     stamp, angle, rate, moment, torque = conversions.read_joint_state_values_cdr(
         contract.joint_state_values_cdr(1, 0.1, 0.2, 0.3))
     assert (stamp, angle, rate, moment) == (1, 0.1, 0.2, 0.3) and math.isnan(torque)
-    assert conversions.read_daq_raw_cdr(contract.daq_raw_cdr(9, -123456, 1.25)) == (
-        9, -123456, 1.25)
+    assert conversions.read_daq_raw_cdr(contract.daq_raw_cdr(9, -123456, 1.25, 0.15)) == (
+        9, -123456, 1.25, 0.15)
+    # A DAQ that does not report the applied torque (two channels): NaN.
+    two = contract.joint_state_cdr(3, ['hub_encoder_counts', 'root_gauge_v'], [7.0, 0.5])
+    assert math.isnan(conversions.read_daq_raw_cdr(two)[3])
 
 
 def test_daq_raw_rejects_missing_channel_and_fractional_counts():

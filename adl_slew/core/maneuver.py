@@ -41,6 +41,10 @@ from .sensors import Measurement
 
 #: A maneuver that has not finished after this long is stopped and flagged ``timeout`` [s].
 MAX_MANEUVER_S = 60.0
+#: Lockstep: the plant runs at most this far ahead of the controller's last observed sample,
+#: a quarter of the streams' history (a reliable KEEP_LAST reader drops what it has not taken
+#: when its history is full, acknowledged or not) [samples].
+MAX_AHEAD_SAMPLES = 250
 
 
 def noise_std_n_m(cfg: TestbedConfig) -> float:
@@ -355,12 +359,13 @@ class PlanningSession(ManeuverSession):
                                                                 None) is None
 
     def final_until(self) -> int:
-        """Samples before this one are final: the plan will not change them (the lockstep
-        plant may run up to here without waiting)."""
+        """How far the lockstep plant may run: samples before this one are final (the plan
+        will not change them), and it stays within :data:`MAX_AHEAD_SAMPLES` of the last
+        sample observed (the 1 kHz readers' histories must not be overrun)."""
         end = self.k_stop
         if end is None:
             plan_end = self.planner.published.end() if self.planner.published else 0
             end = min(plan_end + self.residual, self.k_max)
         if self.deciding:
             end = min(end, self.k_observed + self.lead)
-        return end
+        return min(end, self.k_observed + MAX_AHEAD_SAMPLES)

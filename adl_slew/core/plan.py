@@ -236,6 +236,7 @@ class Planner:
         self._predicted: list[tuple[int, object]] = []
         self._made_at = -1
         self._own_key = None
+        self.plans_made = 0
         self.history: list[tuple[float, int]] = []  # executed (torque, n) runs from sample 0
 
     def executed(self, torque: float, n: int) -> None:
@@ -280,6 +281,7 @@ class Planner:
             predicted.append((k, _decision_key(clone)))
         self._predicted = predicted
         self._made_at = sample
+        self.plans_made += 1
         self._own_key = _decision_key(ctrl)
         return TorquePlan.from_runs(sample, runs)
 

@@ -377,14 +377,13 @@ def _stall_suspect(monitor: _Monitor) -> str:
     counts = monitor.diagnostics.get('recorder', {})
     raw = counts.get('count daq/raw') or 0
     meas = counts.get('count sensors/joint_states') or 0
-    cmd = counts.get('count torque_command') or 0
     if monitor.status.get('state') == 'waiting_for_estimate':
         return 'etfe_estimator'
     if meas < raw:
         return 'sensor_publisher'
-    if cmd < meas + 1:
+    if not counts.get('count torque_plan'):
         return 'adl_controller'
-    return 'plant_sim'
+    return 'plant_sim or adl_controller (torque_plan/final_until)'
 
 
 def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
@@ -471,7 +470,8 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
 def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks) -> float:
     """Wait for readiness, start, wait for done and for the recording; the wall time [s]."""
     contract = monitor.contract
-    expected = contract.expected_matches(contract.NODES, recording=True)
+    expected = contract.expected_matches(contract.NODES, recording=True,
+                                         lockstep=args.mode == 'lockstep')
     deadline = time.monotonic() + READY_TIMEOUT_S
     while True:
         monitor.spin()
@@ -499,7 +499,8 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
         hooks.on_spin(processes, monitor)
         _check_alive(processes, 'during the maneuver', hooks)
         counts = monitor.diagnostics.get('recorder', {})
-        now_progress = (counts.get('count torque_command'), monitor.status.get('state'))
+        now_progress = (counts.get('count ground_truth/joint_states'),
+                        monitor.status.get('state'))
         if now_progress != progress:
             progress, last_change = now_progress, time.monotonic()
         elif time.monotonic() - last_change > STALL_TIMEOUT_S:
@@ -516,8 +517,7 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
         counts = monitor.diagnostics.get('recorder', {})
         if (counts.get('last_status_state') == 'done'
                 and all((counts.get('count ' + t) or 0) >= samples
-                        for t in ('ground_truth/joint_states', 'sensors/joint_states',
-                                  'torque_command'))):
+                        for t in ('ground_truth/joint_states', 'sensors/joint_states'))):
             # The nodes' last counter changes reach `diagnostics` within one report period
             # (0.05 s) and the file within one recorder poll: wait for them too, so that
             # the recording's counters are final.

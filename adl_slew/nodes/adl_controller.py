@@ -1,65 +1,68 @@
-"""``adl_controller``: the command generators of the core (bang_bang, zv, zvd, ei, dl, adl).
+"""``adl_controller``: the command generators of the core (every controller of the registry).
 
-A maneuver starts on ``~/start`` (``std_srvs/Trigger``). The node then runs the offline
-loop of ``adl_slew.core.simulate`` one sample at a time: the command of sample k depends on
-the measurements up to k - 1; each measurement is observed once its sample has been
-commanded; estimates (``estimate``, for ``adl``) are applied before the command of sample
-``n + L``, n being the estimator's window length and L = ``controller.estimate_latency_s``;
-the maneuver ends ``maneuver.residual_window_s`` after the command has gone to zero for good
-(or after ``MAX_MANEUVER_S``, flag ``timeout``), and the node stops commanding.
+A maneuver starts on ``~/start`` (``std_srvs/Trigger``). The node then runs the core's
+:class:`~adl_slew.core.maneuver.PlanningSession`: it publishes the complete torque plan of the
+maneuver at once (``torque_plan``, :mod:`adl_slew.core.plan`), observes every measurement in
+sample order, applies each estimate (``estimate``, for ``adl``) before sample ``n + L`` (n the
+estimator's window length, L = ``controller.estimate_latency_s``), and publishes a revision
+whenever a decision changes the plan. Every decision changes the plan no earlier than
+``controller.plan_lead_s`` after the last sample it is based on, so a revision reaches the
+driver in time whenever the transport is faster than that. Nothing waits on a per-sample
+reply: the 1 kHz streams are one-way. The maneuver ends ``maneuver.residual_window_s`` after
+the command has gone to zero for good (or after ``MAX_MANEUVER_S``, flag ``timeout``).
 
 ``mode``:
 
 ``lockstep`` (simulation only; needs ``use_sim_time``)
-    The first command goes out at once, stamped with the current (simulation) time, and the
-    command of sample ``n + L`` is held until the estimate of window n (or the estimator's
-    failure) has arrived, for at most ``estimate_timeout_s`` of wall time: the run equals
-    the offline simulation.
+    The plan starts at the current (simulation) time; the node publishes on
+    ``torque_plan/final_until`` how far the plan is final, so the plant runs ahead up to
+    there, and waits for the estimate due at sample n + L (the plant then waits too) for at
+    most ``estimate_timeout_s`` of wall time: the run equals the offline simulation.
 ``realtime`` (hardware)
-    The first command goes out on the next fresh measurement (at most ``START_MAX_LAG_S``
-    old), for the sample after it; estimates are applied when they arrive and the command
-    never waits.
+    The plan starts ``plan_lead_s`` plus two samples after the next fresh measurement (at
+    most ``START_MAX_LAG_S`` old); an estimate that has arrived by sample n + L is applied
+    there, one that arrives later is applied on arrival (counted, ``estimates_late``).
 
 The status (``controller/status``, latched) is published whenever it changes: state
-(``idle``, ``running``, ``waiting_for_estimate``, ``done``), phase, switch times, DL, A3, the
-omega_1 in use, t*, the estimates applied, flags, and the input counters (``inputs``).
+(``idle``, ``starting``, ``running``, ``waiting_for_estimate``, ``done``), phase, switch times,
+DL, A3, the omega_1 in use, t*, the estimates applied, flags, the input counters (``inputs``)
+and the plan counters (``plan``: revisions published, replans).
 
 Faults (defined behaviour; each flagged in the status and counted in ``inputs``):
 
-- no estimate (estimator dead or silent): in real time the core commits with the model's
-  omega_1 x ``controller.fallback_margin_ratio`` at the sample its own t2 falls on, so the
-  fallback is never late (``fallback_model``); in lockstep the controller first waits
+- no estimate (estimator dead or silent): the core commits with the model's omega_1 x
+  ``controller.fallback_margin_ratio`` at the sample its own t2 falls on, less the lead, so
+  the fallback is never late (``fallback_model``); in lockstep the controller first waits
   ``estimate_timeout_s`` of wall time (``estimator_failed``), then the same;
-- an estimate after t2 would have come: the core's ``estimate_late`` (t2 at once, A3 and t3
-  recomputed) or, after the fallback, ``estimate_after_commit``;
+- an estimate after t2 would have come: the core's ``estimate_late`` (t2 as early as the lead
+  allows, A3 and t3 recomputed) or, after the fallback, ``estimate_after_commit``;
 - measurements: stale (older than ``max_age_s``), repeated or older ones (also after a jump
   back of the clock, ``time_jump_backward``) are ignored; non-finite values and moment
   spikes are replaced by the last accepted measurement (``measurements_rejected``); lost
   samples are filled by linear interpolation between their neighbours once the next one
-  arrives (``measurements_missing``), so the loop never waits for a sample that will not
+  arrives (``measurements_missing``), so the session never waits for a sample that will not
   come; a stamp spacing that is not a whole number of sample periods sets ``rate_mismatch``;
-- a non-finite command (never produced by the core) would go out as zero
-  (``command_non_finite``).
+- a plan the core made that the driver would refuse (never seen) is not published
+  (``plan_invalid``); the driver keeps the last valid one, which is complete.
 - ``controller.dl_ratio`` outside the feasible band of eq (18) for the model's frequency
   ratio and ``controller.trigger_fraction`` is refused at start and on set.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
 
 from adl_slew import contract
-from adl_slew.core.controllers import ControllerStatus
+from adl_slew.core.controllers import CONTROLLERS, ControllerStatus
 from adl_slew.core.guards import LIMIT_FLAG, SampleGuard, StreamTracker, interpolate
-from adl_slew.core.maneuver import ManeuverSession, check_adl_feasible
-from adl_slew.core.controllers import CONTROLLERS
+from adl_slew.core.maneuver import MAX_AHEAD_SAMPLES, PlanningSession, check_adl_feasible
 from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
 
@@ -68,24 +71,28 @@ from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_paramete
                    range_parameter, watch_time_jumps)
 
 NAN_ARRAY = np.array([np.nan])
-#: Real-time mode: the first command follows a measurement at most this old [s], waiting
-#: for one at most START_TIMEOUT_S [s].
+#: Real-time mode: the plan starts after a measurement at most this old [s], waiting for one
+#: at most START_TIMEOUT_S [s].
 START_MAX_LAG_S = 0.005
 START_TIMEOUT_S = 2.0
+#: States in which a maneuver is under way.
+ACTIVE = ('starting', 'running', 'waiting_for_estimate')
 
 
 class AdlControllerNode(TestbedNode):
     """The command generator; see the module docstring."""
 
     node_name = contract.CONTROLLER
-    groups = ('plant', 'maneuver', 'controller', 'estimator')
+    # The sensors group gives the noise level of the limit monitor.
+    groups = ('plant', 'sensors', 'maneuver', 'controller', 'estimator')
     own_parameters = (
         choice_parameter('controller_name', 'adl', 'Command generator of the next '
                          'maneuver', CONTROLLERS, read_only=False),
         choice_parameter('mode', 'realtime',
-                         'lockstep: first command at once and wait for estimates '
-                         '(simulation only, the run equals the offline one); realtime: '
-                         'start on the next fresh measurement, never wait (hardware)', MODES),
+                         'lockstep: the plan starts at once, the plant runs as far as it is '
+                         'final and the controller waits for estimates (simulation only, '
+                         'the run equals the offline one); realtime: the plan starts on the '
+                         'next fresh measurement, never wait (hardware)', MODES),
         range_parameter('estimate_timeout_s', 30.0,
                         'Lockstep mode: longest wait for an estimate, in wall-clock time; '
                         'then the controller goes on without it (flag estimator_failed) '
@@ -96,11 +103,13 @@ class AdlControllerNode(TestbedNode):
         super().__init__(**kwargs)
         self.lockstep = self.own('mode') == 'lockstep'
         if self.lockstep and not self.get_parameter('use_sim_time').value:
-            # The first command is stamped with this node's clock, which must be the plant's.
+            # The plan is stamped with this node's clock, which must be the plant's.
             raise ValueError("mode = 'lockstep' needs use_sim_time = true (the simulation "
                              'time plant_sim publishes on /clock)')
         modal_model(self.cfg.plant)  # computed once now rather than in the first ~/start
-        self._cmd_pub = self.contract_publisher(contract.TORQUE_COMMAND, WrenchStamped)
+        self._plan_pub = self.contract_publisher(contract.TORQUE_PLAN, JointTrajectory)
+        self._final_pub = (self.contract_publisher(contract.FINAL_UNTIL, Time)
+                           if self.lockstep else None)
         self._status_pub = self.contract_publisher(contract.STATUS, DiagnosticArray)
         self.contract_subscription(contract.MEASUREMENT, JointState, self._on_measurement,
                                    raw=True)
@@ -124,7 +133,7 @@ class AdlControllerNode(TestbedNode):
 
     # ------------------------------------------------------------------ start
     def _on_start(self, request, response):
-        if self.state in ('starting', 'running', 'waiting_for_estimate'):
+        if self.state in ACTIVE:
             response.success = False
             response.message = f'a maneuver is already {self.state.replace("_", " ")}'
             return response
@@ -134,9 +143,7 @@ class AdlControllerNode(TestbedNode):
         self.run.guard = SampleGuard([None, None, self.own('spike_limit_n_m')],
                                      self.own('spike_max_rejects'))
         if self.lockstep:
-            self.run.start_ns = self.get_clock().now().nanoseconds
-            self.state = 'running'
-            self._advance()
+            self._begin(self.get_clock().now().nanoseconds)
         else:
             self.state = 'starting'
             self.run.wait_until = STEADY.now().nanoseconds + int(START_TIMEOUT_S * 1e9)
@@ -147,10 +154,19 @@ class AdlControllerNode(TestbedNode):
         self.get_logger().info(response.message)
         return response
 
+    def _begin(self, origin_ns: int) -> None:
+        """Start the plan at ``origin_ns`` (sample 0): publish the complete first plan."""
+        run = self.run
+        run.start_ns = origin_ns
+        self.state = 'running'
+        self._publish_plan(run.first_plan())
+        self._publish_final_until()
+        self._publish_status()
+
     # ------------------------------------------------------------------ inputs
     def _on_measurement(self, data: bytes) -> None:
         run = self.run
-        if run is None or self.state not in ('starting', 'running', 'waiting_for_estimate'):
+        if run is None or self.state not in ACTIVE:
             return
         stamp, angle, rate, moment, _ = conversions.read_joint_state_values_cdr(data)
         missing = run.tracker.accept(stamp, self.get_clock().now().nanoseconds)
@@ -165,27 +181,28 @@ class AdlControllerNode(TestbedNode):
             self.get_logger().warning(f'measurement at t = {stamp / 1e9:.6f} s rejected '
                                       f'({reason}); holding the last accepted one',
                                       throttle_duration_sec=1.0)
+        values = (angle, rate, moment)
         if self.state == 'starting':
             # Start on a fresh sample: a backlog (this node late after start-up, say) would
-            # put the first command a long way into the past.
+            # put the plan's start a long way into the past.
             lag_ns = self.get_clock().now().nanoseconds - stamp
             if lag_ns > START_MAX_LAG_S * 1e9 and STEADY.now().nanoseconds < run.wait_until:
                 return
             if lag_ns > START_MAX_LAG_S * 1e9:
                 self.get_logger().warning(f'starting on a sample {lag_ns / 1e6:.0f} ms old: '
                                           'this graph does not keep up with the sample rate')
-            run.start_ns = stamp + int(round(contract.NS_PER_S / run.rate_hz))
-            self.state = 'running'
-            self._advance()
+            ahead = run.lead + 2
+            self._begin(stamp + round(ahead * contract.NS_PER_S / run.rate_hz))
+            # This sample is the neighbour a lost sample 0 is filled from.
+            run.last_received = (-ahead, values)
             return
         k = contract.sample_index(stamp, run.start_ns, run.rate_hz)
         if k < run.k_observed or k in run.pending:
             return  # before the start, or repeated
-        values = (angle, rate, moment)
         last_k, last = run.last_received
         first = max(run.k_observed, last_k + 1)
         if k > first and last is not None:
-            # Samples lost: filled between the neighbours, so the loop does not wait for them.
+            # Samples lost: filled between the neighbours, so the session does not wait.
             for j, filled in zip(range(last_k + 1, k), interpolate(last, values, k - last_k - 1)):
                 if j >= run.k_observed and j not in run.pending:
                     run.pending[j] = _measurement(filled)
@@ -209,15 +226,17 @@ class AdlControllerNode(TestbedNode):
             self.get_logger().warning(f'estimator failed: {msg.status[0].message}')
         run.arrived[n] = estimate
         if self.timing is not None:
-            # Benchmark timing: when each estimate arrived (real time: was applied), and
-            # before which command; `adl-slew bench` compares it with the window's end (t*).
+            # Benchmark timing: when each estimate arrived, against the sample observed.
             self.timing.setdefault('estimates', []).append({
                 'maneuver_start_ns': run.start_ns, 'n_samples': n,
-                'arrival_steady_ns': time.monotonic_ns(), 'k_commanded': run.k_commanded,
+                'arrival_steady_ns': time.monotonic_ns(), 'k_observed': run.k_observed,
                 'compute_time_s': values.get('compute_time_s')})
-        if not self.lockstep:
+        if not self.lockstep and n is not None and n + run.latency < run.k_observed:
+            # Real time: later than the model of the latency; applied now.
+            run.estimates_late += 1
+            run.applied_windows.add(n)
             run.apply(estimate)
-        elif self.state == 'waiting_for_estimate':
+        if self.state == 'waiting_for_estimate' or not self.lockstep:
             self._advance()
 
     def _check_wait(self) -> None:
@@ -226,49 +245,71 @@ class AdlControllerNode(TestbedNode):
             return
         self.get_logger().error(f'no estimate after {self.own("estimate_timeout_s")} s; '
                                 'going on without it')
-        for n in run.due_windows(run.k_commanded):
+        for n in run.due_windows(run.k_observed):
             run.arrived.setdefault(n, None)
         self._advance()
 
-    # ------------------------------------------------------------------ the loop
+    # ------------------------------------------------------------------ the session
     def _advance(self) -> None:
-        """Command and observe as far as the inputs allow (the offline loop, per sample)."""
+        """Observe the pending measurements in sample order, as far as the inputs allow."""
         run = self.run
-        while True:
-            if run.k_commanded == run.k_observed:
-                if run.k_stop is not None and run.k_commanded >= run.k_stop:
-                    self._finish()
-                    return
-                missing = [n for n in run.due_windows(run.k_commanded) if n not in run.arrived]
-                if missing and self.lockstep:
-                    if self.state != 'waiting_for_estimate':
-                        self.state = 'waiting_for_estimate'
-                        run.wait_until = (STEADY.now().nanoseconds + int(
-                            self.own('estimate_timeout_s') * contract.NS_PER_S))
-                        self._publish_status()
-                    return
-                self.state = 'running'
-                if self.lockstep:
-                    for n in run.due_windows(run.k_commanded):
-                        run.apply(run.arrived.get(n))
-                torque, _ = run.ctrl.command_run(1)
-                if not math.isfinite(torque):
-                    run.command_non_finite += 1
-                    torque = 0.0
-                self._cmd_pub.publish(contract.command_cdr(
-                    contract.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz),
-                    torque))
-                run.commanded(1)
-                self._publish_status()
-            elif run.k_observed in run.pending:
-                if run.observe_one(run.pending.pop(run.k_observed)):
-                    self.get_logger().warning(
-                        f'measured root moment above the allowable level at sample '
-                        f'{run.limit.exceeded_at} (moving mean {run.limit.peak_ratio:.3f} x '
-                        f'{run.limit.allowable_n_m:g} N m): flag {LIMIT_FLAG}')
+        while self.state in ('running', 'waiting_for_estimate') and run.k_observed in run.pending:
+            due = [n for n in run.due_windows(run.k_observed) if n not in run.applied_windows]
+            if self.lockstep and any(n not in run.arrived for n in due):
+                if self.state != 'waiting_for_estimate':
+                    self.state = 'waiting_for_estimate'
+                    run.wait_until = (STEADY.now().nanoseconds + int(
+                        self.own('estimate_timeout_s') * contract.NS_PER_S))
                     self._publish_status()
-            else:
                 return
+            self.state = 'running'
+            for n in due:
+                if n in run.arrived:
+                    run.applied_windows.add(n)
+                    run.apply(run.arrived[n])
+            exceeded = run.limit.exceeded
+            revision = run.step(run.pending.pop(run.k_observed))
+            if revision is not None:
+                self._publish_plan(revision)
+            if run.limit.exceeded and not exceeded:
+                self.get_logger().warning(
+                    f'measured root moment above the allowable level at sample '
+                    f'{run.limit.exceeded_at} (moving mean {run.limit.peak_ratio:.3f} x '
+                    f'{run.limit.allowable_n_m:g} N m): flag {LIMIT_FLAG}')
+            self._publish_final_until()
+            if run.done:
+                self._finish()
+                return
+            self._publish_status()
+
+    def _publish_plan(self, plan) -> None:
+        run = self.run
+        try:
+            plan.check(run.cfg.plant.max_torque_n_m)
+        except ValueError as exc:
+            run.plan_invalid += 1
+            self.get_logger().error(f'plan not published: {exc}')
+            return
+        self._plan_pub.publish(contract.plan_cdr(run.start_ns, plan, run.rate_hz))
+        run.revisions += 1
+        if self.timing is not None:
+            self.timing.setdefault('revisions', []).append({
+                'maneuver_start_ns': run.start_ns, 'first_sample': plan.first,
+                'k_observed': run.k_observed, 'publish_steady_ns': time.monotonic_ns()})
+
+    def _publish_final_until(self) -> None:
+        run = self.run
+        if self._final_pub is None:
+            return
+        final = run.final_until()
+        step, ahead = ((run.final_step, run.lead) if run.deciding
+                       else (MAX_AHEAD_SAMPLES // 4, MAX_AHEAD_SAMPLES))
+        # Limited by the end of the maneuver rather than by the look-ahead: publish it now.
+        at_end = final < run.k_observed + ahead
+        if final - run.final_published >= step or (at_end and final > run.final_published):
+            run.final_published = final
+            self._final_pub.publish(conversions.to_time(
+                contract.sample_time_ns(run.start_ns, final, run.rate_hz)))
 
     def _finish(self) -> None:
         self.state = 'done'
@@ -288,6 +329,7 @@ class AdlControllerNode(TestbedNode):
         values.update(dataclasses.asdict(status))
         values['estimates_applied_omega_1_rad_s'] = [e.omega_1_rad_s for e in run.applied]
         values['inputs'] = run.inputs()
+        values['plan'] = run.plan_counts()
         return values
 
     def _publish_status(self) -> None:
@@ -299,7 +341,8 @@ class AdlControllerNode(TestbedNode):
         key = (self.state,
                None if run is None else (run.start_ns, run.k_stop, len(run.applied),
                                          tuple(run.inputs().values()), run.timed_out,
-                                         run.failed, run.limit.exceeded),
+                                         run.failed, run.limit.exceeded,
+                                         tuple(run.plan_counts().values())),
                None if core is None else tuple(getattr(core, name) for name in _STATUS_KEYS))
         if key == self._last_status:
             return
@@ -309,7 +352,7 @@ class AdlControllerNode(TestbedNode):
         flags = values.get('flags') or ()
         level = DiagnosticStatus.WARN if flags else DiagnosticStatus.OK
         message = values['state'] + (f', phase {values["phase"]}' if 'phase' in values else '')
-        stamp = (contract.sample_time_ns(run.start_ns, run.k_commanded, run.rate_hz)
+        stamp = (contract.sample_time_ns(run.start_ns, run.k_observed, run.rate_hz)
                  if run is not None and run.start_ns is not None
                  else self.get_clock().now().nanoseconds)
         self._status_pub.publish(conversions.diagnostic_array(
@@ -320,7 +363,7 @@ class AdlControllerNode(TestbedNode):
 _STATUS_KEYS = tuple(f.name for f in dataclasses.fields(ControllerStatus) if f.name != 'sample')
 
 
-class _Run(ManeuverSession):
+class _Run(PlanningSession):
     """One maneuver: the core session and the node's input bookkeeping."""
 
     def __init__(self, cfg, name: str):
@@ -328,34 +371,40 @@ class _Run(ManeuverSession):
         self.rate_hz = cfg.maneuver.sample_rate_hz
         self.start_ns = None
         self.arrived: dict = {}
+        self.applied_windows: set = set()
         self.pending: dict = {}
         self.wait_until = 0
         self.tracker = StreamTracker(self.rate_hz)
         self.guard = SampleGuard([None, None, None])
         self.last_received = (-1, None)
         self.filled = 0
-        self.command_non_finite = 0
+        self.plan_invalid = 0
+        self.revisions = 0
+        self.estimates_late = 0
         self.jumps: dict = {}
         self.jumps_at_start = 0
+        self.final_published = 0
+        # Lockstep: final_until goes out every half lead while the generator decides (at
+        # least every sample), else every quarter of the look-ahead.
+        self.final_step = max(1, self.lead // 2)
 
     def inputs(self) -> dict:
         """Counters of the bad input seen in this maneuver (and clock jumps back)."""
         counts = dict(self.tracker.counts)
         counts.update({'rejected_' + k: v for k, v in self.guard.counts.items()})
         counts['filled'] = self.filled
-        counts['command_non_finite'] = self.command_non_finite
+        counts['estimates_late'] = self.estimates_late
         counts['time_jumps_backward'] = (self.jumps.get('time_jumps_backward', 0)
                                          - self.jumps_at_start)
         return counts
 
-    def observe_one(self, measurement: Measurement) -> bool:
-        """Feed one measurement; True if it first showed the allowable moment exceeded."""
-        before = self.limit.exceeded
-        self.observe(measurement)
-        return self.limit.exceeded and not before
+    def plan_counts(self) -> dict:
+        """Revisions published, plans made and plans the driver would have refused."""
+        return {'revisions': self.revisions, 'plans_made': self.planner.plans_made,
+                'plan_invalid': self.plan_invalid}
 
     def status(self):
-        counts = self.inputs()
+        counts = dict(self.inputs(), plan_invalid=self.plan_invalid)
         return super().status(tuple(flag for flag, keys in _INPUT_FLAGS
                                     if any(counts[key] for key in keys)))
 
@@ -366,7 +415,7 @@ _INPUT_FLAGS = (('measurements_missing', ('missing',)),
                 ('measurements_stale', ('stale',)),
                 ('rate_mismatch', ('rate_mismatch',)),
                 ('time_jump_backward', ('time_jumps_backward',)),
-                ('command_non_finite', ('command_non_finite',)))
+                ('plan_invalid', ('plan_invalid',)))
 
 
 def _measurement(values: tuple) -> Measurement:

@@ -10,9 +10,9 @@ from typing import Any, Mapping
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
 
 from adl_slew import contract
 from adl_slew.contract import NS_PER_S
@@ -41,13 +41,23 @@ def read_joint_state_cdr(data: bytes) -> tuple:
                 tuple(msg.velocity), tuple(msg.effort))
 
 
-def read_command_cdr(data: bytes) -> tuple:
-    """(stamp [ns], torque about z [N m]) of a ``geometry_msgs/WrenchStamped``."""
+def read_plan_cdr(data: bytes) -> tuple:
+    """(stamp [ns], frame_id, joint names, [(time_from_start [ns], effort), ...]) of a
+    ``trajectory_msgs/JointTrajectory`` (see :func:`adl_slew.contract.read_plan_cdr`)."""
     try:
-        return contract.read_command_cdr(data)
+        return contract.read_plan_cdr(data)
     except ValueError:
-        msg = deserialize_message(bytes(data), WrenchStamped)
-        return to_ns(msg.header.stamp), float(msg.wrench.torque.z)
+        msg = deserialize_message(bytes(data), JointTrajectory)
+        return (to_ns(msg.header.stamp), msg.header.frame_id, list(msg.joint_names),
+                [(to_ns(p.time_from_start), tuple(p.effort)) for p in msg.points])
+
+
+def read_time_cdr(data: bytes) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time``."""
+    try:
+        return contract.read_time_cdr(data)
+    except ValueError:
+        return to_ns(deserialize_message(bytes(data), Time))
 
 
 def read_daq_raw_cdr(data: bytes) -> tuple:

@@ -1,7 +1,8 @@
 """``etfe_estimator``: the frequency estimator of the ADL method (Sec. II.C, steps 1-3).
 
-Buffers the torque command and the measured root moment from the maneuver start (the first
-non-zero torque command), finds t* with the core ``TStarDetector``, and runs the selected
+Buffers the applied torque (as the driver reports it, ``effort[0]`` of
+``sensors/joint_states``) and the measured root moment from the maneuver start (the first
+sample with a non-zero torque), finds t* with the core ``TStarDetector``, and runs the selected
 core estimator (``estimator.name``) on the window up to and including t*, and again on the
 grown windows ``estimator.refine_delay_s`` (and ``refine_late_delay_s``) later, the windows
 of ``adl_slew.core.params.estimation_window_ends`` that the offline simulation uses. Each
@@ -14,23 +15,21 @@ The node listens to the 1 kHz streams only while it needs them: once the last wi
 done it unsubscribes (each subscriber costs every 1 kHz publisher CPU, and this machine has
 two cores for the whole graph), and subscribes again when the controller reports the
 maneuver done (``controller/status``). A maneuver also ends when the torque has been zero for
-``maneuver.residual_window_s``; the next non-zero command starts the next one.
+``maneuver.residual_window_s``; the next non-zero torque starts the next one.
 
 Bad input (counted in ``diagnostics``): measurements are checked as by ``sensor_publisher``
 (stale, older or repeated, rate mismatch, gaps; non-finite moments and spikes are replaced
 by the last accepted value); a gap in the moment or torque buffer is filled, by linear
-interpolation between its neighbours (moment) or by holding the last command (torque), so
+interpolation between its neighbours (moment) or by holding the last torque, so
 that the windows stay on the sample grid. ``fault_publish_delay_s`` holds every result back
 for that long (wall clock) before publishing it: fault injection, for the late-estimate case.
 """
 from __future__ import annotations
 
-import collections
 import math
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from adl_slew import contract
@@ -41,9 +40,6 @@ from adl_slew.core.plant import modal_model
 from . import conversions
 from .base import (INPUT_PARAMETERS, STEADY, TestbedNode, main_for, range_parameter,
                    watch_time_jumps)
-
-#: Measurements kept from before a maneuver's first command (real time: they may overtake it).
-RECENT_SAMPLES = 1000
 
 
 class EtfeEstimator(TestbedNode):
@@ -61,7 +57,7 @@ class EtfeEstimator(TestbedNode):
         super().__init__(**kwargs)
         modal_model(self.cfg.plant)  # computed once now rather than at the first t*
         self.node_status = {'sample_rate_hz': self.cfg.maneuver.sample_rate_hz,
-                            'input torque_missing': 0, 'input torque_non_finite': 0}
+                            'input torque_non_finite': 0}
         self._jumps = watch_time_jumps(self, self.node_status)
         self._estimate_pub = self.contract_publisher(contract.ESTIMATE, DiagnosticArray)
         self._diagnostics_pub = self.contract_publisher(contract.ESTIMATE_DIAGNOSTICS,
@@ -79,8 +75,6 @@ class EtfeEstimator(TestbedNode):
             self.tracker = StreamTracker(self.cfg.maneuver.sample_rate_hz, self.own('max_age_s'))
             self.guard = SampleGuard([self.own('spike_limit_n_m')], self.own('spike_max_rejects'))
             self._streams = [
-                (contract.TORQUE_COMMAND, self.contract_subscription(
-                    contract.TORQUE_COMMAND, WrenchStamped, self._on_command, raw=True)),
                 (contract.MEASUREMENT, self.contract_subscription(
                     contract.MEASUREMENT, JointState, self._on_measurement, raw=True))]
 
@@ -106,48 +100,14 @@ class EtfeEstimator(TestbedNode):
         self.moment: list = []
         self.schedule = None
         self.zero_samples = 0
-        self._recent = collections.deque(maxlen=RECENT_SAMPLES)
 
     # ------------------------------------------------------------------ buffers
     def _index(self, stamp_ns: int) -> int:
         return contract.sample_index(stamp_ns, self.start_ns,
                                      self.cfg_run.maneuver.sample_rate_hz)
 
-    def _on_command(self, data: bytes) -> None:
-        stamp, torque = conversions.read_command_cdr(data)
-        if self.start_ns is None:
-            if torque == 0.0:
-                return
-            early = [r for r in self._recent if r[0] >= stamp]
-            self._reset()
-            self.start_ns = stamp
-            self.cfg_run = self.cfg
-            self.schedule = EstimationSchedule(self.cfg_run)
-            self.get_logger().info(f'maneuver started at t = {stamp / 1e9:.6f} s')
-            for sample in early:
-                self._add_moment(*sample)
-        k = self._index(stamp)
-        if k < len(self.torque):
-            return  # a repeated command
-        if k > len(self.torque):
-            self.get_logger().warning(f'{k - len(self.torque)} torque commands missing '
-                                      'before this one; holding the last',
-                                      throttle_duration_sec=1.0)
-            self.node_status['input torque_missing'] += k - len(self.torque)
-            self.torque.extend([self.torque[-1]] * (k - len(self.torque)))
-        if not math.isfinite(torque):
-            self.node_status['input torque_non_finite'] += 1
-            torque = self.torque[-1] if self.torque else 0.0
-        self.torque.append(torque)
-        self.zero_samples = self.zero_samples + 1 if torque == 0.0 else 0
-        self._run_due()
-        residual = self.cfg_run.maneuver.residual_window_s * self.cfg_run.maneuver.sample_rate_hz
-        if self.zero_samples >= residual:
-            self.get_logger().info('maneuver over; waiting for the next one')
-            self._reset()
-
     def _on_measurement(self, data: bytes) -> None:
-        stamp, _, _, moment, _ = conversions.read_joint_state_values_cdr(data)
+        stamp, _, _, moment, torque = conversions.read_joint_state_values_cdr(data)
         missing = self.tracker.accept(stamp, self.get_clock().now().nanoseconds)
         if missing is None:
             self._note()
@@ -155,27 +115,39 @@ class EtfeEstimator(TestbedNode):
         (moment,), reason = self.guard.check((moment,), missing)
         if reason is not None:
             self._note()
+        if not math.isfinite(torque):
+            # The driver did not report the applied torque: hold the last one.
+            self.node_status['input torque_non_finite'] += 1
+            torque = self.torque[-1] if self.torque else 0.0
         if self.start_ns is None:
-            # In real time a measurement can overtake the first command: keep the latest.
-            self._recent.append((stamp, moment))
-            return
-        self._add_moment(stamp, moment)
-
-    def _add_moment(self, stamp: int, moment: float) -> None:
+            if torque == 0.0:
+                return
+            self._reset()
+            self.start_ns = stamp
+            self.cfg_run = self.cfg
+            self.schedule = EstimationSchedule(self.cfg_run)
+            self.get_logger().info(f'maneuver started at t = {stamp / 1e9:.6f} s')
         k = self._index(stamp)
         if k < len(self.moment):
-            return  # before the start, or repeated
+            return  # repeated
         if k > len(self.moment):
-            # Samples lost: filled between the neighbours (or held from the start).
+            # Samples lost: the moment filled between the neighbours, the torque held.
+            gap = k - len(self.moment)
             last = self.moment[-1] if self.moment else moment
-            filled = [v for (v,) in interpolate((last,), (moment,), k - len(self.moment))]
-            self.node_status['filled'] = self.node_status.get('filled', 0) + len(filled)
+            filled = [v for (v,) in interpolate((last,), (moment,), gap)]
+            self.node_status['filled'] = self.node_status.get('filled', 0) + gap
+            self.torque.extend([self.torque[-1] if self.torque else torque] * gap)
+            for value in filled:
+                self._add_one(value)
             self._note()
-        else:
-            filled = []
-        for value in filled + [moment]:
-            self._add_one(value)
+        self.torque.append(torque)
+        self._add_one(moment)
+        self.zero_samples = self.zero_samples + 1 if torque == 0.0 else 0
         self._run_due()
+        residual = self.cfg_run.maneuver.residual_window_s * self.cfg_run.maneuver.sample_rate_hz
+        if self.zero_samples >= residual:
+            self.get_logger().info('maneuver over; waiting for the next one')
+            self._reset()
 
     def _note(self) -> None:
         self.node_status.update({'input ' + k: v for k, v in self.tracker.counts.items()})

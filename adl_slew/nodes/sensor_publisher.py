@@ -1,7 +1,8 @@
 """``sensor_publisher``: raw DAQ readings -> calibrated moment, hub angle and hub rate.
 
 The core ``SensorProcessor`` (calibration and the Savitzky-Golay rate differentiator) on each
-``daq/raw`` sample, published on ``sensors/joint_states`` with the sample's own stamp.
+``daq/raw`` sample, published on ``sensors/joint_states`` with the sample's own stamp, with the
+torque the driver reports it applied (``effort[0]``).
 
 Bad input (counted in ``diagnostics``, warned about, throttled):
 
@@ -83,7 +84,7 @@ class SensorPublisher(TestbedNode):
     def _on_raw(self, data: bytes) -> None:
         log = self.get_logger()
         try:
-            stamp, counts, volts = conversions.read_daq_raw_cdr(data)
+            stamp, counts, volts, torque = conversions.read_daq_raw_cdr(data)
         except ValueError as exc:
             self.bad_messages += 1
             self._note()
@@ -121,7 +122,8 @@ class SensorPublisher(TestbedNode):
                 self._note()
                 return
         self._pub.publish(contract.joint_state_values_cdr(
-            stamp, float(meas.hub_angle_rad[-1]), float(meas.hub_rate_rad_s[-1]), moment))
+            stamp, float(meas.hub_angle_rad[-1]), float(meas.hub_rate_rad_s[-1]), moment,
+            torque))
         self.published += 1
         self._note()
 

@@ -467,9 +467,16 @@ class Recording:
     measurement : dict
         ``stamp_ns``, ``hub_angle_rad``, ``hub_rate_rad_s``, ``root_moment_n_m``.
     command : dict
-        ``stamp_ns``, ``torque_n_m``.
+        ``stamp_ns``, ``torque_n_m``: the torque the driver reports it applied, as the
+        measurement stream carries it (what the estimator sees).
+    plans : list of dict
+        Every ``torque_plan`` revision in order: ``stamp_ns`` (the plan's sample 0),
+        ``log_time_ns``, ``points`` ([time from start [ns], torque [N m]], ...).
+    plan_events : list of dict
+        Decoded ``driver/plan_events`` values (with ``level`` and ``message``), in order.
     daq : dict
-        ``stamp_ns``, ``encoder_counts``, ``gauge_v``.
+        ``stamp_ns``, ``encoder_counts``, ``gauge_v``, ``torque_n_m`` (applied; NaN if the
+        DAQ does not report it).
     status : list of dict
         Decoded ``controller/status`` values, in order.
     estimates : list of dict
@@ -483,6 +490,8 @@ class Recording:
     command: dict = field(default_factory=dict)
     daq: dict = field(default_factory=dict)
     status: list = field(default_factory=list)
+    plans: list = field(default_factory=list)
+    plan_events: list = field(default_factory=list)
     estimates: list = field(default_factory=list)
     estimate_diagnostics: list = field(default_factory=list)
     counts: dict = field(default_factory=dict)
@@ -522,34 +531,39 @@ def read_recording(path, namespace: str = '/') -> Recording:
     from mcap_ros2.decoder import DecoderFactory
 
     prefix = namespace.rstrip('/') + '/'
-    rows: dict = {'ground_truth': [], 'measurement': [], 'command': [], 'daq': []}
+    rows: dict = {'ground_truth': [], 'measurement': [], 'daq': []}
     rec = Recording()
     topics = {prefix + 'ground_truth/joint_states': 'ground_truth',
               prefix + 'sensors/joint_states': 'measurement',
-              prefix + 'torque_command': 'command', prefix + 'daq/raw': 'daq',
+              prefix + 'torque_plan': 'plans', prefix + 'driver/plan_events': 'plan_events',
+              prefix + 'daq/raw': 'daq',
               prefix + 'controller/status': 'status', prefix + 'estimate': 'estimates',
               prefix + 'estimate/diagnostics': 'estimate_diagnostics'}
     with open(path, 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(topics=list(topics)):
+        for _, channel, message, msg in reader.iter_decoded_messages(topics=list(topics)):
             kind = topics[channel.topic]
             rec.counts[channel.topic] = rec.counts.get(channel.topic, 0) + 1
             if kind in ('ground_truth', 'measurement'):
                 rows[kind].append((_stamp(msg), msg.position[0], msg.velocity[0],
                                    msg.effort[1], msg.effort[0]))
-            elif kind == 'command':
-                rows[kind].append((_stamp(msg), msg.wrench.torque.z))
+            elif kind == 'plans':
+                rec.plans.append({'stamp_ns': _stamp(msg), 'log_time_ns': message.log_time,
+                                  'points': [[p.time_from_start.sec * 1_000_000_000
+                                              + p.time_from_start.nanosec, p.effort[0]]
+                                             for p in msg.points]})
             elif kind == 'daq':
-                rows[kind].append((_stamp(msg), msg.position[0], msg.position[1]))
+                rows[kind].append((_stamp(msg), msg.position[0], msg.position[1],
+                                   msg.position[2] if len(msg.position) > 2 else np.nan))
             else:
                 getattr(rec, kind).append(dict(_values(msg), stamp_ns=_stamp(msg)))
     joint = ('stamp', 'hub_angle_rad', 'hub_rate_rad_s', 'root_moment_n_m', 'torque_n_m')
     rec.ground_truth = _columns(rows['ground_truth'], joint)
     rec.measurement = _columns(rows['measurement'], joint)
-    del rec.measurement['torque_n_m']
-    rec.command = _columns(rows['command'], ('stamp', 'torque_n_m'))
-    rec.daq = _columns(rows['daq'], ('stamp', 'encoder_counts', 'gauge_v'))
-    for part in (rec.ground_truth, rec.measurement, rec.command, rec.daq):
+    rec.command = {'stamp_ns': rec.measurement['stamp_ns'],
+                   'torque_n_m': rec.measurement.pop('torque_n_m')}
+    rec.daq = _columns(rows['daq'], ('stamp', 'encoder_counts', 'gauge_v', 'torque_n_m'))
+    for part in (rec.ground_truth, rec.measurement, rec.daq):
         part.pop('stamp', None)
     return rec
 

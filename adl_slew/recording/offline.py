@@ -38,6 +38,7 @@ from adl_slew import contract
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.maneuver import run_estimates
 from adl_slew.core.params import TestbedConfig, check_choice, load_config
+from adl_slew.core.plan import TorquePlan
 from adl_slew.core.plant import Plant, modal_model
 from adl_slew.core.simulate import SimulationResult
 from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWriter, RunInfo,
@@ -115,16 +116,17 @@ def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
     applied = np.clip(result.torque_n_m, -limit, limit)
     for k in range(n):
         stamp = stamps[k]
-        put(contract.TORQUE_COMMAND, stamp,
-            contract.command_cdr(stamp, float(result.torque_n_m[k])), 0)
-        put(contract.DAQ_RAW, stamp,
-            contract.daq_raw_cdr(stamp, int(counts[k]), float(meas.gauge_v[k])), 1)
+        put(contract.DAQ_RAW, stamp, contract.daq_raw_cdr(
+            stamp, int(counts[k]), float(meas.gauge_v[k]), float(applied[k])), 1)
         put(contract.GROUND_TRUTH, stamp, contract.joint_state_values_cdr(
             stamp, float(result.hub_angle_rad[k]), float(true_rate[k]),
             float(result.root_moment_n_m[k]), float(applied[k])), 2)
         put(contract.MEASUREMENT, stamp, contract.joint_state_values_cdr(
             stamp, float(meas.hub_angle_rad[k]), float(meas.hub_rate_rad_s[k]),
-            float(meas.root_moment_n_m[k])), 3)
+            float(meas.root_moment_n_m[k]), float(applied[k])), 3)
+    # The run's whole torque as one complete plan (offline, nothing revised it late).
+    plan = TorquePlan.from_runs(0, [(float(t), 1) for t in result.torque_n_m])
+    put(contract.TORQUE_PLAN, start, contract.plan_cdr(start, plan, rate_hz), 0)
     applied_estimates = []
     if is_adl:
         k_star, windows = run_estimates(cfg_run, est_name, result.torque_n_m,
