@@ -1,4 +1,6 @@
 """Maneuver metrics on hand-made signals whose answers are known by construction."""
+import math
+
 import numpy as np
 import pytest
 
@@ -101,5 +103,6 @@ def test_short_residual_window_and_no_residual_samples():
     cut = 16
     m = maneuver_metrics(T_S[:cut], torque[:cut], moment[:cut], angle[:cut], THETA_F,
                          ALLOWABLE, WINDOW_S)
-    assert m.residual_root_moment_n_m == 0.0
+    # No residual sample: unknown (NaN), not 0.
+    assert math.isnan(m.residual_root_moment_n_m) and math.isnan(m.residual_ratio)
     assert m.final_angle_error_rad == pytest.approx(angle[cut - 1] - THETA_F, abs=1e-15)

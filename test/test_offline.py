@@ -198,8 +198,14 @@ def test_recover_keeps_everything_flushed_before_the_cut(runs, tmp_path):
         damaged = tmp_path / f'cut_{cut}.mcap'
         damaged.write_bytes(data[:cut])
         repaired = tmp_path / f'repaired_{cut}.mcap'
-        report = recover_file(damaged, repaired)
         expected = max([count for end, count in flushed if end <= cut], default=0)
+        if expected == 0:
+            # Nothing readable: refused, and no empty file is written.
+            with pytest.raises(ValueError, match='no readable message'):
+                recover_file(damaged, repaired)
+            assert not repaired.exists()
+            continue
+        report = recover_file(damaged, repaired)
         got = _messages(repaired)
         assert len(got) == report.messages == expected, cut
         assert got == original[:expected], cut

@@ -56,6 +56,14 @@ def write_params(path, params: dict, node: str = '/**'):
     return path
 
 
+def over_table1(params: dict) -> dict:
+    """config/table1.yaml's parameters with ``params`` applied group by group."""
+    full = load_config().to_dict()
+    for group, values in params.items():
+        full[group].update(values)
+    return full
+
+
 def test_defaults_load_and_are_table1():
     cfg = load_config()
     assert isinstance(cfg, Config)
@@ -96,9 +104,9 @@ def test_out_of_range_is_refused_naming_parameter_value_and_range(tmp_path, grou
 
 @pytest.mark.parametrize('group, key', [(g, f.name) for g, cls in GROUPS.items()
                                         for f in dataclasses.fields(cls)])
-def test_every_default_is_accepted_alone(tmp_path, group, key):
+def test_every_default_is_accepted_over_table1(tmp_path, group, key):
     default = getattr(GROUPS[group](), key)
-    cfg = load_config(write_params(tmp_path / 'one.yaml', {group: {key: default}}))
+    cfg = load_config(write_params(tmp_path / 'one.yaml', over_table1({group: {key: default}})))
     assert getattr(getattr(cfg, group), key) == default
 
 
@@ -107,17 +115,30 @@ def test_bad_dl_rule_is_refused_by_name():
         ControllerParams(adl_dl_rule='eq12')
 
 
-def test_partial_file_keeps_the_other_defaults(tmp_path):
-    cfg = load_config(write_params(tmp_path / 'p.yaml', {'maneuver': {'slew_angle_deg': 30.0},
-                                                         'plant': {'tip_mass_kg': 0.05}}))
-    assert cfg.maneuver.slew_angle_rad == pytest.approx(math.pi / 6.0, rel=1e-15)
-    assert cfg.plant.tip_mass_kg == 0.05
+def test_partial_file_is_refused_naming_the_missing_safety_values(tmp_path):
+    path = write_params(tmp_path / 'p.yaml', {'maneuver': {'slew_angle_deg': 30.0},
+                                              'plant': {'tip_mass_kg': 0.05}})
+    with pytest.raises(ValueError, match='missing required') as info:
+        load_config(path)
+    for name in ('controller.allowable_root_moment_n_m', 'plant.max_torque_n_m',
+                 'sensors.gauge_gain_v_per_n_m', 'maneuver.sample_rate_hz'):
+        assert name in str(info.value)
+    assert 'maneuver.slew_angle_deg' not in str(info.value)
+    assert str(path) in str(info.value)
+
+
+def test_values_with_defaults_may_be_left_out(tmp_path):
+    full = load_config().to_dict()
+    del full['estimator']['etfe_n_fft'], full['plant']['n_modes']
+    cfg = load_config(write_params(tmp_path / 'p.yaml', full))
+    assert cfg.estimator.etfe_n_fft == EstimatorParams().etfe_n_fft
+    assert cfg.plant.n_modes == PlantParams().n_modes
     assert cfg.plant.beam_length_m == TABLE1['beam_length_m']
-    assert cfg.sensors == SensorParams() and cfg.controller == ControllerParams()
 
 
 def test_node_specific_section_is_read(tmp_path):
-    cfg = load_config(write_params(tmp_path / 'n.yaml', {'maneuver': {'slew_angle_deg': 45.0}},
+    cfg = load_config(write_params(tmp_path / 'n.yaml',
+                                   over_table1({'maneuver': {'slew_angle_deg': 45.0}}),
                                    node='adl_controller'))
     assert cfg.maneuver.slew_angle_deg == 45.0
 
@@ -125,7 +146,8 @@ def test_node_specific_section_is_read(tmp_path):
 def test_sections_merge_per_parameter_like_ros(tmp_path):
     path = tmp_path / 'two.yaml'
     path.write_text(yaml.safe_dump({
-        '/**': {'ros__parameters': {'controller': {'allowable_root_moment_n_m': 0.02}}},
+        '/**': {'ros__parameters': over_table1(
+            {'controller': {'allowable_root_moment_n_m': 0.02}})},
         'adl_controller': {'ros__parameters': {'controller': {'trigger_fraction': 0.3}}},
     }, sort_keys=False), encoding='utf-8')
     cfg = load_config(path)

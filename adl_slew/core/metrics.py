@@ -7,7 +7,8 @@ calibrated measurement when only a recording is available):
   command (the last sample of non-zero torque);
 - ``max_root_moment_accel_n_m``: max |M| over the accelerating half, t < end / 2;
 - ``residual_root_moment_n_m``: max |M| in the residual window after the end of the command
-  (3 s by default, ``maneuver.residual_window_s``);
+  (3 s by default, ``maneuver.residual_window_s``); NaN when the run holds no sample of that
+  window (a maneuver stopped before its command ended, e.g. on timeout), never 0;
 - ratios to the allowable moment (``*_ratio``), and to bang-bang on the same plant when
   supplied;
 - ``maneuver_time_s``: the end of the command (time of the last switch);
@@ -17,6 +18,7 @@ calibrated measurement when only a recording is available):
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -79,11 +81,12 @@ def maneuver_metrics(t_s: np.ndarray, torque_n_m: np.ndarray, root_moment_n_m: n
     accel = t < 0.5 * end
     residual = (t >= end) & (t < end + residual_window_s)
 
-    def peak(mask):
-        return float(moment[mask].max()) if np.any(mask) else 0.0
+    def peak(mask, empty=0.0):
+        return float(moment[mask].max()) if np.any(mask) else empty
 
     max_m = peak(during)
-    res_m = peak(residual)
+    # No sample after the command: the residual is unknown, not zero.
+    res_m = peak(residual, math.nan)
     final = float(angle[residual].mean()) if np.any(residual) else float(angle[-1])
     return ManeuverMetrics(
         allowable_root_moment_n_m=float(allowable_root_moment_n_m),
@@ -93,3 +96,12 @@ def maneuver_metrics(t_s: np.ndarray, torque_n_m: np.ndarray, root_moment_n_m: n
         residual_ratio=res_m / allowable_root_moment_n_m, maneuver_time_s=end,
         final_angle_error_rad=final - slew_angle_rad,
         overshoot_rad=max(0.0, float(angle.max()) - slew_angle_rad))
+
+
+def worst(values) -> float:
+    """The largest of ``values``; NaN if any is NaN or None (an unknown value is not hidden
+    behind the known ones)."""
+    values = list(values)
+    if any(v is None or math.isnan(v) for v in values):
+        return math.nan
+    return max(values)

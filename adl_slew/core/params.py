@@ -12,9 +12,9 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
-import yaml
+from .rcl_yaml import load_rcl_yaml
 
 DEFAULT_CONFIG_NAME = 'table1.yaml'
 
@@ -359,12 +359,39 @@ _GROUPS = {'plant': PlantParams, 'sensors': SensorParams, 'maneuver': ManeuverPa
            'controller': ControllerParams, 'estimator': EstimatorParams}
 
 
-def config_from_dict(params: Mapping[str, Any], source: str = 'config') -> TestbedConfig:
+#: Values a parameter file (or a node's parameters) must give: the limits, the sensor
+#: calibration, the plant the model is built from and the maneuver itself. A run must never
+#: take one of these from a built-in default (README: "Which values have defaults, and why
+#: each is safe"); the dataclass defaults stay for code and tests that build configs directly.
+REQUIRED = {
+    'plant': ('beam_length_m', 'flexural_rigidity_n_m2', 'mass_per_length_kg_m',
+              'hub_inertia_kg_m2', 'hub_radius_m', 'tip_mass_kg', 'tip_inertia_kg_m2',
+              'max_torque_n_m'),
+    'sensors': ('gauge_gain_v_per_n_m', 'gauge_offset_v', 'gauge_noise_v', 'adc_bits',
+                'adc_min_v', 'adc_max_v', 'encoder_counts_per_rev'),
+    'maneuver': ('slew_angle_deg', 'sample_rate_hz'),
+    'controller': ('allowable_root_moment_n_m', 'trigger_fraction', 'limit_margin_ratio'),
+    'estimator': (),
+}
+
+
+def required_names(groups: Iterable[str] | None = None) -> list[str]:
+    """Dotted names of the :data:`REQUIRED` values of ``groups`` (default: all groups)."""
+    return [f'{group}.{key}' for group in (REQUIRED if groups is None else groups)
+            for key in REQUIRED[group]]
+
+
+def config_from_dict(params: Mapping[str, Any], source: str = 'config',
+                     complete: Iterable[str] | None = None) -> TestbedConfig:
     """Build a :class:`TestbedConfig` from a nested ``{group: {key: value}}`` mapping.
 
     Unknown groups or keys are refused by name, so that a typo never silently falls back to a
-    default.
+    default; so is a missing :data:`REQUIRED` value of the groups in ``complete`` (default:
+    every group), after the values given have been validated.
     """
+    if not isinstance(params, Mapping):
+        raise ValueError(f'{source}: the parameters must be a mapping of groups, '
+                         f'got {type(params).__name__}')
     groups = {}
     for group, values in params.items():
         if group not in _GROUPS:
@@ -380,6 +407,12 @@ def config_from_dict(params: Mapping[str, Any], source: str = 'config') -> Testb
                 raise ValueError(f'{source}: unknown parameter {group}.{key}; '
                                  f'known {sorted(names)}')
         groups[group] = cls(**values)
+    missing = [name for name in required_names(complete)
+               if name.partition('.')[2] not in params.get(name.partition('.')[0], {})]
+    if missing:
+        raise ValueError(f'{source}: missing required parameter(s) {", ".join(missing)}; '
+                         'safety values (limits, sensor calibration, plant, maneuver) have '
+                         'no default and must be given')
     return TestbedConfig(**groups)
 
 
@@ -445,16 +478,38 @@ def with_params_file(cfg: TestbedConfig, path: str | os.PathLike) -> TestbedConf
 
 
 def _read_params(path: Path) -> dict:
-    """The ``ros__parameters`` of every section of a parameter file, merged in order."""
+    """The ``ros__parameters`` of every section of a parameter file, merged in order.
+
+    The file is read as rcl reads it (:func:`adl_slew.core.rcl_yaml.load_rcl_yaml`); a file
+    that is not a mapping of node sections is refused by name.
+    """
+    if path.is_dir():
+        raise ValueError(f'config: {str(path)!r} is a directory; give a parameter file')
     if not path.is_file():
         raise FileNotFoundError(f'config: file {str(path)!r} does not exist')
-    with open(path, encoding='utf-8') as stream:
-        document = yaml.safe_load(stream) or {}
+    try:
+        text = path.read_text(encoding='utf-8')
+    except UnicodeDecodeError as exc:
+        raise ValueError(f'config: {str(path)!r} is not UTF-8 text (byte {exc.start})') \
+            from None
+    except OSError as exc:
+        raise ValueError(f'config: {str(path)!r} cannot be read: {exc.strerror}') from None
+    document = load_rcl_yaml(text, f'config: {str(path)!r}')
+    if document is None:
+        document = {}
+    if not isinstance(document, dict):
+        raise ValueError(f'config: {str(path)!r} must map node names to '
+                         f'"ros__parameters:" sections; its top level is a '
+                         f'{type(document).__name__}')
     params: dict = {}
     for section in document.values():
         if isinstance(section, dict) and 'ros__parameters' in section:
+            values = section['ros__parameters'] or {}
+            if not isinstance(values, dict):
+                raise ValueError(f'config: {str(path)!r}: ros__parameters must be a mapping, '
+                                 f'got {values!r}')
             # Later sections override earlier ones parameter by parameter, as ROS 2 does.
-            for group, values in (section['ros__parameters'] or {}).items():
+            for group, values in values.items():
                 if isinstance(values, dict):
                     params.setdefault(group, {}).update(values)
                 else:

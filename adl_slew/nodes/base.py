@@ -36,11 +36,13 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from adl_slew.core import params as core_params
-from adl_slew.core.params import TestbedConfig, config_from_dict
+from adl_slew.core.params import TestbedConfig, config_from_dict, required_names
 
 from . import contract, conversions
 
@@ -287,6 +289,7 @@ class TestbedNode(Node):
     # ------------------------------------------------------------------ parameters
     def _declare(self) -> list:
         names = []
+        required = set(required_names(self.groups))
         for name, default, type_name, doc, rule in core_parameter_table(self.groups):
             names.append(name)
             live = name.split('.')[0] in LIVE_GROUPS or name in LIVE_PARAMETERS
@@ -294,7 +297,11 @@ class TestbedNode(Node):
                 name=name, type=_PARAMETER_TYPES[type_name], description=doc,
                 additional_constraints=rule + ('' if live else '; read-only while running'),
                 read_only=not live)
-            self.declare_parameter(name, default, descriptor)
+            # A required (safety) value has no default: a node started without it is refused
+            # by config_from_dict, naming it, as a parameter file lacking it is.
+            self.declare_parameter(
+                name, Parameter.Type(descriptor.type) if name in required else default,
+                descriptor)
         for p in self._own.values():
             descriptor = ParameterDescriptor(
                 name=p.name, type=_PARAMETER_TYPES[type(p.default).__name__],
@@ -305,7 +312,13 @@ class TestbedNode(Node):
         return names
 
     def _values(self) -> dict:
-        return {p.name: p.value for p in self.get_parameters(self._names)}
+        values = {}
+        for name in self._names:
+            try:
+                values[name] = self.get_parameter(name).value
+            except ParameterUninitializedException:
+                pass  # a required value not given: refused by name in _validate
+        return values
 
     def own(self, name: str) -> Any:
         """Current value of one of the node's own parameters."""
@@ -318,7 +331,7 @@ class TestbedNode(Node):
             group, _, key = name.partition('.')
             if group in nested and key:
                 nested[group][key] = value
-        cfg = config_from_dict(nested, source=self.get_name())
+        cfg = config_from_dict(nested, source=self.get_name(), complete=self.groups)
         for name, p in self._own.items():
             p.check(values[name])
         return cfg

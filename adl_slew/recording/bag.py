@@ -7,9 +7,11 @@
     summary; a file without one (a recorder killed with SIGKILL) is scanned record by record
     and reported as incomplete.
 ``adl-slew bag recover IN OUT``
-    Rewrites the readable part of ``IN`` (every complete chunk and the metadata records
-    before the first torn record) into a complete MCAP file ``OUT``
-    (:func:`adl_slew.recording.mcap_files.recover_file`) and prints what was recovered.
+    Rewrites the readable part of ``IN`` (every chunk that checks out and the metadata
+    records, a corrupt chunk skipped and reading resumed at the next good one) into a
+    complete MCAP file ``OUT`` (:func:`adl_slew.recording.mcap_files.recover_file`) and
+    prints what was recovered and what was skipped. A file with no readable message is
+    refused (nothing written); an existing ``OUT`` is refused unless ``--overwrite``.
 """
 from __future__ import annotations
 
@@ -24,32 +26,12 @@ from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, StreamScan, check_
 
 
 def _scan(path: Path) -> dict:
-    """Topics, types, counts and time span of an MCAP file, from its summary if complete."""
-    from mcap.reader import make_reader
+    """Topics, types, counts, time span and damage of an MCAP file, read record by record
+    (its summary is not trusted: a corrupt chunk behind an intact summary is found too)."""
     from mcap.records import Channel, Message, Metadata
 
     out = {'complete': False, 'topics': {}, 'metadata': {}, 'start_ns': None, 'end_ns': None,
-           'messages': 0, 'stopped_at': None}
-    with open(path, 'rb') as stream:
-        try:
-            summary = make_reader(stream).get_summary()
-        except Exception:  # noqa: BLE001 - no footer/summary: scanned below
-            summary = None
-        if summary is not None and summary.statistics is not None:
-            stats = summary.statistics
-            out.update(complete=True, messages=stats.message_count,
-                       start_ns=stats.message_start_time, end_ns=stats.message_end_time)
-            for cid, channel in sorted(summary.channels.items()):
-                schema = summary.schemas.get(channel.schema_id)
-                out['topics'][channel.topic] = {
-                    'type': schema.name if schema else '', 'count':
-                    stats.channel_message_counts.get(cid, 0),
-                    'serialization_format': channel.message_encoding}
-            stream.seek(0)
-            reader = make_reader(stream)
-            for record in reader.iter_metadata():
-                out['metadata'][record.name] = dict(record.metadata)
-            return out
+           'messages': 0, 'stopped_at': None, 'damage': ''}
     times = []
     scan = StreamScan()
     with open(path, 'rb') as stream:
@@ -64,6 +46,8 @@ def _scan(path: Path) -> dict:
                 times.append(record.log_time)
             elif isinstance(record, Metadata):
                 out['metadata'][record.name] = dict(record.metadata)
+    out['damage'] = scan.damage_text()
+    out['complete'] = scan.data_end and not out['damage']
     out['stopped_at'] = 'end of the data section' if scan.data_end else scan.stopped_at
     out.update(messages=len(times), start_ns=min(times) if times else None,
                end_ns=max(times) if times else None)
@@ -106,6 +90,7 @@ def info(path) -> dict:
     scan = _scan(path)
     return {'file': str(path), 'size_bytes': path.stat().st_size, 'storage_id': 'mcap',
             'complete': scan['complete'], 'stopped_at': scan['stopped_at'],
+            'damage': scan['damage'],
             'duration_s': _duration(scan['start_ns'], scan['end_ns']),
             'start_ns': scan['start_ns'], 'end_ns': scan['end_ns'],
             'messages': scan['messages'], 'topics': scan['topics'],
@@ -118,7 +103,10 @@ def _print_info(out: dict) -> None:
     print(f'Bag size:          {size / 2 ** 20:.1f} MiB ({size} bytes)')
     print('Storage id:        mcap' + ('' if out['complete'] else
                                        '  (INCOMPLETE: no summary/footer, scanned; read up to '
-                                       f'"{out["stopped_at"]}"; see adl-slew bag recover)'))
+                                       f'"{out["stopped_at"]}"; see adl-slew bag recover)'
+                                       if not out['damage'] else
+                                       f'  (DAMAGED: skipped {out["damage"]}; the counts are '
+                                       'what is readable; see adl-slew bag recover)'))
     print(f'Duration:          {out["duration_s"]:.9f}s')
     print(f'Start:             {_time(out["start_ns"])}')
     print(f'End:               {_time(out["end_ns"])}')
@@ -153,13 +141,13 @@ def cmd_info(args) -> int:
 
 
 def cmd_recover(args) -> int:
-    report = recover_file(args.input, args.output)
+    report = recover_file(args.input, args.output, overwrite=args.overwrite)
     out = {'input': args.input, 'output': args.output, 'messages': report.messages,
            'counts': report.counts, 'first_log_time_ns': report.first_log_time_ns,
            'last_log_time_ns': report.last_log_time_ns,
            'duration_s': _duration(report.first_log_time_ns, report.last_log_time_ns),
            'metadata': list(report.metadata), 'input_had_footer': report.had_footer,
-           'stopped_at': report.stopped_at}
+           'stopped_at': report.stopped_at, 'skipped': report.skipped}
     if args.json:
         print(json.dumps(out))
         return 0
@@ -172,6 +160,8 @@ def cmd_recover(args) -> int:
     for topic, count in report.counts.items():
         print(f'  {topic}: {count}')
     print(f'  metadata records: {", ".join(report.metadata) or "-"}')
+    if report.skipped:
+        print(f'  skipped (damaged, not readable): {report.skipped}')
     return 0
 
 
@@ -185,7 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_info)
     p = sub.add_parser('recover', help='make a file without footer complete and readable')
     p.add_argument('input', metavar='IN', help='the damaged .mcap file (not changed)')
-    p.add_argument('output', metavar='OUT', help='the .mcap file to write')
+    p.add_argument('output', metavar='OUT', help='the .mcap file to write (not replaced '
+                   'if it exists, unless --overwrite)')
+    p.add_argument('--overwrite', action='store_true', help='replace an existing OUT')
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_recover)
     return parser

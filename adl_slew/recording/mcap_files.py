@@ -229,6 +229,8 @@ class RecoveryReport:
         summary and footer after it may be torn, they are rewritten anyway).
     stopped_at : str
         Why reading stopped: ``end of file`` or the error at the torn record.
+    skipped : str
+        The damaged parts skipped, in words ('' if none).
     """
 
     messages: int
@@ -238,6 +240,7 @@ class RecoveryReport:
     metadata: tuple
     had_footer: bool
     stopped_at: str
+    skipped: str = ''
 
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -254,23 +257,40 @@ def check_mcap_file(path, what: str = 'file') -> Path:
         If it is not an MCAP file.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f'{what} = {str(path)!r} is a directory; give an .mcap file')
     if not path.is_file():
         raise FileNotFoundError(f'{what} = {str(path)!r} does not exist (or is not a file)')
-    with open(path, 'rb') as stream:
-        head = stream.read(len(MCAP_MAGIC))
+    try:
+        with open(path, 'rb') as stream:
+            head = stream.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise ValueError(f'{what} = {str(path)!r} cannot be read: {exc.strerror}') from None
     if head != MCAP_MAGIC:
         raise ValueError(f'{what} = {str(path)!r} is not an MCAP file (it does not start '
                          f'with the MCAP magic; {path.stat().st_size} bytes)')
     return path
 
 
-def _error_text(exc: Exception) -> str:
-    return f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+def check_scan(path, scan: 'StreamScan', readable: int) -> None:
+    """Refuse a recording that :class:`StreamScan` found damaged or incomplete, saying what
+    is wrong and what is still readable (``readable`` messages), in one line."""
+    damage = scan.damage_text()
+    if damage:
+        raise ValueError(f'file = {str(path)!r} is damaged: skipped {damage}; {readable} '
+                         'messages are readable around it (adl-slew bag recover IN OUT keeps '
+                         'them in a complete file)')
+    if not scan.data_end:
+        raise ValueError(f'file = {str(path)!r} is incomplete (no end of data section: '
+                         f'{scan.stopped_at}; a recorder stopped without closing it); '
+                         f'{readable} messages are readable (adl-slew bag recover IN OUT '
+                         'makes it complete)')
 
 
 class StreamScan:
-    """Reads an MCAP file as a stream, record by record, so that a file without summary or
-    footer (a killed recorder) yields everything before its first torn record.
+    """Reads an MCAP file record by record, past any damage, so that a file without summary or
+    footer (a killed recorder) or with a corrupt chunk yields everything readable
+    (:class:`adl_slew.recording.mcap_scan.RecordScan`).
 
     Attributes
     ----------
@@ -279,7 +299,11 @@ class StreamScan:
     data_end : bool
         Whether the end of the data section (``DataEnd`` or ``Footer``) was reached.
     stopped_at : str
-        ``end of file`` or the error at the torn record (the readable part ends there).
+        ``end of file`` or what ended the readable part of a truncated file.
+    damage : list of Damage
+        The parts skipped (corrupt chunks, a torn end), in file order.
+    orphans : int
+        Messages skipped because their channel was in a skipped part.
     """
 
     def __init__(self):
@@ -287,85 +311,118 @@ class StreamScan:
         self.channels: dict = {}
         self.data_end = False
         self.stopped_at = 'end of file'
+        self.damage: list = []
+        self.orphans = 0
 
     def records(self, stream):
         """Yield ``(record, channel)`` for each Schema, Channel, Message, Metadata and
         Attachment record in file order (``channel``: a message's Channel, else None)."""
-        from mcap.records import Channel, DataEnd, Footer, Message, Schema
-        from mcap.stream_reader import StreamReader
+        from mcap.records import Channel, Message, Schema
 
+        from adl_slew.recording.mcap_scan import RecordScan
+
+        scan = RecordScan()
         try:
-            for record in StreamReader(stream, validate_crcs=True).records:
+            for record in scan.records(stream.read()):
                 channel = None
                 if isinstance(record, Schema):
                     self.schemas[record.id] = record
                 elif isinstance(record, Channel):
                     self.channels[record.id] = record
                 elif isinstance(record, Message):
-                    channel = self.channels[record.channel_id]
-                elif isinstance(record, (DataEnd, Footer)):
-                    self.data_end = True
-                    return
+                    channel = self.channels.get(record.channel_id)
+                    if channel is None:
+                        self.orphans += 1
+                        continue
                 yield record, channel
-        except Exception as exc:  # noqa: BLE001 - a torn last record ends the readable part
-            self.stopped_at = _error_text(exc)
+        finally:
+            self.data_end, self.stopped_at, self.damage = (scan.data_end, scan.stopped_at,
+                                                           scan.damage)
+
+    def damage_text(self) -> str:
+        """The skipped parts in words ('' if none)."""
+        parts = [str(d) for d in self.damage]
+        if self.orphans:
+            parts.append(f'{self.orphans} messages on a channel defined in a skipped part')
+        return '; '.join(parts)
 
 
-def recover_file(damaged, repaired) -> RecoveryReport:
+def recover_file(damaged, repaired, overwrite: bool = False) -> RecoveryReport:
     """Rewrite what is readable of an MCAP file (e.g. without footer) into a complete one.
 
-    The input is read as a stream, record by record: every complete chunk (CRC checked) and
-    every metadata and attachment record before the first torn or missing record is copied,
-    schemas and channels as they were (QoS and type-hash metadata included), messages with
-    their log and publish times and in their order. The output gets a summary and footer,
-    so every MCAP reader (rosbag2, rosbags, Foxglove) opens it.
+    The input is read record by record (:class:`StreamScan`): every chunk that checks out
+    (CRC, decompression, the records inside) and every metadata and attachment record is
+    copied, schemas and channels as they were (QoS and type-hash metadata included), messages
+    with their log and publish times and in their order. A corrupt chunk is skipped and the
+    reading resynchronises on the next good chunk; the report says what was skipped. The
+    output gets a summary and footer, so every MCAP reader (rosbag2, rosbags, Foxglove) opens
+    it. It is written under a temporary name and renamed at the end, so a failed recovery
+    leaves no file behind.
 
     Parameters
     ----------
     damaged : path-like
         The MCAP file to read (it is not changed).
     repaired : path-like
-        The file to write (overwritten); it must not be ``damaged``.
+        The file to write; it must not be ``damaged``, nor exist unless ``overwrite``.
+    overwrite : bool
+        Replace an existing ``repaired`` (never through a symlink).
+
+    Raises
+    ------
+    ValueError
+        If the input holds no readable message (nothing is written), the output is refused
+        (:func:`adl_slew.recording.outputs.check_output_path`) or cannot be written.
     """
     from mcap.records import Attachment, Channel, Message, Metadata
+
+    from adl_slew.recording.outputs import check_output_path, partial_path
 
     damaged = check_mcap_file(damaged, 'input')
     if Path(repaired).resolve() == damaged.resolve():
         raise ValueError(f'output = {str(repaired)!r} is the input; give another file')
+    out = check_output_path(repaired, overwrite=overwrite, what='output')
     counts: dict = {}
     names: list = []
     times: list = []
     scan = StreamScan()
-    writer = McapRecordingWriter(repaired)
+    tmp = partial_path(out)
+    writer = McapRecordingWriter(tmp)
     try:
         with open(damaged, 'rb') as stream:
-            try:
-                for record, channel in scan.records(stream):
-                    if isinstance(record, Channel):
-                        if not writer.has_channel(record.topic):
-                            schema = scan.schemas[record.schema_id]
-                            writer.add_raw_channel(record.topic, schema.name, schema.data,
-                                                   record.metadata)
-                    elif isinstance(record, Message):
-                        writer.write(channel.topic, record.data, record.log_time,
-                                     record.publish_time)
-                        counts[channel.topic] = counts.get(channel.topic, 0) + 1
-                        times.append(record.log_time)
-                    elif isinstance(record, Metadata):
-                        writer.add_metadata(record.name, record.metadata)
-                        names.append(record.name)
-                    elif isinstance(record, Attachment):
-                        writer.add_attachment(record)
-            except Exception as exc:  # noqa: BLE001 - writing failed: reported like a torn end
-                scan.stopped_at = _error_text(exc)
+            for record, channel in scan.records(stream):
+                if isinstance(record, Channel):
+                    if not writer.has_channel(record.topic):
+                        schema = scan.schemas[record.schema_id]
+                        writer.add_raw_channel(record.topic, schema.name, schema.data,
+                                               record.metadata)
+                elif isinstance(record, Message):
+                    writer.write(channel.topic, record.data, record.log_time,
+                                 record.publish_time)
+                    counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                    times.append(record.log_time)
+                elif isinstance(record, Metadata):
+                    writer.add_metadata(record.name, record.metadata)
+                    names.append(record.name)
+                elif isinstance(record, Attachment):
+                    writer.add_attachment(record)
+        writer.close()
+        if not times:
+            raise ValueError(f'input = {str(damaged)!r} holds no readable message '
+                             f'({scan.damage_text() or scan.stopped_at}); nothing written')
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise ValueError(f'output = {str(out)!r} cannot be written: '
+                         f'{exc.strerror or exc}') from None
     finally:
         writer.close()
+        tmp.unlink(missing_ok=True)
     # The summary section after the data repeats schemas and channels: not copied.
-    had_footer, stopped = scan.data_end, scan.stopped_at
     return RecoveryReport(messages=len(times), counts=counts,
                           first_log_time_ns=min(times) if times else None,
                           last_log_time_ns=max(times) if times else None,
-                          metadata=tuple(names), had_footer=had_footer, stopped_at=stopped)
+                          metadata=tuple(names), had_footer=scan.data_end,
+                          stopped_at=scan.stopped_at, skipped=scan.damage_text())
 
 
 # ----------------------------------------------------------------------------- run metadata
@@ -418,7 +475,13 @@ class RunInfo:
 
 
 def decode_run_metadata(data: dict) -> RunInfo:
-    """A :class:`RunInfo` from the string map written by :func:`run_metadata`."""
+    """A :class:`RunInfo` from the string map written by :func:`run_metadata`.
+
+    Raises
+    ------
+    ValueError
+        If a key is missing or a value does not decode (a damaged record), naming it.
+    """
     from adl_slew.core.params import PlantParams, config_from_dict
 
     try:
@@ -430,38 +493,41 @@ def decode_run_metadata(data: dict) -> RunInfo:
             created_utc=data['created_utc'])
     except KeyError as exc:
         raise ValueError(f'{RUN_METADATA_NAME} metadata lacks {exc}') from None
+    except (TypeError, ValueError) as exc:
+        text = ' '.join(str(exc).split())
+        raise ValueError(f'{RUN_METADATA_NAME} metadata does not decode ({text})') from None
 
 
 def read_run_record(path) -> dict | None:
     """The raw string map of the run record of an MCAP file (None if it has none).
 
     Besides the keys of :func:`run_metadata` it may hold others, e.g. ``label`` (the run's
-    name in comparisons, written by offline bags). Reads a file without footer too.
+    name in comparisons, written by offline bags). Reads a file without footer, or with a
+    damaged part, too (:class:`StreamScan`).
     """
-    from mcap.reader import NonSeekingReader, make_reader
+    from mcap.records import Metadata
 
+    scan = StreamScan()
     with open(path, 'rb') as stream:
-        try:
-            # A complete file: straight to the record through the summary's index.
-            for record in make_reader(stream).iter_metadata():
-                if record.name == RUN_METADATA_NAME:
-                    return dict(record.metadata)
-            return None
-        except Exception:  # noqa: BLE001 - no (readable) summary: scan the file
-            stream.seek(0)
-        try:
-            for record in NonSeekingReader(stream).iter_metadata():
-                if record.name == RUN_METADATA_NAME:
-                    return dict(record.metadata)
-        except Exception:  # noqa: BLE001 - a torn last record ends the readable part
-            pass
+        for record, _ in scan.records(stream):
+            if isinstance(record, Metadata) and record.name == RUN_METADATA_NAME:
+                return dict(record.metadata)
     return None
 
 
 def read_run_info(path) -> RunInfo | None:
-    """The run record of an MCAP file (None if it has none); reads a file without footer."""
+    """The run record of an MCAP file (None if it has none); reads a file without footer.
+
+    Raises
+    ------
+    ValueError
+        If the record does not decode; the message names the file.
+    """
     data = read_run_record(path)
-    return None if data is None else decode_run_metadata(data)
+    try:
+        return None if data is None else decode_run_metadata(data)
+    except ValueError as exc:
+        raise ValueError(f'file = {str(path)!r}: {exc}') from None
 
 
 # ----------------------------------------------------------------------------- reading
@@ -528,7 +594,7 @@ def read_recording(path, namespace: str = '/') -> Recording:
     namespace : str
         Namespace the testbed ran in (topic prefix).
     """
-    from mcap.reader import make_reader
+    from mcap.records import Message
     from mcap_ros2.decoder import DecoderFactory
 
     prefix = namespace.rstrip('/') + '/'
@@ -539,20 +605,39 @@ def read_recording(path, namespace: str = '/') -> Recording:
               prefix + 'torque_command': 'command', prefix + 'daq/raw': 'daq',
               prefix + 'controller/status': 'status', prefix + 'estimate': 'estimates',
               prefix + 'estimate/diagnostics': 'estimate_diagnostics'}
+    path = check_mcap_file(path, 'file')
+    scan = StreamScan()
+    messages = []
     with open(path, 'rb') as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(topics=list(topics)):
-            kind = topics[channel.topic]
-            rec.counts[channel.topic] = rec.counts.get(channel.topic, 0) + 1
-            if kind in ('ground_truth', 'measurement'):
-                rows[kind].append((_stamp(msg), msg.position[0], msg.velocity[0],
-                                   msg.effort[1], msg.effort[0]))
-            elif kind == 'command':
-                rows[kind].append((_stamp(msg), msg.wrench.torque.z))
-            elif kind == 'daq':
-                rows[kind].append((_stamp(msg), msg.position[0], msg.position[1]))
-            else:
-                getattr(rec, kind).append(dict(_values(msg), stamp_ns=_stamp(msg)))
+        for record, channel in scan.records(stream):
+            if isinstance(record, Message) and channel.topic in topics:
+                messages.append((record, channel))
+    check_scan(path, scan, len(messages))
+    # In log-time order, ties in file order, as mcap's indexed reader gives them.
+    messages.sort(key=lambda item: item[0].log_time)
+    factory = DecoderFactory()
+    decoders: dict = {}
+    for record, channel in messages:
+        if channel.id not in decoders:
+            decoders[channel.id] = factory.decoder_for(channel.message_encoding,
+                                                       scan.schemas.get(channel.schema_id))
+        try:
+            msg = decoders[channel.id](record.data)
+        except Exception as exc:  # noqa: BLE001 - the decoder's errors have no common base
+            raise ValueError(f'file = {str(path)!r}: a {channel.topic} message at log time '
+                             f'{record.log_time} ns does not decode '
+                             f'({type(exc).__name__})') from None
+        kind = topics[channel.topic]
+        rec.counts[channel.topic] = rec.counts.get(channel.topic, 0) + 1
+        if kind in ('ground_truth', 'measurement'):
+            rows[kind].append((_stamp(msg), msg.position[0], msg.velocity[0],
+                               msg.effort[1], msg.effort[0]))
+        elif kind == 'command':
+            rows[kind].append((_stamp(msg), msg.wrench.torque.z))
+        elif kind == 'daq':
+            rows[kind].append((_stamp(msg), msg.position[0], msg.position[1]))
+        else:
+            getattr(rec, kind).append(dict(_values(msg), stamp_ns=_stamp(msg)))
     joint = ('stamp', 'hub_angle_rad', 'hub_rate_rad_s', 'root_moment_n_m', 'torque_n_m')
     rec.ground_truth = _columns(rows['ground_truth'], joint)
     rec.measurement = _columns(rows['measurement'], joint)

@@ -439,8 +439,8 @@ def estimate_recording(path, estimator: str | None = None, config: str | None = 
         the same estimator gives bit-identical omega_1 and omega_2).
     """
     path = check_mcap_file(path, 'FILE')
-    info, cfg, plant = run_config(path, config)
     rec = read_recording(path)
+    info, cfg, plant = run_config(path, config)
     maneuver = recorded_maneuver(rec, cfg)
     name = estimator or (info.estimator if info is not None else None)
     if name is None:

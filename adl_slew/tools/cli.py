@@ -18,11 +18,13 @@ import numpy as np
 from adl_slew.core import dl
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.frequency_equation import free_hub_frequencies
+from adl_slew.core.metrics import worst
 from adl_slew.core.params import CONTROLLERS, TestbedConfig, load_config
 from adl_slew.core.plant import modal_model
 from adl_slew.command import run_command
 from adl_slew.core.simulate import simulate, table_row
-from adl_slew.tools.sweep import default_runs, paper_variant, sweep
+from adl_slew.recording.outputs import check_output_dir, check_output_path
+from adl_slew.tools.sweep import EI_SCALES, default_runs, paper_variant, sweep, sweep_bag_name
 
 #: The paper's Table 2 (volts at 1 V = allowable), for the side-by-side comparison.
 PAPER_TABLE2 = {'bang_bang': (2.9, 1.5), 'dl': (1.8, 0.6), 'adl_paper': (1.4, 0.4)}
@@ -72,6 +74,8 @@ def cmd_modes(args) -> int:
 
 
 def cmd_feasibility(args) -> int:
+    if args.plot:
+        check_output_path(args.plot, overwrite=args.overwrite, what='--plot')
     low, high = dl.feasible_dl_band(args.ratio, args.trigger_fraction)
     out = {'ratio_2_1': args.ratio, 'dl_min_ratio': low, 'dl_max_ratio': high,
            'feasible': low < high}
@@ -111,7 +115,16 @@ def _plot_feasibility(path: str, trigger_fraction: float, mark_ratio: float) -> 
     plt.close(fig)
 
 
+def check_estimator_used(controller: str, estimator: str | None) -> None:
+    """Refuse ``--estimator`` with a controller that uses no estimator (only ADL does), so
+    that an option is never ignored silently."""
+    if estimator is not None and controller != 'adl':
+        raise ValueError(f'--estimator = {estimator!r} is not used by --controller = '
+                         f'{controller!r}; only adl uses an estimator (leave --estimator out)')
+
+
 def cmd_simulate(args) -> int:
+    check_estimator_used(args.controller, args.estimator)
     cfg = _config(args)
     if args.paper:
         cfg = paper_variant(cfg)
@@ -154,6 +167,8 @@ def _print_runs(results, cfg, labels=None, bb=None) -> list[dict]:
 
 def cmd_table2(args) -> int:
     """Bang-bang, DL, the paper's ADL (ETFE) and our ADL on one plant: Table 2 and plots."""
+    out = (check_output_dir(args.out, ('table2.json', 'runs.png'), args.overwrite)
+           if args.out else None)
     cfg = _config(args)
     plant = _plant(cfg, args)
     runs = [('bang_bang', cfg, 'bang_bang', None), ('dl', cfg, 'dl', None),
@@ -169,9 +184,7 @@ def cmd_table2(args) -> int:
     for label, (vmax, vres) in PAPER_TABLE2.items():
         print(f'  {label:12s} {vmax:4.1f} ({100 * vmax / 2.9:5.1f} %)   '
               f'{vres:4.1f} ({100 * vres / 1.5:5.1f} %)')
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:
         for row, label in zip(rows, labels):
             row['run'] = label
         (out / 'table2.json').write_text(json.dumps(rows, indent=1))
@@ -208,23 +221,29 @@ def _plot_runs(path: Path, results, labels, cfg) -> None:
 
 
 def cmd_sweep(args) -> int:
+    if args.seeds < 1:
+        raise ValueError(f'--seeds = {args.seeds!r} is not allowed; allowed range [1, inf) '
+                         '(the number of noise seeds per run)')
     cfg = _config(args)
     seeds = list(range(args.seeds))
+    runs = default_runs(cfg)
+    out = (check_output_dir(args.out, ('sweep.json', 'sweep.png'), args.overwrite)
+           if args.out else None)
+    record = None
+    if args.record:
+        record = check_output_dir(
+            args.record, [sweep_bag_name(label, scale, seed) for label, *_ in runs
+                          for scale in EI_SCALES for seed in seeds], args.overwrite,
+            '--record')
 
     def progress(done, total):
         if sys.stderr.isatty() or args.progress:
             sys.stderr.write(f'\rsweep {done}/{total} runs')
             sys.stderr.flush()
-    record = None
-    if args.record:
-        record = Path(args.record)
-        record.mkdir(parents=True, exist_ok=True)
-    rows = sweep(cfg, default_runs(cfg), seeds, progress=progress, record=record)
+    rows = sweep(cfg, runs, seeds, progress=progress, record=record)
     sys.stderr.write('\n')
     print_sweep(rows)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:
         (out / 'sweep.json').write_text(json.dumps(rows))
         plot_sweep(out / 'sweep.png', rows)
         print(f'wrote {out / "sweep.json"} and {out / "sweep.png"}')
@@ -243,7 +262,7 @@ def print_sweep(rows) -> None:
         print(f'\n{title}')
         print(f'{"run":10s}' + ''.join(f'{s:>7.1f}' for s in scales))
         for label in labels:
-            vals = [max(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
+            vals = [worst(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
                     for s in scales]
             print(f'{label:10s}' + ''.join(f'{v:7.3f}' for v in vals))
 
@@ -257,7 +276,7 @@ def plot_sweep(path: Path, rows) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for label in labels:
         for ax, key in zip(axes, ('max_root_moment_ratio', 'residual_ratio')):
-            worst = [max(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
+            worst = [worst(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
                      for s in scales]
             ax.plot(scales, worst, marker='o', label=label)
     axes[0].axhline(1.0, color='k', ls='--', lw=1)
@@ -298,6 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--trigger-fraction', type=float, default=0.4)
     p.add_argument('--json', action='store_true')
     p.add_argument('--plot', help='write a Fig. 5-like PNG here')
+    p.add_argument('--overwrite', action='store_true', help='replace an existing --plot file')
     p.set_defaults(func=cmd_feasibility)
 
     p = sub.add_parser('simulate', help='simulate one maneuver offline')
@@ -312,6 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('table2', help="bang-bang, DL, the paper's ADL and ours: Table 2")
     common(p)
     p.add_argument('--out', help='directory for table2.json and runs.png')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace existing output files (default: refuse)')
     p.set_defaults(func=cmd_table2)
 
     for name, (_, text) in DELEGATED.items():
@@ -324,6 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--progress', action='store_true', help='show progress even if not a tty')
     p.add_argument('--record', metavar='DIR', help='write every run as an MCAP bag '
                    '<run>_ei<scale>_seed<seed>.mcap in DIR (for adl-slew compare)')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace existing output files and bags (default: refuse)')
     p.set_defaults(func=cmd_sweep)
     return parser
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from adl_slew.core.metrics import worst
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import SimulationResult
 from adl_slew.recording.mcap_files import (Recording, check_mcap_file, maneuver_result,
@@ -92,11 +93,15 @@ def load_run(path, config: str | None = None) -> LoadedRun:
     from adl_slew.recording.mcap_files import decode_run_metadata
 
     path = check_mcap_file(path, 'file')
+    # The recording first: a damaged file is reported as such, before its metadata.
+    rec = read_recording(path)
     raw = read_run_record(path)
-    info = None if raw is None else decode_run_metadata(raw)
+    try:
+        info = None if raw is None else decode_run_metadata(raw)
+    except ValueError as exc:
+        raise ValueError(f'file = {str(path)!r}: {exc}') from None
     cfg = load_config(config) if config or info is None else info.config
     plant = info.plant if info is not None else cfg.plant
-    rec = read_recording(path)
     if info is not None:
         controller, seed = info.controller, info.seed
     else:
@@ -204,7 +209,7 @@ def worst_case_table(rows: list) -> str:
             for s in scales:
                 values = [r[key] for r in rows
                           if r['run'] == label and round(r['ei_scale'], 6) == s]
-                cells.append(f'{max(values):.3f}' if values else '-')
+                cells.append(f'{worst(values):.3f}' if values else '-')
             lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
         parts.append('\n'.join(lines))
     return '\n\n'.join(parts)
@@ -447,11 +452,22 @@ def distinct_labels(runs: list) -> list:
 
 
 # ----------------------------------------------------------------------------- command
+#: What ``compare --out DIR`` writes (``sweep.png`` only for several EI scales).
+OUT_FILES = ('table2.md', 'table2.csv', 'table2.json', 'runs.png', 'spectrum.png', 'sweep.png')
+
+
 def compare(inputs, out: str | None = None, config: str | None = None,
-            full: bool = False, stream=None) -> list:
-    """Load the runs, print the table, write the files and figures; return the rows."""
+            full: bool = False, stream=None, overwrite: bool = False) -> list:
+    """Load the runs, print the table, write the files and figures; return the rows.
+
+    An existing output file is refused (before anything is read) unless ``overwrite``.
+    """
+    from adl_slew.recording.outputs import check_output_dir
+
     stream = sys.stdout if stream is None else stream
-    runs = distinct_labels([load_run(path, config) for path in mcap_files(inputs)])
+    files = mcap_files(inputs)
+    out_dir = check_output_dir(out, OUT_FILES, overwrite) if out else None
+    runs = distinct_labels([load_run(path, config) for path in files])
     if any(Path(item).is_dir() for item in inputs):
         # A directory's files come in name order: show them in the paper's order instead.
         runs.sort(key=run_order)
@@ -471,9 +487,7 @@ def compare(inputs, out: str | None = None, config: str | None = None,
               'worst cases:)', file=stream)
     if many_scales:
         print('\n' + worst_case_table(rows), file=stream)
-    if out:
-        out_dir = Path(out)
-        out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir is not None:
         text = markdown_table(rows)
         if many_scales:
             text += '\n\n' + worst_case_table(rows)
@@ -502,6 +516,8 @@ def build_parser() -> argparse.ArgumentParser:
                         'metadata (default: the package\'s)')
     parser.add_argument('--full', action='store_true',
                         help=f'print the full table even for more than {MAX_PRINTED_ROWS} runs')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace existing files in --out (default: refuse)')
     return parser
 
 
@@ -514,7 +530,7 @@ def main(argv=None) -> int:
 
 
 def _compare_command(args) -> None:
-    compare(args.inputs, args.out, args.config, args.full)
+    compare(args.inputs, args.out, args.config, args.full, overwrite=args.overwrite)
 
 
 if __name__ == '__main__':

@@ -12,7 +12,7 @@ import sys
 
 import yaml
 
-from adl_slew.core.params import load_config
+from adl_slew.core.params import load_config, required_names
 
 from adl_slew.nodes import contract
 from adl_slew.nodes.adl_controller import AdlControllerNode
@@ -165,12 +165,15 @@ def _node_section(cls) -> list:
         lines.append(_row(f'`{p.name}`', _type_name(p.default), f'`{p.default!r}`',
                           f'`{configured!r}`', p.description, p.constraints,
                           'no' if p.read_only else 'yes'))
+    required = set(required_names(cls.groups))
     for pname, default, type_name, text, rule in core_parameter_table(cls.groups):
         live = pname.split('.')[0] in LIVE_GROUPS or pname in LIVE_PARAMETERS
         group, _, key = pname.partition('.')
-        lines.append(_row(f'`{pname}`', _type_name(default), f'`{default!r}`',
+        lines.append(_row(f'`{pname}`', _type_name(default),
+                          'required' if pname in required else f'`{default!r}`',
                           f'`{scenario[group][key]!r}`', text, rule, 'yes' if live else 'no'))
-    lines += ['', '"default" is the code\'s, "config" the value `config/table1.yaml` and '
+    lines += ['', '"default" is the code\'s ("required": none, the node exits with status 2 '
+              'naming it), "config" the value `config/table1.yaml` and '
               '`config/testbed.yaml` give.' if cls.own_parameters or cls.groups else '', '']
     return lines
 
