@@ -39,6 +39,10 @@ def check_range(name: str, value: Any, low: float | None = None, high: float | N
     allowed = f"{'(' if low_open or low is None else '['}{lo_txt}, {hi_txt}" \
               f"{')' if high_open or high is None else ']'}"
     try:
+        # A boolean (``yes``, ``on``: booleans to rcl) or a string (``'1e-400'``, a string to
+        # rcl) is not a number, though float() takes it.
+        if isinstance(value, (bool, str)):
+            raise TypeError
         number = float(value)
     except (TypeError, ValueError):
         raise ValueError(f'{name} = {value!r} is not a number; allowed range {allowed}') from None
@@ -209,6 +213,14 @@ CONTROLLERS = ('bang_bang', 'zv', 'zvd', 'ei', 'dl', 'adl')
 #: Estimator names (``adl_slew.core.estimators.ESTIMATORS`` has one function per name).
 ESTIMATOR_NAMES = ('etfe', 'model_fit')
 DL_RULES = ('eq11', 'estimator')
+
+
+def check_estimator_used(controller: str, estimator: str | None) -> None:
+    """Refuse ``--estimator`` with a controller that uses no estimator (only ADL does), so
+    that an option is never ignored silently."""
+    if estimator is not None and controller != 'adl':
+        raise ValueError(f'--estimator = {estimator!r} is not used by --controller = '
+                         f'{controller!r}; only adl uses an estimator (leave --estimator out)')
 
 
 @dataclass(frozen=True)

@@ -22,15 +22,17 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
 
+from adl_slew import command
 from adl_slew.core.estimators import ESTIMATORS
-from adl_slew.core.params import CONTROLLERS, default_config_path, load_config
+from adl_slew.graph.workdir import make_work_dir, remove_work_dir
+from adl_slew.core.params import (CONTROLLERS, check_estimator_used, default_config_path,
+                                  load_config)
 
 MODES = ('lockstep', 'realtime')
 #: Deadlines [s] (wall clock).
@@ -47,6 +49,8 @@ STOP_DEADLINES_S = (10.0, 5.0, 5.0)  # after SIGINT, after SIGTERM, after SIGKIL
 #: Free space the recording's file system must have before a run starts [bytes]: ~10x a
 #: measured lockstep ADL recording (see adl_slew.graph.fault_matrix).
 RECORD_MIN_FREE_MB = 64.0
+#: Name prefix of a run's temporary folder (see adl_slew.graph.workdir).
+WORK_PREFIX = 'adl_slew_bringup_'
 
 
 class BringupError(RuntimeError):
@@ -201,7 +205,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help='lockstep (simulation time, deterministic, equals the offline '
                         'simulation) or realtime (wall clock)')
     parser.add_argument('--record', metavar='FILE.mcap',
-                        help='keep the recording here (default: a temporary file)')
+                        help='keep the recording here (default: a temporary file); an '
+                        'existing file is refused unless --overwrite')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace an existing --record file (never through a symlink)')
     parser.add_argument('--config', help='parameter YAML (default: config/table1.yaml)')
     parser.add_argument('--params-file', action='append', default=[], metavar='FILE',
                         help='extra ROS 2 parameter file for the nodes, applied last '
@@ -225,7 +232,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``adl-slew bringup`` run on its own."""
-    return add_arguments(argparse.ArgumentParser(
+    return add_arguments(command.ArgumentParser(
         prog='adl-slew bringup', description=__doc__.splitlines()[0]))
 
 
@@ -403,18 +410,26 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
                          '[0, inf)')
     if args.seed < 0:
         raise ValueError(f'seed = {args.seed!r} is not allowed; use an integer in [0, inf)')
+    check_estimator_used(args.controller, args.estimator)
     _, testbed_yaml = package_paths()
-    work = Path(tempfile.mkdtemp(prefix='adl_slew_bringup_'))
+    # Before any node starts: an unwritable output, an existing one (without --overwrite), a
+    # symlink or a full disk is bad input (fault 8).
+    from adl_slew.recording.outputs import check_output_path
+    min_free = int(args.min_free_mb * 2 ** 20)
+    if args.record:
+        record = check_output_path(args.record, min_free, args.overwrite, '--record')
+    work = make_work_dir(WORK_PREFIX)
     log_dir = Path(args.keep_logs) if args.keep_logs else work
     log_dir.mkdir(parents=True, exist_ok=True)
-    record = Path(args.record).resolve() if args.record else work / 'testbed.mcap'
-    # Before any node starts: an unwritable output or a full disk is bad input (fault 8).
-    from adl_slew.recording.outputs import check_output_path
-    try:
-        check_output_path(record, int(args.min_free_mb * 2 ** 20))
-    except ValueError as exc:
-        work.rmdir()
-        raise ValueError(f'--record: {exc}') from None
+    if not args.record:
+        record = work / 'testbed.mcap'
+        try:
+            check_output_path(record, min_free, what='--record (temporary)')
+        except ValueError:
+            remove_work_dir(work)
+            raise
+    # The recorder writes a new file: the one replaced (--overwrite) goes now.
+    record.unlink(missing_ok=True)
     overrides = work / 'overrides.yaml'
     from adl_slew.recording.mcap_files import run_metadata
 
@@ -457,16 +472,8 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
             monitor.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        if not args.record:
-            record.unlink(missing_ok=True)
-        overrides.unlink(missing_ok=True)
-        if not args.keep_logs:
-            for path in work.glob('*.log'):
-                path.unlink(missing_ok=True)
-        try:
-            work.rmdir()
-        except OSError:
-            pass
+        # The temporary recording, overrides and logs (--keep-logs: elsewhere) go with it.
+        remove_work_dir(work)
 
 
 def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks) -> float:

@@ -196,8 +196,9 @@ def run_fault(fault: Fault, folder: Path, seed: int = 0) -> dict:
     from adl_slew.graph import bringup
 
     record = folder / f'{fault.name}.mcap'
+    # --overwrite: a kept folder (--keep) is run again over its old recordings.
     argv = ['--controller', 'adl', '--mode', fault.mode, '--seed', str(seed), '--record',
-            str(record), '--json'] + _params_file(fault, folder)
+            str(record), '--overwrite', '--json'] + _params_file(fault, folder)
     args = bringup.build_parser().parse_args(argv)
     hooks = _Hooks(fault)
     out = open(os.devnull, 'w')
@@ -259,7 +260,8 @@ def _no_disk_argv(argv: list, folder: Path) -> list:
     import shutil
 
     free_mb = shutil.disk_usage(folder).free / 2 ** 20
-    return argv + ['--record', str(folder / 'full.mcap'), '--min-free-mb', f'{free_mb + 1024:.0f}']
+    return argv + ['--record', str(folder / 'full.mcap'), '--overwrite', '--min-free-mb',
+                   f'{free_mb + 1024:.0f}']
 
 
 # ----------------------------------------------------------------------------- judging
@@ -287,7 +289,7 @@ def _readable(record: Path) -> tuple:
         return record, None
     except Exception:  # noqa: BLE001 - a torn file: recover it
         repaired = record.with_name(record.stem + '.recovered.mcap')
-        return repaired, recover_file(record, repaired).messages
+        return repaired, recover_file(record, repaired, overwrite=True).messages
 
 
 def evaluate(fault: Fault, record: Path, killed_ns: int | None) -> dict:

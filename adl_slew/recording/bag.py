@@ -21,6 +21,7 @@ import json
 import sys
 from pathlib import Path
 
+from adl_slew import command
 from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, StreamScan, check_mcap_file,
                                            decode_run_metadata, recover_file)
 
@@ -166,8 +167,8 @@ def cmd_recover(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='adl-slew bag',
-                                     description='MCAP recording tools (no ROS needed).')
+    parser = command.ArgumentParser(prog='adl-slew bag',
+                                    description='MCAP recording tools (no ROS needed).')
     sub = parser.add_subparsers(dest='command', required=True)
     p = sub.add_parser('info', help='topics, types, counts, time span and run metadata')
     p.add_argument('file', metavar='FILE', help='an .mcap file')

@@ -141,8 +141,9 @@ class McapRecordingWriter:
 
         self.path = Path(path)
         self._stream: BinaryIO = open(self.path, 'wb')
+        # Data-section CRC: the records outside chunks get a check too (see mcap_scan).
         self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
-                              compression=CompressionType.ZSTD)
+                              compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile='ros2', library='adl_slew')
         self._schemas: dict = {}
         self._channels: dict = {}
@@ -608,11 +609,14 @@ def read_recording(path, namespace: str = '/') -> Recording:
     path = check_mcap_file(path, 'file')
     scan = StreamScan()
     messages = []
+    readable = 0
     with open(path, 'rb') as stream:
         for record, channel in scan.records(stream):
-            if isinstance(record, Message) and channel.topic in topics:
-                messages.append((record, channel))
-    check_scan(path, scan, len(messages))
+            if isinstance(record, Message):
+                readable += 1
+                if channel.topic in topics:
+                    messages.append((record, channel))
+    check_scan(path, scan, readable)
     # In log-time order, ties in file order, as mcap's indexed reader gives them.
     messages.sort(key=lambda item: item[0].log_time)
     factory = DecoderFactory()

@@ -164,6 +164,7 @@ class RecordScan:
                 for record in found:
                     if isinstance(record, (DataEnd, Footer)):
                         self.data_end = True
+                        self._check_data_crc(data, pos, record)
                         return
                     yield record
                 pos = end
@@ -175,6 +176,15 @@ class RecordScan:
                 return
             self.damage.append(Damage(pos, after, problem))
             pos = after
+
+    def _check_data_crc(self, data: bytes, pos: int, record) -> None:
+        # The records outside chunks (metadata, schemas, indexes) have no CRC of their own;
+        # the data section's CRC (when written) covers them. Found damage explains a mismatch.
+        crc = getattr(record, 'data_section_crc', 0)
+        if crc and not self.damage and zlib.crc32(data[:pos]) != crc:
+            self.damage.append(Damage(0, pos, 'data section CRC check failed: a record '
+                                      'outside the chunks (metadata, schema, channel or '
+                                      'index) is damaged'))
 
     @staticmethod
     def _resync(data: bytes, start: int) -> int | None:

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from adl_slew import command
 from adl_slew.core.controllers import TStarDetector
 from adl_slew.core.estimators import ESTIMATORS, EstimationWindow, FrequencyEstimate, estimate
 from adl_slew.core.params import (ESTIMATOR_NAMES, TestbedConfig, check_choice,
@@ -523,7 +524,7 @@ def _print_estimates(out: dict) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = command.ArgumentParser(
         prog='adl-slew estimate',
         description='Re-run a frequency estimator on a recorded run (MCAP) with the live '
         'windows (t* and the refinements) and show it beside the live estimate.')

@@ -15,11 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
+from adl_slew import command
 from adl_slew.core import dl
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.frequency_equation import free_hub_frequencies
 from adl_slew.core.metrics import worst
-from adl_slew.core.params import CONTROLLERS, TestbedConfig, load_config
+from adl_slew.core.params import (CONTROLLERS, TestbedConfig, check_estimator_used,
+                                  load_config)
 from adl_slew.core.plant import modal_model
 from adl_slew.command import run_command
 from adl_slew.core.simulate import simulate, table_row
@@ -113,14 +115,6 @@ def _plot_feasibility(path: str, trigger_fraction: float, mark_ratio: float) -> 
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def check_estimator_used(controller: str, estimator: str | None) -> None:
-    """Refuse ``--estimator`` with a controller that uses no estimator (only ADL does), so
-    that an option is never ignored silently."""
-    if estimator is not None and controller != 'adl':
-        raise ValueError(f'--estimator = {estimator!r} is not used by --controller = '
-                         f'{controller!r}; only adl uses an estimator (leave --estimator out)')
 
 
 def cmd_simulate(args) -> int:
@@ -295,7 +289,7 @@ def plot_sweep(path: Path, rows) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='adl-slew', description=__doc__.splitlines()[0])
+    parser = command.ArgumentParser(prog='adl-slew', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', required=True)
 
     def common(p, plant=True):

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from adl_slew import command
 from adl_slew.core.metrics import worst
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import SimulationResult
@@ -505,7 +506,7 @@ def compare(inputs, out: str | None = None, config: str | None = None,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = command.ArgumentParser(
         prog='adl-slew compare',
         description="The paper's Table 2 and Figs 8-18 from recorded runs (MCAP), no ROS "
         'needed.')
