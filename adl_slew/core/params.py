@@ -463,8 +463,9 @@ def load_config(path: str | os.PathLike | None = None, *more: str | os.PathLike
     FileNotFoundError
         If a file does not exist (the message names it).
     ValueError
-        If a parameter is unknown or out of range (the message names it, its value and the
-        allowed range).
+        If a file is not valid YAML or not a parameter file, a parameter is unknown or out of
+        range (the message names it, its value and the allowed range), or the first file
+        lacks a :data:`REQUIRED` value (the message names every one missing).
     """
     path = Path(path) if path is not None else default_config_path()
     params = _read_params(path)
