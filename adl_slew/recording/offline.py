@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adl_slew import contract
+from adl_slew import command, contract
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.maneuver import run_estimates
 from adl_slew.core.params import TestbedConfig, check_choice, load_config
@@ -272,8 +272,8 @@ def estimate_recording(path, estimator: str | None = None, config: str | None = 
         the same estimator gives bit-identical omega_1 and omega_2).
     """
     path = check_mcap_file(path, 'FILE')
-    info, cfg, plant = run_config(path, config)
     rec = read_recording(path)
+    info, cfg, plant = run_config(path, config)
     maneuver = recorded_maneuver(rec, cfg)
     name = estimator or (info.estimator if info is not None else None)
     if name is None:
@@ -356,7 +356,7 @@ def _print_estimates(out: dict) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = command.ArgumentParser(
         prog='adl-slew estimate',
         description='Re-run a frequency estimator on a recorded run (MCAP) with the live '
         'windows (t* and the refinements) and show it beside the live estimate.')

@@ -12,7 +12,7 @@ import sys
 
 import yaml
 
-from adl_slew.core.params import load_config
+from adl_slew.core.params import load_config, required_names
 
 from adl_slew import contract
 from adl_slew.nodes.adl_controller import AdlControllerNode
@@ -27,22 +27,34 @@ NODE_CLASSES = (PlantSim, SensorPublisher, EtfeEstimator, AdlControllerNode, Rec
 #: How each topic's fields carry the signals (units in brackets).
 FIELD_MAPPING = {
     contract.DAQ_RAW.name: (
-        'raw DAQ channels, not joints: `name = [hub_encoder_counts, root_gauge_v]`, '
-        '`position = [encoder reading [counts] (an integer in a float64), bridge voltage at '
-        'the ADC output [V]]`; `velocity`, `effort` empty'),
+        'raw DAQ channels, not joints: `name = [hub_encoder_counts, root_gauge_v, '
+        'hub_torque_n_m]`, `position = [encoder reading [counts] (an integer in a float64), '
+        'bridge voltage at the ADC output [V], torque the driver applied from this sample on '
+        '[N m]]`; `velocity`, `effort` empty (a DAQ without the torque channel: NaN)'),
     contract.GROUND_TRUTH.name: (
         '`name = [hub_joint, beam_root_joint]`; `position[0]` true hub angle [rad], '
         '`velocity[0]` true hub rate [rad/s], `effort[0]` torque applied by the motor over '
-        'the sample (after saturation and watchdog) [N m], `effort[1]` true root bending '
+        'the sample (after saturation) [N m], `effort[1]` true root bending '
         'moment [N m]; the beam root has no position/velocity of its own (NaN)'),
     contract.MEASUREMENT.name: (
         '`name = [hub_joint, beam_root_joint]`; `position[0]` hub angle from the encoder '
         '[rad], `velocity[0]` hub rate from the Savitzky-Golay differentiator [rad/s], '
-        '`effort[1]` calibrated root bending moment [N m]; `effort[0]` NaN (not measured), '
-        'beam root position/velocity NaN. The bridge voltage [V] is `daq/raw` position[1]'),
-    contract.TORQUE_COMMAND.name: (
-        '`wrench.torque.z` torque about the slew axis [N m], frame `hub`; force and torque '
-        'x, y zero; the stamp is the time of the sample the command is for'),
+        '`effort[1]` calibrated root bending moment [N m]; `effort[0]` the torque the driver '
+        'reports it applied [N m]; beam root position/velocity NaN. The bridge voltage [V] '
+        'is `daq/raw` position[1]'),
+    contract.TORQUE_PLAN.name: (
+        'a time-stamped torque plan (revision): `header.stamp` = sample 0 of the maneuver '
+        'on the driver\'s clock, frame `hub`, `joint_names = [hub_joint]`; each point holds '
+        '`effort[0]` [N m] from `header.stamp + time_from_start` (a sample time) until the '
+        'next point; positions, velocities, accelerations empty; it replaces the plan from '
+        'its first point on; the last point is 0 N m (complete plan)'),
+    contract.FINAL_UNTIL.name: (
+        'lockstep only: samples stamped before this time are final in the plan (the plant '
+        'runs up to there)'),
+    contract.PLAN_EVENTS.name: (
+        'one status `driver/plan_events` per revision received: `first_sample`, '
+        '`arrival_sample` (the next sample to execute), `late_samples`, `refused` (the '
+        'reason or null); level OK, WARN (late) or ERROR (refused)'),
     contract.ESTIMATE.name: (
         'one status `estimate`, level OK (or ERROR with the core\'s message, so that the '
         'controller need not wait); values (JSON): `estimator`, `omega_1_rad_s`, '
@@ -60,14 +72,15 @@ FIELD_MAPPING = {
         'incl. the residual window, once known), and the core `ControllerStatus` fields '
         '`phase`, `sample`, `switch_times_s`, `dl_ratio`, `a3_ratio`, `omega_1_rad_s` (in '
         'use), `t_star_s`, `flags`, `finished`, `end_time_s`, and '
-        '`estimates_applied_omega_1_rad_s`, and `inputs` (counters of missing, older, '
-        'stale, rejected and filled samples, non-finite commands, clock jumps back); '
+        '`estimates_applied_omega_1_rad_s`, `inputs` (counters of missing, older, '
+        'stale, rejected and filled samples, late estimates, clock jumps back) and `plan` '
+        '(`revisions` published, `plans_made`, `plan_invalid`); '
         'published whenever anything but `sample` changes'),
     contract.DIAGNOSTICS.name: (
         'one status per node, named by the node: `publisher <topic>` and `subscription '
         '<topic>` = matched endpoints (readiness), `sample_rate_hz` (checked across nodes '
-        'by the bringup), plus node values (plant: `mode`, `watchdog_tripped`, '
-        '`watchdog_trips`, `commands_rejected`, `injected`; sensor_publisher and '
+        'by the bringup), plus node values (plant: `mode`, `plan` (revisions, late, '
+        'late_samples, refused, stops), `injected`; sensor_publisher and '
         'etfe_estimator: `input <counter>`, `rejected <reason>`, `frozen`, `published`, '
         '`injected`, `time_jumps_backward`; recorder: `count <topic>`, '
         '`last_status_state`); published when they change, at most at 20 Hz'),
@@ -76,7 +89,8 @@ FIELD_MAPPING = {
 
 QOS_TEXT = {'stream': f'reliable, volatile, keep last {contract.STREAM_DEPTH}',
             'latched': 'reliable, transient local, keep last 1',
-            'clock': 'best effort, volatile, keep last 1'}
+            'clock': 'best effort, volatile, keep last 1',
+            'plan': f'reliable, volatile, keep last {contract.QOS["plan"].depth}'}
 
 
 def _row(*cells) -> str:
@@ -109,8 +123,12 @@ def markdown() -> str:
         'a lost sample, the rate differentiator needs consecutive samples, and a reliable '
         'keep-last writer drops samples a slow reader has not acknowledged; latest values '
         '(estimate, status, diagnostics) are transient local, depth 1 (REP 2003).',
-        '- A lab replaces `plant_sim` by its DAQ driver: publish `daq/raw` as below, take '
-        '`torque_command` (hold the last command; zero it when commands stop).',
+        '- A lab replaces `plant_sim` by its DAQ driver: publish `daq/raw` as below (with '
+        'the applied torque), execute `torque_plan` on its own sample clock (the torque of '
+        'sample k is the plan\'s value at k; a revision arriving after its first sample '
+        'applies from the next one, counted; a plan with a non-finite torque, one above the '
+        'driver\'s limit or one not ending at 0 refused whole), report each revision on '
+        '`driver/plan_events`, and offer `~/stop` (torque zero at once).',
         '- Parameters: `--ros-args --params-file config/table1.yaml --params-file '
         'config/testbed.yaml`; the core groups map onto `adl_slew.core.params` and are '
         'validated there (a bad value is refused with the core\'s message; a node started '
@@ -165,12 +183,15 @@ def _node_section(cls) -> list:
         lines.append(_row(f'`{p.name}`', _type_name(p.default), f'`{p.default!r}`',
                           f'`{configured!r}`', p.description, p.constraints,
                           'no' if p.read_only else 'yes'))
+    required = set(required_names(cls.groups))
     for pname, default, type_name, text, rule in core_parameter_table(cls.groups):
         live = pname.split('.')[0] in LIVE_GROUPS or pname in LIVE_PARAMETERS
         group, _, key = pname.partition('.')
-        lines.append(_row(f'`{pname}`', _type_name(default), f'`{default!r}`',
+        lines.append(_row(f'`{pname}`', _type_name(default),
+                          'required' if pname in required else f'`{default!r}`',
                           f'`{scenario[group][key]!r}`', text, rule, 'yes' if live else 'no'))
-    lines += ['', '"default" is the code\'s, "config" the value `config/table1.yaml` and '
+    lines += ['', '"default" is the code\'s ("required": none, the node exits with status 2 '
+              'naming it), "config" the value `config/table1.yaml` and '
               '`config/testbed.yaml` give.' if cls.own_parameters or cls.groups else '', '']
     return lines
 

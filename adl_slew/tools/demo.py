@@ -19,6 +19,8 @@ from adl_slew.tools.runs import RUNS
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='adl-slew demo', description=__doc__.split('\n')[0])
     parser.add_argument('--out', default='out/demo', help='output directory (default %(default)s)')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace the recordings and figures of an earlier demo in OUT')
     parser.add_argument('--only', nargs='+', metavar='LABEL',
                         choices=[run.label for run in RUNS], help='run only these')
     parser.add_argument('bringup_args', nargs=argparse.REMAINDER,
@@ -30,12 +32,13 @@ def main(argv=None) -> int:
     """Entry point of ``adl-slew demo``; the exit status of the first failing step, else 0."""
     args = build_parser().parse_args(argv)
     extra = [a for a in args.bringup_args if a != '--']
+    overwrite = ['--overwrite'] if args.overwrite else []
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = [run for run in RUNS if not args.only or run.label in args.only]
     for run in runs:
-        argv_run = run.bringup_arguments() + ['--record', str(out / f'{run.label}.mcap'),
-                                              '--json'] + extra
+        argv_run = (run.bringup_arguments() + ['--record', str(out / f'{run.label}.mcap'),
+                                               '--json'] + overwrite + extra)
         print(f'== {run.label}: adl-slew bringup {" ".join(argv_run)}', flush=True)
         with open(out / f'{run.label}.json', 'w') as summary:
             status = subprocess.run([sys.executable, '-m', 'adl_slew.graph.bringup', *argv_run],
@@ -46,7 +49,8 @@ def main(argv=None) -> int:
             return status
     from adl_slew.tools import compare
 
-    return compare.main([str(out / f'{run.label}.mcap') for run in runs] + ['--out', str(out)])
+    return compare.main([str(out / f'{run.label}.mcap') for run in runs] + ['--out', str(out)]
+                        + overwrite)
 
 
 if __name__ == '__main__':
