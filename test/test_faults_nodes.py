@@ -36,7 +36,7 @@ def test_sensor_publisher_holds_bad_gauge_readings_and_counts_gaps(context):
         samples = [(k, 0.001 * gain) for k in range(5)] + [(5, math.nan), (6, 0.2 * gain),
                                                            (9, 0.001 * gain)]
         for k, volts in samples:
-            node._on_raw(contract.daq_raw_cdr(k * 1_000_000, 0, volts))
+            node._on_raw(contract.daq_raw_cdr(k * 1_000_000, 0, volts, 0.0))
         moments = [conversions.read_joint_state_values_cdr(m)[3] for m in sent]
         assert len(moments) == 8
         assert all(abs(m - 0.001) <= lsb / gain for m in moments)  # NaN and spike held
@@ -87,8 +87,8 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
     executor = EventsExecutor(context=context)
     executor.add_node(node)
     executor.add_node(clock_node)
-    commands = []
-    node._cmd_pub.publish = commands.append
+    plans = []
+    node._plan_pub.publish = plans.append
 
     def spin_until(cond, what, timeout_s=20.0):
         deadline = time.monotonic() + timeout_s
@@ -106,21 +106,22 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
         clock(base)
         spin_until(lambda: node.get_clock().now().nanoseconds == base, 'sim time')
         node._on_start(None, type('R', (), {})())
-        meas = [contract.joint_state_values_cdr(base + k * ms, 0.0, 0.0, 0.001)
+        node._on_measurement(contract.joint_state_values_cdr(base, 0.0, 0.0, 0.001, 0.0))
+        assert node.state == 'running'  # the plan starts lead + 2 samples after this one
+        origin = base + (node.run.lead + 2) * ms
+        meas = [contract.joint_state_values_cdr(origin + k * ms, 0.0, 0.0, 0.001, 0.15)
                 for k in range(6)]
-        node._on_measurement(meas[0])  # starts the run: sample 0 at base + 1 ms
-        assert node.state == 'running'
-        for k in (1, 3):  # sample 2 is lost
+        for k in (0, 2):  # sample 1 is lost
             node._on_measurement(meas[k])
-        node._on_measurement(contract.joint_state_values_cdr(base + 4 * ms, 0.0, 0.0,
-                                                             math.nan))
+        node._on_measurement(contract.joint_state_values_cdr(origin + 3 * ms, 0.0, 0.0,
+                                                             math.nan, 0.15))
         run = node.run
         assert run.k_observed == 4 and run.filled == 1  # samples 0..3, 1 filled
         assert run.guard.counts['non_finite'] == 1
         # A stale sample (1 s old against the clock) is ignored.
         clock(base + 1000 * ms)
         spin_until(lambda: node.get_clock().now().nanoseconds == base + 1000 * ms, 'sim time')
-        node._on_measurement(meas[5])
+        node._on_measurement(meas[4])
         assert run.tracker.counts['stale'] == 1 and run.k_observed == 4
         # The clock jumps back: counted, flagged.
         clock(base)
@@ -129,8 +130,11 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
         for flag in ('measurements_missing', 'measurements_rejected', 'measurements_stale',
                      'time_jump_backward'):
             assert flag in flags
-        torques = [conversions.read_command_cdr(c)[1] for c in commands]
-        assert len(torques) == run.k_commanded == 5 and all(math.isfinite(t) for t in torques)
+        # The complete plan went out at the start (bang-bang is open loop: one plan).
+        assert len(plans) == 1
+        stamp, _, names, points = contract.read_plan_cdr(plans[0])
+        assert stamp == origin and names == [contract.HUB_JOINT]
+        assert [e for _, (e,) in points][-1] == 0.0 and 0.14 < points[0][1][0] <= 0.15
     finally:
         executor.remove_node(node)
         executor.remove_node(clock_node)

@@ -16,7 +16,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'table1.yaml'
 
 @pytest.mark.parametrize('executable, parameter, value, message', [
     ('plant_sim', 'plant.beam_length_m', '-1.0', 'allowed range (0.0, 100.0]'),
-    ('plant_sim', 'command_timeout_s', '0.0', 'allowed range (0.0, 10.0]'),
+    ('plant_sim', 'clock_period_s', '-1.0', 'allowed range [0.0, 1.0]'),
     ('sensor_publisher', 'sensors.adc_bits', '64', 'allowed range [2, 32]'),
     ('etfe_estimator', 'estimator.name', 'fft', "choose one of ['etfe', 'model_fit']"),
     ('adl_controller', 'controller_name', 'pid', 'choose one of'),

@@ -100,11 +100,16 @@ def test_rosbags_reads_every_topic_with_its_type(runs):
         for connection, _, raw in reader.messages():
             msg = store.deserialize_cdr(raw, connection.msgtype)
             decoded.setdefault(connection.topic, []).append(msg)
-    for topic in ('/daq/raw', '/ground_truth/joint_states', '/sensors/joint_states',
-                  '/torque_command'):
+    for topic in ('/daq/raw', '/ground_truth/joint_states', '/sensors/joint_states'):
         assert len(decoded[topic]) == n, topic
-    assert decoded['/torque_command'][7].wrench.torque.z == result.torque_n_m[7]
-    assert decoded['/torque_command'][7].header.frame_id == 'hub'
+    plan, = decoded['/torque_plan']
+    assert plan.header.frame_id == 'hub' and list(plan.joint_names) == ['hub_joint']
+    times = [p.time_from_start.sec * 10 ** 9 + p.time_from_start.nanosec for p in plan.points]
+    held = np.array([plan.points[np.searchsorted(times, k * 1_000_000, side='right') - 1]
+                     .effort[0] for k in range(n)])
+    np.testing.assert_array_equal(held, result.torque_n_m)
+    assert decoded['/sensors/joint_states'][7].effort[0] == result.torque_n_m[7]
+    assert decoded['/daq/raw'][7].position[2] == result.torque_n_m[7]
     truth = decoded['/ground_truth/joint_states'][100]
     assert list(truth.name) == ['hub_joint', 'beam_root_joint']
     assert truth.effort[1] == result.root_moment_n_m[100]
