@@ -1,19 +1,21 @@
 """The fault matrix through the real node processes (``adl-slew faults``' runner), kept lean
 for two cores: the deterministic lockstep faults (estimator dead, estimate late, NaN and
 spikes, frozen gauge), the bad-input refusals, and in real time the killed controller and
-5 % sensor loss, asserted on what does not depend on the load (detection, zero torque in the
-end, no crash); the killed recorder is in test_recording.py. The timing figures come from
-``adl-slew faults``, not from assertions."""
+5 % sensor loss, asserted on what does not depend on the load (detection, the last
+plan finishing the slew, no crash); the killed recorder is in test_recording.py. The timing
+figures come from ``adl-slew faults``, not from assertions."""
 import pytest
 
 pytest.importorskip('rclpy')
 pytest.importorskip('mcap_ros2')
 
+from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.graph import fault_matrix as faults  # noqa: E402
 from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 BY_NAME = {f.name: f for f in faults.FAULTS}
+CFG = load_config()
 
 
 @pytest.fixture(scope='module', autouse=True)
@@ -89,17 +91,19 @@ def test_bad_input_is_refused_by_name_and_leaves_no_process(name, tmp_path):
     assert row['detected'], row
 
 
-def test_a_killed_controller_leaves_the_plant_at_zero_torque(tmp_path):
-    # Real time (the watchdog is a wall-clock one). Asserted: the fault is seen and the torque
-    # is zero from 0.1 s after the kill to the end; how soon (the 10 ms goal) depends on the
-    # machine's load and is measured by `adl-slew faults`, not asserted.
+def test_a_killed_controller_leaves_a_plan_that_finishes_the_slew(tmp_path):
+    # Real time, the controller killed in the hold: the driver goes on with the last plan it
+    # has, which is complete. Asserted on the recorded ground truth: the torque is zero at
+    # the end and the hub came to rest near theta_f; nothing on how soon anything happened.
     from adl_slew.recording.mcap_files import read_recording
 
     row = faults.run_fault(BY_NAME['controller_dead'], tmp_path)
     assert row['detected'] and row['killed_ns'] is not None, row
     truth = read_recording(tmp_path / 'controller_dead.mcap').ground_truth
-    late = truth['stamp_ns'] >= row['killed_ns'] + 100_000_000
-    assert late.sum() > 100 and not truth['torque_n_m'][late].any()
+    late = truth['stamp_ns'] >= row['killed_ns']
+    assert late.sum() > 100 and truth['torque_n_m'][late].any()  # it went on after the kill
+    assert not truth['torque_n_m'][-100:].any()
+    assert abs(truth['hub_angle_rad'][-1] - CFG.maneuver.slew_angle_rad) < 0.05
     assert node_pids(DOMAIN_ID) == []  # the bringup stopped the others
 
 

@@ -116,8 +116,13 @@ def test_recorded_ground_truth_equals_the_offline_run(runs, offline, name):
     meas = rec.measurement['root_moment_n_m'][:n]
     lsb_n_m = 10.0 / 4096 / CFG.sensors.gauge_gain_v_per_n_m
     assert np.abs(meas - ref.measured.root_moment_n_m).max() <= lsb_n_m
-    np.testing.assert_array_equal(rec.command['torque_n_m'], ref.torque_n_m)
+    # The applied torque the measurements carry is the plan's, sample for sample.
+    np.testing.assert_array_equal(rec.command['torque_n_m'][:n], ref.torque_n_m)
     assert rec.status[-1]['state'] == 'done' and rec.status[-1]['samples'] == n
+    # Every revision reached the driver before its first sample (lockstep: by design).
+    assert rec.plan_events and all(e['late_samples'] == 0 and e['refused'] is None
+                                   for e in rec.plan_events)
+    assert len(rec.plans) == (1 if name != 'adl' else rec.status[-1]['plan']['revisions'])
 
 
 @pytest.mark.parametrize('name', CONTROLLERS)
@@ -132,7 +137,9 @@ def test_recording_reads_with_rosbags(runs, name):
             '/daq/raw': 'sensor_msgs/msg/JointState',
             '/ground_truth/joint_states': 'sensor_msgs/msg/JointState',
             '/sensors/joint_states': 'sensor_msgs/msg/JointState',
-            '/torque_command': 'geometry_msgs/msg/WrenchStamped',
+            '/torque_plan': 'trajectory_msgs/msg/JointTrajectory',
+            '/torque_plan/final_until': 'builtin_interfaces/msg/Time',
+            '/driver/plan_events': 'diagnostic_msgs/msg/DiagnosticArray',
             '/estimate': 'diagnostic_msgs/msg/DiagnosticArray',
             '/estimate/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
             '/controller/status': 'diagnostic_msgs/msg/DiagnosticArray',
@@ -140,7 +147,6 @@ def test_recording_reads_with_rosbags(runs, name):
         counts = {c.topic: c.msgcount for c in bag.connections}
         samples = round((summary_of(runs, name)['maneuver_time_s']
                          + CFG.maneuver.residual_window_s) * CFG.maneuver.sample_rate_hz)
-        assert counts['/torque_command'] == samples
         assert counts['/ground_truth/joint_states'] == samples
         assert counts['/daq/raw'] >= samples
         connection = next(c for c in bag.connections if c.topic == '/sensors/joint_states')
@@ -194,12 +200,12 @@ def test_killed_bringup_takes_its_nodes_along(tmp_path):
 
 def test_failing_node_is_named(tmp_path):
     bad = tmp_path / 'bad.yaml'
-    bad.write_text('plant_sim:\n  ros__parameters:\n    command_timeout_s: -1.0\n')
+    bad.write_text('plant_sim:\n  ros__parameters:\n    clock_period_s: -1.0\n')
     done = subprocess.run(bringup_cmd('--controller', 'bang_bang', '--params-file', str(bad)),
                           env=ENV, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 1, done.stderr
     assert 'plant_sim exited with code 2' in done.stderr
-    assert 'command_timeout_s = -1.0 is out of range' in done.stderr
+    assert 'clock_period_s = -1.0 is out of range' in done.stderr
     assert node_processes() == []
 
 

@@ -107,11 +107,11 @@ def test_every_message_decodes_with_rosbags_and_none_is_lost(lockstep):
     assert n == round((summary['maneuver_time_s'] + CFG.maneuver.residual_window_s)
                       * CFG.maneuver.sample_rate_hz)
     grid = np.arange(n, dtype=np.int64) * 1_000_000
-    # Lockstep: the controller commands samples 0..n-1, the plant steps once per command
-    # (ground truth of each) and reads the DAQ once more (sample n); the sensor node
-    # republishes every reading. Each stream is complete, once per sample, in order.
-    for topic, samples in (('/torque_command', n), ('/ground_truth/joint_states', n),
-                           ('/daq/raw', n + 1), ('/sensors/joint_states', n + 1)):
+    # Lockstep: the plant executes samples 0..n-1 (as far as the plan is final: the end of
+    # the residual window), with the DAQ reading and the ground truth of each; the sensor
+    # node republishes every reading. Each stream is complete, once per sample, in order.
+    for topic, samples in (('/ground_truth/joint_states', n), ('/daq/raw', n),
+                           ('/sensors/joint_states', n)):
         np.testing.assert_array_equal(np.sort(stamps[topic]), np.arange(samples) * 1_000_000,
                                       err_msg=topic)
         assert counts[topic] == samples, topic

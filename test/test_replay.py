@@ -26,7 +26,7 @@ ENV = ros_environment(domain_id=DOMAIN_ID)
 CFG = load_config()
 SEED = 3
 TIMEOUT_S = 300
-ESTIMATOR_INPUTS = ('/torque_command', '/sensors/joint_states', '/controller/status')
+ESTIMATOR_INPUTS = ('/sensors/joint_states', '/controller/status')
 
 
 @pytest.fixture(scope='module')
@@ -61,7 +61,7 @@ def test_bad_input_is_refused_naming_it(live, tmp_path, capsys):
     cases = [([str(tmp_path / 'missing.mcap')], 'no such file'),
              ([str(path), '--rate', '0'], 'rate = 0.0 is not allowed'),
              ([str(path), '--rate', '-2'], 'rate = -2.0 is not allowed'),
-             ([str(path), '--topics', '/torque_command', 'nope'],
+             ([str(path), '--topics', '/sensors/joint_states', 'nope'],
               '--topics /nope is not allowed: not in adl.mcap'),
              ([str(path), '--start-offset', '-1'], 'start_offset = -1.0 is not allowed')]
     not_mcap = tmp_path / 'text.mcap'
@@ -75,19 +75,20 @@ def test_bad_input_is_refused_naming_it(live, tmp_path, capsys):
 
 def test_read_bag_orders_filters_and_offsets(live):
     path, _ = live
-    channels, messages, first = replay.read_bag(path, ['torque_command', '/controller/status'])
-    assert set(channels) == {'/torque_command', '/controller/status'}
+    channels, messages, first = replay.read_bag(path, ['sensors/joint_states',
+                                                       '/controller/status'])
+    assert set(channels) == {'/sensors/joint_states', '/controller/status'}
     times = [m[0] for m in messages]
     assert times == sorted(times) and times[0] >= first
     rec = read_recording(path)
-    assert channels['/torque_command'].count == rec.counts['/torque_command']
-    assert channels['/torque_command'].qos['reliability'] == 'reliable'
-    assert channels['/torque_command'].qos['durability'] == 'volatile'
+    assert channels['/sensors/joint_states'].count == rec.counts['/sensors/joint_states']
+    assert channels['/sensors/joint_states'].qos['reliability'] == 'reliable'
+    assert channels['/sensors/joint_states'].qos['durability'] == 'volatile'
     assert channels['/controller/status'].qos['durability'] == 'transient_local'
-    assert channels['/torque_command'].type_name == 'geometry_msgs/msg/WrenchStamped'
-    _, later, _ = replay.read_bag(path, ['torque_command'], start_offset_s=1.0)
+    assert channels['/sensors/joint_states'].type_name == 'sensor_msgs/msg/JointState'
+    _, later, _ = replay.read_bag(path, ['sensors/joint_states'], start_offset_s=1.0)
     assert later and all(m[0] >= first + 1_000_000_000 for m in later)
-    assert len(later) < channels['/torque_command'].count
+    assert len(later) < channels['/sensors/joint_states'].count
 
 
 # ----------------------------------------------------------------------------- graph
@@ -181,13 +182,13 @@ def test_ctrl_c_stops_a_replay_cleanly(live):
     listener = _EstimateListener()
     player = subprocess.Popen(
         [sys.executable, '-m', 'adl_slew.graph.replay', str(path), '--rate', '0.05', '--topics',
-         '/torque_command'],
+         '/sensors/joint_states'],
         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True)
     try:
         deadline = time.monotonic() + TIMEOUT_S
         # Its publisher is in the graph: it is replaying (its signal handler is set before).
-        while listener.node.count_publishers('/torque_command') == 0:
+        while listener.node.count_publishers('/sensors/joint_states') == 0:
             listener.spin()
             assert player.poll() is None, player.communicate()
             assert time.monotonic() < deadline

@@ -9,12 +9,12 @@ recorder was killed) and the command's exit status, never from the nodes' logs:
 - detected: the flag or counter that shows the fault in ``controller/status`` or in a node's
   ``diagnostics`` (both recorded), or for bad input a non-zero exit with a message that names
   the parameter, and no node process left;
-- reaction time: fault specific (fallback: t2 - t*; watchdog: first zero-torque sample after
-  the last command; recorder: recorded data lost before the kill);
+- reaction time: fault specific (fallback: t2 - t*; recorder: recorded data lost before the
+  kill);
 - max root moment / allowable over the maneuver (true moment, ground truth), and the
   no-fault figure of the same mode for comparison;
-- torque after the fault: the largest applied torque from 10 ms after the last command on
-  (controller killed);
+- controller killed: the driver goes on with the last plan, which is complete: the torque
+  after the plan's end (zero) and the hub angle at the end against theta_f;
 - messages recorded vs expected in the maneuver (one per sample on the 1 kHz streams), and
   what the nodes report as published/injected.
 
@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-#: Margin the watchdog goal allows between the last command and zero torque [s].
-WATCHDOG_GOAL_S = 0.010
+#: A slew the last plan finished ends within this of theta_f [rad] (3 deg).
+FINISHED_ANGLE_RAD = 0.05
 #: Recorded data a killed recorder may lose [s].
 RECORDER_LOSS_GOAL_S = 0.2
 
@@ -100,7 +100,7 @@ FAULTS = (
     Fault('estimate_late_realtime', '2. estimator publishes 50 ms late (real time)',
           'realtime', params={'etfe_estimator': {'fault_publish_delay_s': 0.05}}),
     Fault('controller_dead', '3. controller killed in the hold phase (real time)', 'realtime',
-          kill=('adl_controller', 'hold', 1.0)),
+          kill=('adl_controller', 'hold', 5.0)),
     Fault('sensor_loss', '4. 5 % loss on daq/raw and 5 % on sensors/joint_states (real time)',
           'realtime', params=_SENSOR_LOSS),
     Fault('bad_values', '5. NaN and spikes: 1 % each on daq/raw, 0.5 % each on '
@@ -326,7 +326,7 @@ def evaluate(fault: Fault, record: Path, killed_ns: int | None) -> dict:
     sensors = diag.get('sensor_publisher', {})
     plant = diag.get('plant_sim', {})
     row['reported'] = {'plant_injected': plant.get('injected'),
-                       'watchdog_trips': plant.get('watchdog_trips'),
+                       'plan': plant.get('plan'),
                        'sensor_rejected': {k: v for k, v in sensors.items()
                                            if k.startswith('rejected ')},
                        'sensor_input_missing': sensors.get('input missing'),
@@ -335,11 +335,13 @@ def evaluate(fault: Fault, record: Path, killed_ns: int | None) -> dict:
                        'estimator': {k: v for k, v in diag.get('etfe_estimator', {}).items()
                                      if k.startswith(('input ', 'rejected ', 'filled'))}}
     row['finite_commands'] = bool(np.all(np.isfinite(rec.command['torque_n_m'])))
-    row.update(_judge(fault, row, rec, last, start, killed_ns, recovered, rate))
+    row.update(_judge(fault, row, rec, last, start, killed_ns, recovered, rate,
+                      cfg.maneuver.slew_angle_rad))
     return row
 
 
-def _judge(fault, row, rec, last, start, killed_ns, recovered, rate) -> dict:
+def _judge(fault, row, rec, last, start, killed_ns, recovered, rate,
+           slew_angle_rad: float) -> dict:
     """detected, reaction time and the fault-specific figures."""
     flags = row['flags']
     t_star = last.get('t_star_s')
@@ -350,7 +352,7 @@ def _judge(fault, row, rec, last, start, killed_ns, recovered, rate) -> dict:
     name = fault.name
     if name.startswith('baseline'):
         out['detected'] = None
-        out['watchdog_false_trips'] = row['reported']['watchdog_trips']
+        out['plan'] = row['reported']['plan']
     elif name.startswith('estimator_dead'):
         out['detected'] = 'fallback_model' in flags
         if t_star is not None and t2 is not None:
@@ -361,7 +363,7 @@ def _judge(fault, row, rec, last, start, killed_ns, recovered, rate) -> dict:
         if t_star is not None and t2 is not None:
             out['reaction_time_s'] = round(t2 - t_star, 4)
     elif name == 'controller_dead':
-        out.update(_watchdog(rec, row, killed_ns))
+        out.update(_finished_by_plan(rec, killed_ns, slew_angle_rad))
     elif name == 'sensor_loss':
         out['detected'] = bool(inputs.get('missing')) and 'measurements_missing' in flags
         out['t_star_s'] = t_star
@@ -379,27 +381,23 @@ def _judge(fault, row, rec, last, start, killed_ns, recovered, rate) -> dict:
     return out
 
 
-def _watchdog(rec, row, killed_ns) -> dict:
-    """Zero torque after the kill: delay, and the largest torque from 10 ms after the kill.
-
-    Real-time stamps are wall-clock times, so the ground truth is compared with the time of
-    the kill (the recorder, itself loaded, may have missed commands: they are not used).
-    """
+def _finished_by_plan(rec, killed_ns, slew_angle_rad: float) -> dict:
+    """After the controller's death: the torque at the end of the record and how close the
+    hub came to rest at theta_f under the last plan (real-time stamps are wall-clock times,
+    compared with the time of the kill)."""
     truth = rec.ground_truth
     if killed_ns is None or truth['stamp_ns'].size == 0:
         return {'detected': False}
     after = truth['stamp_ns'] >= killed_ns
-    applied, stamps = truth['torque_n_m'][after], truth['stamp_ns'][after]
-    zero = np.flatnonzero(applied == 0.0)
-    out = {'detected': bool(zero.size) and bool(row['reported']['watchdog_trips'])}
-    if zero.size:
-        out['reaction_time_s'] = round((int(stamps[zero[0]]) - killed_ns) / 1e9, 4)
-        late = stamps >= killed_ns + WATCHDOG_GOAL_S * 1e9
-        out['torque_after_fault_n_m'] = (float(np.abs(applied[late]).max()) if late.any()
-                                         else 0.0)
-    before = truth['torque_n_m'][~after]
-    out['torque_at_kill_n_m'] = float(before[-1]) if before.size else None
-    return out
+    applied = truth['torque_n_m']
+    last = applied[-100:]
+    error = float(truth['hub_angle_rad'][-1] - slew_angle_rad)
+    before = applied[~after]
+    return {'detected': bool(after.any()) and not last.any()
+            and abs(error) <= FINISHED_ANGLE_RAD,
+            'torque_after_fault_n_m': float(np.abs(last).max()) if last.size else None,
+            'final_angle_error_rad': round(error, 5),
+            'torque_at_kill_n_m': float(before[-1]) if before.size else None}
 
 
 def _recorder_loss(rec, killed_ns, recovered) -> dict:
