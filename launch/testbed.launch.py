@@ -10,7 +10,7 @@ clock), ``seed``, ``plant_ei_scale`` and ``plant_tip_mass_kg`` (the simulated pl
 ``config/table1.yaml``). The per-node parameters are computed by
 ``adl_slew.graph.bringup.node_overrides``, the function the bringup uses, so both start the same
 graph. In a lab, leave out ``plant_sim`` (``use_plant_sim:=false``) and run the DAQ driver
-that publishes ``daq/raw`` and takes ``torque_command`` (see docs/topic_contract.md).
+that publishes ``daq/raw`` and executes ``torque_plan`` (see docs/topic_contract.md).
 
 The recorder writes what produced the run into the file (the ``adl_slew.run`` record): with
 ``plant_sim`` the launch file gives it all (``run_info``, as the bringup does, source ``ros2

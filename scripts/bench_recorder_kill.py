@@ -6,7 +6,7 @@ wall clock) minus the last recovered stamp of the plant's streams (``daq/raw``,
 ``ground_truth/joint_states``): everything the plant had produced and the file lacks,
 transport lag included. Also shown: the kill time minus the last recovered log time (what the
 recorder had received and lost), and the lag of the last recovered stamp of the downstream
-streams (``sensors/joint_states``, ``torque_command``; these also lag by their nodes' own
+streams (``sensors/joint_states``, ``driver/plan_events``; these also lag by their nodes' own
 delay on a loaded machine). Prints min / median / max over the kills and one JSON line.
 
     AMENT_PREFIX_PATH=$VIRTUAL_ENV ROS_DOMAIN_ID=53 python scripts/bench_recorder_kill.py \

@@ -99,8 +99,9 @@ def test_every_message_decodes_with_rosbags_and_none_is_lost(lockstep):
         counts = {c.topic: c.msgcount for c in bag.connections}
         for connection, _, raw in bag.messages():
             msg = store.deserialize_cdr(raw, connection.msgtype)
+            stamp = msg.header.stamp if hasattr(msg, 'header') else msg  # final_until: a Time
             stamps.setdefault(connection.topic, []).append(
-                msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+                stamp.sec * 1_000_000_000 + stamp.nanosec)
     assert {t: len(s) for t, s in stamps.items()} == counts
     rec = read_recording(path)
     n = rec.status[-1]['samples']
