@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import dl
-from .estimators import FrequencyEstimate
+from .estimators import FrequencyEstimate, model_mismatch
 from .params import CONTROLLERS, TestbedConfig, check_choice
 from .plant import ModalModel
 from .sensors import Measurement
@@ -62,7 +62,9 @@ class ControllerStatus:
     flags : tuple of str
         Exceptional events: ``estimate_late``, ``estimate_rejected``, ``fallback_model``,
         ``no_trigger``, ``dl_capped``, ``a3_capped``, ``estimate_after_commit``,
-        ``estimate_refined``, ``estimate_early_ignored``, ``estimator_failed``, ``timeout``.
+        ``estimate_refined``, ``estimate_early_ignored``, ``estimator_failed``, ``timeout``,
+        ``model_mismatch`` (a refinement found the plant's static gain or mode ratio at odds
+        with the model beyond what the noise explains; its identified omega_1 is used).
     finished : bool
         True once the command is zero for good.
     end_time_s : float or None
@@ -359,6 +361,8 @@ class AdlController:
             elif self.omega is None:
                 self._commit(omega, self._dl_for(omega, estimate))
             else:
+                if model_mismatch(estimate, self.model):
+                    self._flag('model_mismatch')
                 self._refine(omega)
         if (self.omega is None and self.k2_deadline is not None
                 and self.sample >= self.k2_deadline):

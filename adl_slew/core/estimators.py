@@ -55,12 +55,13 @@ stiffness), ``rho_r`` and ``s_r`` are off and both estimators are biased, as is 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize_scalar
+from scipy.optimize import least_squares, minimize_scalar
 from scipy.signal import fftconvolve
 
 from .params import EstimatorParams, check_choice, check_range
@@ -78,6 +79,8 @@ _GRID_MIN_POINTS = 32
 _DIRECT_MAX_STEPS = 16
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
+# A reported ratio omega_2 / omega_1 this far from the model's means the free fit was taken.
+_RATIO_REPORT_TOL = 1e-7
 
 
 def _vector(name: str, value) -> np.ndarray:
@@ -466,8 +469,98 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
         'search_band_rad_s': (low, high),
         'grid_points': n_grid,
     }
-    return FrequencyEstimate('model_fit', omega_1, omega_1 * structure.omega_2_ratio, gain,
+    bound = FrequencyEstimate('model_fit', omega_1, omega_1 * structure.omega_2_ratio, gain,
+                              window.n_samples, diagnostics)
+    if 0 < params.free_fit_min_samples <= window.n_samples:
+        return _consistency_checked(bound, window, steps, structure, params,
+                                    float(np.sum(residual ** 2)) + _prior_cost(gain, gain_0,
+                                                                               weight))
+    return bound
+
+
+def _prior_cost(gain: float, gain_0: float, weight: float) -> float:
+    return 0.0 if math.isinf(weight) else weight * (gain - gain_0) ** 2
+
+
+def _with_ratio(structure: _Structure, ratio_2: float) -> _Structure:
+    """``structure`` with omega_2 / omega_1 = ``ratio_2`` (the other ratios kept)."""
+    ratios = structure.ratios.copy()
+    ratios[1] = ratio_2
+    return dataclasses.replace(structure, ratios=ratios)
+
+
+def _consistency_checked(bound: FrequencyEstimate, window: EstimationWindow, steps: np.ndarray,
+                         structure: _Structure, params: EstimatorParams, cost_bound: float
+                         ) -> FrequencyEstimate:
+    """The model-bound estimate, or the free fit when the data disagree with the model.
+
+    The free fit leaves the static gain without its prior and the ratio omega_2 / omega_1
+    unknown (the other ratios and the modal shares stay the model's: they move by less than
+    0.3 % for the mismatches of a lab, a tip payload, hub inertia or beam mass, while the gain
+    moves by up to 30 % and the ratio by up to 4 %). Its cost is at most the bound fit's; the
+    drop, in units of the noise variance, is a chi-square with 2 degrees of freedom when the
+    model is right. Above ``params.mismatch_chi2`` the free fit is returned, its ratio differing
+    from the model's (:func:`model_mismatch` reads that), with the diagnostics
+    ``model_mismatch``, ``chi2_drop``, ``gain_std_ratio`` and ``omega_2_ratio_std``.
+    """
+    sigma = window.noise_std_n_m
+    moment = window.moment_n_m
+    dt = window.dt_s
+
+    def fitted(x):
+        trial = _with_ratio(structure, x[1])
+        z, _ = _response(np.array([x[0]]), steps, dt, trial)
+        gain, _ = _profile(z, moment, 0.0, 0.0)
+        return gain[0] * z[0], gain[0]
+
+    def residual(x):
+        return moment - fitted(x)[0]
+
+    start = np.array([bound.omega_1_rad_s, structure.omega_2_ratio])
+    result = least_squares(residual, start, x_scale=start, method='lm', xtol=1e-10)
+    x = result.x
+    cost_free = float(result.fun @ result.fun)
+    drop = (cost_bound - cost_free) / sigma ** 2 if sigma > 0.0 else math.inf
+    model_fit_, gain = fitted(x)
+    # Covariance of (omega_1, ratio, gain) from the Jacobian of the fitted response.
+    steps_fd = 1e-6 * np.array([x[0], x[1], abs(gain)])
+    columns = []
+    for i in range(2):
+        shifted = x.copy()
+        shifted[i] += steps_fd[i]
+        columns.append((fitted(shifted)[0] - model_fit_) / steps_fd[i])
+    columns.append(model_fit_ / gain)
+    jac = np.stack(columns, axis=1)
+    with np.errstate(all='ignore'):
+        cov = sigma ** 2 * np.linalg.pinv(jac.T @ jac)
+    std = np.sqrt(np.abs(np.diag(cov)))
+    diagnostics = dict(bound.diagnostics)
+    diagnostics.update({'chi2_drop': float(drop), 'model_mismatch': bool(
+        drop > params.mismatch_chi2 and abs(x[1] / structure.omega_2_ratio - 1.0)
+        > _RATIO_REPORT_TOL), 'free_omega_1_rad_s': float(x[0]),
+        'free_omega_2_ratio': float(x[1]), 'free_gain_ratio': gain / structure.gain_n_m_per_n_m,
+        'gain_std_ratio': float(std[2] / structure.gain_n_m_per_n_m),
+        'omega_2_ratio_std': float(std[1])})
+    if not diagnostics['model_mismatch']:
+        return dataclasses.replace(bound, diagnostics=diagnostics)
+    diagnostics.update({'omega_1_std_rad_s': float(std[0]), 'gain_ratio': diagnostics[
+        'free_gain_ratio'], 'residual_rms_n_m': math.sqrt(cost_free / moment.size)})
+    return FrequencyEstimate('model_fit', float(x[0]), float(x[0] * x[1]), float(gain),
                              window.n_samples, diagnostics)
+
+
+def model_mismatch(estimate: FrequencyEstimate, model: ModalModel) -> bool:
+    """Whether ``estimate`` says the plant is not the model (its ratio is not the model's).
+
+    ``model_fit`` reports the model's ratio omega_2 / omega_1 (to rounding) unless its
+    consistency check found the data at odds with the model; the estimate's scalar fields,
+    which are all the node graph carries, thus hold the verdict.
+    """
+    omega = model.flexible_omega_rad_s
+    if omega.size < 2:
+        return False
+    ratio = estimate.omega_2_rad_s / estimate.omega_1_rad_s
+    return abs(ratio / float(omega[1] / omega[0]) - 1.0) > _RATIO_REPORT_TOL
 
 
 ESTIMATORS: dict[str, Callable[[EstimationWindow, ModalModel, EstimatorParams],

@@ -116,13 +116,43 @@ class PlantParams:
         _check_int('plant.n_modes', self.n_modes, 1, 40)
         check_range('plant.max_torque_n_m', self.max_torque_n_m, 0.0, 1e6, low_open=True)
 
-    def with_changes(self, ei_scale: float = 1.0, tip_mass_kg: float | None = None
+    def with_changes(self, ei_scale: float = 1.0, tip_mass_kg: float | None = None,
+                     tip_inertia_kg_m2: float | None = None, hub_inertia_scale: float = 1.0,
+                     beam_mass_scale: float = 1.0, damping_ratio: float | None = None
                      ) -> 'PlantParams':
-        """Return a copy with EI scaled by ``ei_scale`` and optionally another tip mass."""
+        """A copy of the plant with the mismatches a lab meets; every default is no change.
+
+        Used for the simulated plant only (the model the controllers assume stays as it is).
+        Each keyword is validated by name: a scale as ``plant_<keyword>``, an absolute value
+        by the copy's own validation (``plant.<field>``), each with its allowed range.
+
+        Parameters
+        ----------
+        ei_scale : float
+            Factor on the bending stiffness EI, in (0, 100] [-].
+        tip_mass_kg : float or None
+            Point mass at the tip (a payload, an accelerometer) [kg]; None keeps it.
+        tip_inertia_kg_m2 : float or None
+            Rotary inertia of that payload about its own centre [kg m^2]; None keeps it.
+        hub_inertia_scale : float
+            Factor on the hub inertia I_r, in (0, 100] [-].
+        beam_mass_scale : float
+            Factor on the beam mass per length rho, in (0, 100] [-].
+        damping_ratio : float or None
+            Modal damping ratio of every flexible mode, in [0, 0.5] [-]; None keeps it.
+        """
         check_range('plant_ei_scale', ei_scale, 0.0, 100.0, low_open=True)
-        changes = {'flexural_rigidity_n_m2': self.flexural_rigidity_n_m2 * ei_scale}
-        if tip_mass_kg is not None:
-            changes['tip_mass_kg'] = tip_mass_kg
+        check_range('plant_hub_inertia_scale', hub_inertia_scale, 0.0, 100.0, low_open=True)
+        check_range('plant_beam_mass_scale', beam_mass_scale, 0.0, 100.0, low_open=True)
+        changes = {'flexural_rigidity_n_m2': self.flexural_rigidity_n_m2 * ei_scale,
+                   'hub_inertia_kg_m2': self.hub_inertia_kg_m2 * hub_inertia_scale,
+                   'mass_per_length_kg_m': self.mass_per_length_kg_m * beam_mass_scale}
+        # The absolute values are checked by the copy's own validation (plant.<field>).
+        absolute = {'tip_mass_kg': tip_mass_kg, 'tip_inertia_kg_m2': tip_inertia_kg_m2,
+                    'damping_ratio': damping_ratio}
+        for name, value in absolute.items():
+            if value is not None:
+                changes[name] = value
         return dataclasses.replace(self, **changes)
 
 
@@ -301,6 +331,15 @@ class EstimatorParams:
         Time after t* of a last estimate on the window that now holds the whole first coast;
         too late to re-time t3, it sets omega_1 for t4..t8 (where a 1 % error leaves ~4 % of
         first-mode residual); 0 disables it [s].
+    free_fit_min_samples : int
+        ``model_fit`` on a window at least this long (the refinements) also fits the static
+        gain without its prior and the ratio omega_2 / omega_1, and reports them instead of
+        the model-bound fit when the data disagree with the model beyond what the noise
+        explains (``model_mismatch``); 0 never does [samples].
+    mismatch_chi2 : float
+        Threshold of that consistency check: the drop of the least-squares cost (in units
+        of the noise variance) from the model-bound fit to the free one, a chi-square with 2
+        degrees of freedom when the model is right (30: a false alarm rate of 3e-7) [-].
     """
 
     name: str = 'model_fit'
@@ -310,6 +349,8 @@ class EstimatorParams:
     gain_prior_ratio: float = 0.01
     refine_delay_s: float = 0.1
     refine_late_delay_s: float = 0.0
+    free_fit_min_samples: int = 0
+    mismatch_chi2: float = 30.0
 
     def __post_init__(self):
         check_choice('estimator.name', self.name, ESTIMATOR_NAMES)
@@ -320,6 +361,8 @@ class EstimatorParams:
         check_range('estimator.gain_prior_ratio', self.gain_prior_ratio, 0.0, 1e6)
         check_range('estimator.refine_delay_s', self.refine_delay_s, 0.0, 10.0)
         check_range('estimator.refine_late_delay_s', self.refine_late_delay_s, 0.0, 10.0)
+        _check_int('estimator.free_fit_min_samples', self.free_fit_min_samples, 0, 10 ** 7)
+        check_range('estimator.mismatch_chi2', self.mismatch_chi2, 0.0, 1e9, low_open=True)
         if 0.0 < self.refine_late_delay_s <= self.refine_delay_s:
             raise ValueError(f'estimator.refine_late_delay_s = {self.refine_late_delay_s!r} '
                              'is not allowed; allowed: 0 (off) or more than '

@@ -43,9 +43,21 @@ def _config(args) -> TestbedConfig:
     return load_config(args.config)
 
 
+#: ``--plant-<name>`` options: keyword of ``PlantParams.with_changes`` -> (default, help).
+PLANT_OPTIONS = {
+    'ei_scale': (1.0, 'scale the simulated plant EI (not the model) [-]'),
+    'tip_mass_kg': (None, 'tip mass of the simulated plant (not the model) [kg]'),
+    'tip_inertia_kg_m2': (None, 'rotary inertia of the tip payload of the simulated plant '
+                                'about its centre [kg m^2]'),
+    'hub_inertia_scale': (1.0, 'scale the simulated plant hub inertia [-]'),
+    'beam_mass_scale': (1.0, 'scale the simulated plant beam mass per length [-]'),
+    'damping_ratio': (None, 'modal damping ratio of the simulated plant [-]'),
+}
+
+
 def _plant(cfg: TestbedConfig, args):
-    return cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
-                                  tip_mass_kg=args.plant_tip_mass_kg)
+    return cfg.plant.with_changes(**{name: getattr(args, 'plant_' + name)
+                                     for name in PLANT_OPTIONS})
 
 
 def cmd_modes(args) -> int:
@@ -282,10 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p, plant=True):
         p.add_argument('--config', help='parameter YAML (default: config/table1.yaml)')
         if plant:
-            p.add_argument('--plant-ei-scale', type=float, default=1.0,
-                           help='scale the simulated plant EI (not the model) [-]')
-            p.add_argument('--plant-tip-mass-kg', type=float, default=None,
-                           help='tip mass of the simulated plant (not the model) [kg]')
+            for name, (default, text) in PLANT_OPTIONS.items():
+                p.add_argument('--plant-' + name.replace('_', '-'), type=float,
+                               default=default, help=text)
             p.add_argument('--seed', type=int, default=0, help='sensor noise seed')
 
     p = sub.add_parser('modes', help='modal frequencies and their ratio')
