@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import minimize_scalar
 from scipy.signal import fftconvolve
 
 from .params import EstimatorParams, check_choice, check_range
@@ -79,6 +79,8 @@ _GRID_MIN_POINTS = 32
 _DIRECT_MAX_STEPS = 16
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
+# Gauss-Newton tolerance of the free fit, relative; far below its noise (~0.2 % and ~1 %).
+_FREE_XTOL_RATIO = 1e-7
 # A reported ratio omega_2 / omega_1 this far from the model's means the free fit was taken.
 _RATIO_REPORT_TOL = 1e-7
 
@@ -489,6 +491,62 @@ def _with_ratio(structure: _Structure, ratio_2: float) -> _Structure:
     return dataclasses.replace(structure, ratios=ratios)
 
 
+def _mode_responses(omega_1_rad_s: float, steps: np.ndarray, dt_s: float,
+                    structure: _Structure) -> tuple[np.ndarray, np.ndarray]:
+    """Unit step responses of each mode under the held torque and their derivatives in the
+    mode's own frequency, shape (R, N) each (see :func:`_response`)."""
+    t = np.arange(steps.size) * dt_s
+    zeta = structure.damping_ratio
+    root = math.sqrt(1.0 - zeta ** 2)
+    wt = (omega_1_rad_s * structure.ratios)[:, None] * t  # (R, N)
+    decay = np.exp(-zeta * wt) if zeta > 0.0 else 1.0
+    cos, sin = np.cos(root * wt), np.sin(root * wt)
+    kernels = np.vstack([1.0 - decay * (cos + zeta / root * sin), t / root * decay * sin])
+    both = _superpose(kernels, steps)
+    return both[:structure.ratios.size], both[structure.ratios.size:]
+
+
+def _free_fit(omega_1_rad_s: float, ratio_2: float, gain: float, moment: np.ndarray,
+              steps: np.ndarray, dt_s: float, structure: _Structure, max_iter: int = 30):
+    """Gauss-Newton least squares of (omega_1, omega_2 / omega_1, gain), no prior.
+
+    Returns ``((omega_1, ratio_2), gain, jacobian (N, 3), cost)``, the Jacobian of the fitted
+    response at the solution (analytic: each mode's response depends on its w t only).
+    """
+    x = np.array([omega_1_rad_s, ratio_2, gain])
+
+    def evaluate(x):
+        trial = _with_ratio(structure, x[1])
+        k, d = _mode_responses(x[0], steps, dt_s, trial)
+        z = structure.shares @ k
+        jac = np.stack([x[2] * ((structure.shares * trial.ratios) @ d),
+                        x[2] * structure.shares[1] * x[0] * d[1], z], axis=1)
+        r = moment - x[2] * z
+        return r, jac, float(r @ r)
+
+    r, jac, cost = evaluate(x)
+    damping = 1e-3  # Levenberg-Marquardt: omega_1 and the gain are strongly correlated
+    for _ in range(max_iter):
+        normal = jac.T @ jac
+        step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), jac.T @ r)
+        trial_x = x + step
+        trial = evaluate(trial_x)
+        if trial[2] > cost:
+            damping *= 10.0
+            if damping > 1e6:
+                break
+            continue
+        damping = max(damping / 10.0, 1e-9)
+        # Converged when the step or the cost decrease is negligible against the noise.
+        converged = ((abs(step[0]) <= _FREE_XTOL_RATIO * x[0]
+                      and abs(step[1]) <= _FREE_XTOL_RATIO * x[1])
+                     or cost - trial[2] <= 1e-9 * cost)
+        x, (r, jac, cost) = trial_x, trial
+        if converged:
+            break
+    return x[:2], float(x[2]), jac, cost
+
+
 def _consistency_checked(bound: FrequencyEstimate, window: EstimationWindow, steps: np.ndarray,
                          structure: _Structure, params: EstimatorParams, cost_bound: float
                          ) -> FrequencyEstimate:
@@ -505,32 +563,10 @@ def _consistency_checked(bound: FrequencyEstimate, window: EstimationWindow, ste
     """
     sigma = window.noise_std_n_m
     moment = window.moment_n_m
-    dt = window.dt_s
-
-    def fitted(x):
-        trial = _with_ratio(structure, x[1])
-        z, _ = _response(np.array([x[0]]), steps, dt, trial)
-        gain, _ = _profile(z, moment, 0.0, 0.0)
-        return gain[0] * z[0], gain[0]
-
-    def residual(x):
-        return moment - fitted(x)[0]
-
-    start = np.array([bound.omega_1_rad_s, structure.omega_2_ratio])
-    result = least_squares(residual, start, x_scale=start, method='lm', xtol=1e-10)
-    x = result.x
-    cost_free = float(result.fun @ result.fun)
+    x, gain, jac, cost_free = _free_fit(bound.omega_1_rad_s, structure.omega_2_ratio,
+                                        float(bound.static_gain_n_m_per_n_m), moment, steps,
+                                        window.dt_s, structure)
     drop = (cost_bound - cost_free) / sigma ** 2 if sigma > 0.0 else math.inf
-    model_fit_, gain = fitted(x)
-    # Covariance of (omega_1, ratio, gain) from the Jacobian of the fitted response.
-    steps_fd = 1e-6 * np.array([x[0], x[1], abs(gain)])
-    columns = []
-    for i in range(2):
-        shifted = x.copy()
-        shifted[i] += steps_fd[i]
-        columns.append((fitted(shifted)[0] - model_fit_) / steps_fd[i])
-    columns.append(model_fit_ / gain)
-    jac = np.stack(columns, axis=1)
     with np.errstate(all='ignore'):
         cov = sigma ** 2 * np.linalg.pinv(jac.T @ jac)
     std = np.sqrt(np.abs(np.diag(cov)))

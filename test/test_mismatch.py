@@ -1,0 +1,190 @@
+"""Plants that are not the model: the mismatch options, the free fit and ``model_mismatch``."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from adl_slew.core.estimators import (EstimationWindow, FrequencyEstimate, model_fit,
+                                      model_mismatch)
+from adl_slew.core.frequency_equation import free_hub_frequencies
+from adl_slew.core.params import EstimatorParams, PlantParams, load_config
+from adl_slew.core.plant import Plant, modal_model
+from adl_slew.core.simulate import simulate
+from adl_slew.tools.cli import main
+
+CFG = load_config()
+TABLE1 = PlantParams()
+MODEL = modal_model(TABLE1)
+DT_S = 1e-3
+T_N_M = 0.15
+NOISE_N_M = 5.58e-4
+
+
+def quasi_static_root_moment(p: PlantParams) -> float:
+    """Root moment per unit torque of the beam turning rigidly (independent of the modes)."""
+    ell, radius = p.beam_length_m, p.hub_radius_m
+    outer = radius + ell
+    inertia = (p.hub_inertia_kg_m2 + p.mass_per_length_kg_m * (outer ** 3 - radius ** 3) / 3.0
+               + p.tip_mass_kg * outer ** 2 + p.tip_inertia_kg_m2)
+    return (p.mass_per_length_kg_m * (radius * ell ** 2 / 2.0 + ell ** 3 / 3.0)
+            + p.tip_mass_kg * outer * ell + p.tip_inertia_kg_m2) / inertia
+
+
+def test_with_changes_defaults_change_nothing():
+    base = PlantParams(tip_mass_kg=0.003, tip_inertia_kg_m2=1e-6, damping_ratio=0.01)
+    assert base.with_changes() == base
+
+
+@pytest.mark.parametrize('changes, field, value', [
+    ({'hub_inertia_scale': 0.8}, 'hub_inertia_kg_m2', 0.8 * 0.14),
+    ({'beam_mass_scale': 1.1}, 'mass_per_length_kg_m', 1.1 * 9.16e-2),
+    ({'damping_ratio': 0.02}, 'damping_ratio', 0.02),
+    ({'tip_inertia_kg_m2': 2e-6}, 'tip_inertia_kg_m2', 2e-6),
+])
+def test_with_changes_changes_only_its_field(changes, field, value):
+    changed = TABLE1.with_changes(**changes)
+    assert getattr(changed, field) == pytest.approx(value, rel=1e-15)
+    assert dataclasses.replace(changed, **{field: getattr(TABLE1, field)}) == TABLE1
+
+
+@pytest.mark.parametrize('changes, name', [
+    ({'hub_inertia_scale': 0.0}, 'plant_hub_inertia_scale'),
+    ({'beam_mass_scale': -1.0}, 'plant_beam_mass_scale'),
+    ({'hub_inertia_scale': math.nan}, 'plant_hub_inertia_scale'),
+    ({'damping_ratio': 0.6}, r'plant\.damping_ratio'),
+    ({'tip_inertia_kg_m2': -1e-6}, r'plant\.tip_inertia_kg_m2'),
+])
+def test_with_changes_refuses_values_by_name_with_the_range(changes, name):
+    with pytest.raises(ValueError, match=name + '.*allowed range'):
+        TABLE1.with_changes(**changes)
+
+
+@pytest.mark.parametrize('changes', [
+    {'hub_inertia_scale': 0.8}, {'hub_inertia_scale': 1.2}, {'beam_mass_scale': 0.9},
+    {'beam_mass_scale': 1.1}, {'tip_mass_kg': 0.005, 'tip_inertia_kg_m2': 5e-6},
+    {'tip_inertia_kg_m2': 2e-5},
+])
+def test_mismatched_plants_match_the_exact_frequency_equation(changes):
+    plant = dataclasses.replace(TABLE1.with_changes(**changes), n_modes=12)
+    model = modal_model(plant)
+    np.testing.assert_allclose(model.flexible_omega_rad_s[:3], free_hub_frequencies(plant, 3),
+                               rtol=1e-3)
+    # The static gain is the inertial load of the rigidly turning beam and tip body.
+    assert model.static_moment_gain_n_m_per_n_m.sum() == pytest.approx(
+        quasi_static_root_moment(plant), rel=1e-3)
+
+
+def test_tip_inertia_lowers_the_frequencies_as_the_boundary_condition_says():
+    # EI X''(l) = J_t w^2 X'(l): a rotary inertia at the tip can only lower each frequency.
+    with_inertia = free_hub_frequencies(TABLE1.with_changes(tip_mass_kg=0.005,
+                                                            tip_inertia_kg_m2=2e-5), 3)
+    without = free_hub_frequencies(TABLE1.with_changes(tip_mass_kg=0.005), 3)
+    assert np.all(with_inertia < without)
+
+
+def test_beam_mass_scales_every_frequency_of_the_clamped_beam_exactly():
+    # omega = (b l)^2 sqrt(EI / rho) / l^2 with b l fixed by the boundary conditions.
+    scaled = modal_model(TABLE1.with_changes(beam_mass_scale=1.1)).clamped_omega_rad_s
+    np.testing.assert_allclose(scaled, MODEL.clamped_omega_rad_s / math.sqrt(1.1), rtol=1e-12)
+
+
+@pytest.mark.parametrize('zeta', [0.005, 0.02])
+def test_damped_plant_is_the_analytic_damped_step_response_in_any_chunking(zeta):
+    plant_params = TABLE1.with_changes(damping_ratio=zeta)
+    n = 3000
+    t = np.arange(n) * DT_S
+    w = MODEL.flexible_omega_rad_s
+    wd = w * math.sqrt(1.0 - zeta ** 2)
+    step = 1.0 - np.exp(-zeta * w * t[:, None]) * (np.cos(wd * t[:, None]) + zeta
+                                                   / math.sqrt(1.0 - zeta ** 2)
+                                                   * np.sin(wd * t[:, None]))
+    truth = T_N_M * step @ MODEL.static_moment_gain_n_m_per_n_m
+    whole = Plant(plant_params, DT_S).advance(T_N_M, n).root_moment_n_m
+    np.testing.assert_allclose(whole, truth, rtol=0.0, atol=1e-12)
+    chunked = Plant(plant_params, DT_S)
+    parts = np.concatenate([chunked.advance(T_N_M, m).root_moment_n_m
+                            for m in (1, 7, 400, 1592, 1000)])
+    np.testing.assert_allclose(parts, truth, rtol=0.0, atol=1e-12)
+
+
+def test_simulate_cli_takes_the_plant_options(capsys):
+    assert main(['simulate', '--controller', 'bang_bang', '--json', '--plant-tip-mass-kg',
+                 '0.005', '--plant-hub-inertia-scale', '0.9']) == 0
+    assert '"plant_tip_mass_kg": 0.005' in capsys.readouterr().out
+    assert main(['simulate', '--plant-beam-mass-scale', '0']) == 2
+    err = capsys.readouterr().err
+    assert 'plant_beam_mass_scale = 0.0' in err and 'allowed range' in err
+
+
+def refinement_window(plant: PlantParams, seed: int, n: int = 400) -> EstimationWindow:
+    """Full torque from rest, then coasting: the kind of window a refinement sees."""
+    torque = np.concatenate([np.full(110, T_N_M), np.zeros(n - 110)])
+    sim = Plant(plant, DT_S)
+    moment = np.concatenate([sim.advance(u, 1).root_moment_n_m for u in torque])
+    moment = moment + NOISE_N_M * np.random.default_rng(seed).standard_normal(n)
+    return EstimationWindow(torque, moment, DT_S, NOISE_N_M)
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_free_fit_identifies_a_tip_mass_plant_within_its_noise(seed):
+    plant = TABLE1.with_changes(tip_mass_kg=0.005)
+    truth = modal_model(plant)
+    result = model_fit(refinement_window(plant, seed), MODEL, EstimatorParams(
+        free_fit_min_samples=180))
+    d = result.diagnostics
+    assert d['model_mismatch'] and model_mismatch(result, MODEL)
+    omega = truth.flexible_omega_rad_s
+    assert abs(result.omega_1_rad_s - omega[0]) < 4.0 * d['omega_1_std_rad_s']
+    gain = truth.static_moment_gain_n_m_per_n_m.sum() / MODEL.static_moment_gain_n_m_per_n_m.sum()
+    assert abs(d['gain_ratio'] - gain) < 4.0 * d['gain_std_ratio']
+    assert abs(result.omega_2_rad_s / result.omega_1_rad_s - omega[1] / omega[0]) < \
+        4.0 * d['omega_2_ratio_std']
+    # The model-bound fit, for comparison, is many of its own deviations off.
+    bound = model_fit(refinement_window(plant, seed), MODEL, EstimatorParams())
+    assert abs(bound.omega_1_rad_s - omega[0]) > 4.0 * d['omega_1_std_rad_s']
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_free_fit_on_the_model_plant_keeps_the_model_bound_estimate(seed):
+    window = refinement_window(TABLE1, seed)
+    free = model_fit(window, MODEL, EstimatorParams(free_fit_min_samples=180))
+    bound = model_fit(window, MODEL, EstimatorParams())
+    assert not free.diagnostics['model_mismatch'] and not model_mismatch(free, MODEL)
+    assert free.diagnostics['chi2_drop'] < 30.0
+    assert (free.omega_1_rad_s, free.omega_2_rad_s, free.static_gain_n_m_per_n_m) == (
+        bound.omega_1_rad_s, bound.omega_2_rad_s, bound.static_gain_n_m_per_n_m)
+
+
+def test_short_windows_are_not_free_fitted():
+    window = refinement_window(TABLE1.with_changes(tip_mass_kg=0.005), 0, n=150)
+    result = model_fit(window, MODEL, EstimatorParams(free_fit_min_samples=180))
+    assert 'chi2_drop' not in result.diagnostics and not model_mismatch(result, MODEL)
+
+
+def test_model_mismatch_reads_the_ratio_of_an_estimate():
+    ratio = float(MODEL.flexible_omega_rad_s[1] / MODEL.flexible_omega_rad_s[0])
+    same = FrequencyEstimate('model_fit', 7.0, 7.0 * ratio, 0.12, 500)
+    other = FrequencyEstimate('model_fit', 7.0, 7.0 * ratio * 1.01, 0.12, 500)
+    assert not model_mismatch(same, MODEL) and model_mismatch(other, MODEL)
+
+
+@pytest.mark.parametrize('changes, flagged', [
+    ({}, False), ({'ei_scale': 1.3}, False), ({'tip_mass_kg': 0.005}, True),
+    ({'hub_inertia_scale': 0.8}, True),
+])
+def test_adl_flags_model_mismatch_on_mismatched_plants_only(changes, flagged):
+    plant = CFG.plant.with_changes(**changes)
+    for seed in range(3):
+        result = simulate(CFG, 'adl', plant=plant, seed=seed)
+        assert ('model_mismatch' in result.status.flags) == flagged, (changes, seed)
+        assert result.status.finished
+
+
+def test_paper_variant_never_free_fits():
+    from adl_slew.tools.sweep import paper_variant
+
+    paper = paper_variant(CFG)
+    result = simulate(paper, 'adl', 'etfe', plant=CFG.plant.with_changes(tip_mass_kg=0.005))
+    assert 'model_mismatch' not in result.status.flags
+    assert result.refined_estimate is None
