@@ -62,7 +62,6 @@ from typing import Callable
 
 import numpy as np
 from scipy.optimize import minimize_scalar
-from scipy.signal import fftconvolve
 
 from .params import EstimatorParams, check_choice, check_range
 from .plant import ModalModel
@@ -286,7 +285,10 @@ def _superpose(kernels: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """``sum_j steps_j kernel_(k-j)`` for each row: the held torque as a sum of steps."""
     jumps = np.flatnonzero(steps)
     if jumps.size > _DIRECT_MAX_STEPS:
-        return fftconvolve(kernels, steps[None, :], axes=-1)[:, :steps.size]
+        # numpy's FFT rather than scipy.signal, whose import costs more than a maneuver.
+        size = 1 << int(2 * steps.size - 1).bit_length()
+        product = np.fft.rfft(kernels, size, axis=-1) * np.fft.rfft(steps, size)
+        return np.fft.irfft(product, size, axis=-1)[:, :steps.size]
     # Few steps (a constant or bang-bang torque): shifted copies are exact and cheaper than
     # an FFT or a BLAS product, whose thread pool adds millisecond outliers on small arrays.
     out = np.zeros_like(kernels)
