@@ -77,6 +77,12 @@ def _plot(path: Path, summary: list) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     families = [f for f in dict.fromkeys(c[0] for c in CASES) if f != 'combination']
+    # The model plant (EI x 1) is every family's nominal point.
+    nominal = {'tip_mass_g': 0.0, 'hub_inertia_scale': 1.0, 'beam_mass_scale': 1.0,
+               'damping_pct': 0.0}
+    summary = summary + [dict(s, family=f, value=v) for s in summary
+                         if s['family'] == 'ei_scale' and s['value'] == 1.0
+                         for f, v in nominal.items()]
     fig, axes = plt.subplots(2, len(families), figsize=(3.2 * len(families), 6.4),
                              sharey='row')
     for col, family in enumerate(families):
