@@ -41,6 +41,7 @@
       ei_vtol_ratio: 0.05
       adl_dl_rule: estimator          # 'eq11' is the paper's rule
       adl_mode2_shaping: true         # false is the paper's shaper
+      adl_mid_coast_correction: true  # t5 - t4 cancels the first half's first-mode residual
       plausible_omega_min_ratio: 0.5
       plausible_omega_max_ratio: 2.0
       fallback_margin_ratio: 1.0

@@ -37,6 +37,9 @@ from .shapers import SHAPERS, convolve_on_grid
 ADL_PHASES = ('accel', 'coast_1', 'hold', 'coast_mid', 'decel_hold', 'coast_2', 'decel',
               'done')
 NO_TRIGGER_DECEL = 'no_trigger_decel'
+# First-mode residual of the first half, relative to the hold, below which the mid coast stays
+# pi / w: grid rounding leaves ~0.3 %.
+_MID_CORRECTION_MIN = 0.01
 
 
 @dataclass(frozen=True)
@@ -591,26 +594,60 @@ class AdlController:
         delay = 2 * self.half_split_samples * dt
         scale = (self.omega_model / omega) ** 2
         offset = self.hub_offset_rad_per_n_m * self.a3 * self.torque_n_m * scale
-        lead = math.pi / (2.0 * omega) + 0.5 * delay + 1.5 * dt
-        extra = self.accel_rad_s2 * self.a3 * delay * math.pi / (4.0 * omega)
+        index = np.arange(k, k + np.asarray(measurement.hub_angle_rad).size)
+        coast_s = self._mid_coast_s(index + 1 + self.half_split_samples)
+        lead = 0.5 * coast_s + 0.5 * delay + 1.5 * dt
+        extra = self.accel_rad_s2 * self.a3 * delay * coast_s / 4.0
         angle = np.asarray(measurement.hub_angle_rad) - offset
         predicted = angle + np.asarray(measurement.hub_rate_rad_s) * lead + extra
-        index = np.arange(k, k + predicted.size)
         hits = np.flatnonzero((index >= hold - 1)
                               & (predicted >= 0.5 * self.cfg.maneuver.slew_angle_rad))
         if hits.size == 0:
             return predicted.size
-        self._schedule_second_half(k + int(hits[0]) + 1 + self.half_split_samples)
+        self._schedule_second_half(k + int(hits[0]) + 1 + self.half_split_samples,
+                                   int(round(coast_s[hits[0]] / dt)))
         return int(hits[0]) + 1
 
-    def _schedule_second_half(self, k4: int) -> None:
+    def _mid_coast_s(self, k4: np.ndarray) -> np.ndarray:
+        """Length t5 - t4 of the mid coast for each candidate t4 sample ``k4`` [s].
+
+        pi / w (eq 15a), or with ``adl_mid_coast_correction`` pi / w + e chosen so that the
+        t4/t5 pair cancels the first-mode vibration the first half left (its t3 designed on
+        a less accurate omega_1): a first-half residual phasor Z and its mirror image add up
+        to 2 exp(-i w tc) Re(Z exp(i w tc)) (tc the centre of antisymmetry), and the pair,
+        two steps -A3 a coast pi / w + e apart, adds 2 A3 c exp(-i w tc) sin(w e / 2), c
+        being the weight of a split step; both real multiples of one phasor, so
+        sin(w e / 2) = -Re(Z exp(i w tc)) / (A3 c) cancels the mode and keeps the command
+        antisymmetric (zero net impulse, the t4 rule about the new centre). Residuals below
+        ``_MID_CORRECTION_MIN`` of the hold are left alone (grid rounding), and so is a first
+        half the fallback designed (no estimate came in time: eq 15a with the late estimate,
+        the documented fallback behaviour).
+        """
+        omega = self.omega_second
+        dt = self.dt_s
+        plain = np.full(k4.shape, math.pi / omega)
+        if not self.cfg.controller.adl_mid_coast_correction or 'fallback_model' in self.flags:
+            return plain
+        phasor = dl.mode_phasor(omega, [(j * dt, step / self.torque_n_m)
+                                        for j, step in self.edges])
+        weight = self.a3 * math.cos(omega * self.half_split_samples * dt)
+        coast = plain
+        for _ in range(2):  # the centre depends on the coast: a fixed point, fast to reach
+            centre = k4 * dt + 0.5 * coast
+            miss = (phasor * np.exp(1j * omega * centre)).real / weight
+            sine = np.where(np.abs(miss) < _MID_CORRECTION_MIN, 0.0, -np.clip(miss, -1.0, 1.0))
+            coast = plain + 2.0 / omega * np.arcsin(sine)
+        return coast
+
+    def _schedule_second_half(self, k4: int, coast_samples: int) -> None:
         """t5..t8 (eq 15): the mirror image of the first half about the middle of the coast.
 
         A step at sample k of the first half reappears at k8 - k with the same sign, so the
-        command is antisymmetric and its net impulse exactly zero.
+        command is antisymmetric and its net impulse exactly zero. ``coast_samples`` is
+        t5 - t4 (:meth:`_mid_coast_s`).
         """
         k3 = self._start_of('hold')
-        k5 = k4 + int(round(math.pi / (self.omega_second * self.dt_s)))
+        k5 = k4 + coast_samples
         k8 = k5 + k4
         self._add(k4, 'coast_mid', 'split')
         self._add(k5, 'decel_hold', 'split')

@@ -261,6 +261,10 @@ class ControllerParams:
     adl_mode2_shaping : bool
         Convolve the ADL command with a ZV shaper at the estimated second mode so that the
         switches do not excite it (not in the paper).
+    adl_mid_coast_correction : bool
+        Lengthen or shorten the mid coast t5 - t4 so that the t4/t5 pair cancels the
+        first-mode vibration the first half left (t3 timed on an omega_1 less accurate than
+        the last refinement's); the command stays antisymmetric (not in the paper).
     plausible_omega_min_ratio, plausible_omega_max_ratio : float
         An estimate of omega_1 outside [min, max] x the model's omega_1 is rejected.
     fallback_margin_ratio : float
@@ -280,6 +284,7 @@ class ControllerParams:
     ei_vtol_ratio: float = 0.05
     adl_dl_rule: str = 'estimator'
     adl_mode2_shaping: bool = True
+    adl_mid_coast_correction: bool = False
     plausible_omega_min_ratio: float = 0.5
     plausible_omega_max_ratio: float = 2.0
     fallback_margin_ratio: float = 1.0
@@ -297,6 +302,10 @@ class ControllerParams:
         if not isinstance(self.adl_mode2_shaping, bool):
             raise ValueError(f'controller.adl_mode2_shaping = {self.adl_mode2_shaping!r} '
                              'is not a boolean; allowed values [true, false]')
+        if not isinstance(self.adl_mid_coast_correction, bool):
+            raise ValueError('controller.adl_mid_coast_correction = '
+                             f'{self.adl_mid_coast_correction!r} is not a boolean; allowed '
+                             'values [true, false]')
         check_range('controller.plausible_omega_min_ratio', self.plausible_omega_min_ratio,
                     0.0, 1.0, low_open=True)
         check_range('controller.plausible_omega_max_ratio', self.plausible_omega_max_ratio,
