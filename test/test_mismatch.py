@@ -188,3 +188,61 @@ def test_paper_variant_never_free_fits():
     result = simulate(paper, 'adl', 'etfe', plant=CFG.plant.with_changes(tip_mass_kg=0.005))
     assert 'model_mismatch' not in result.status.flags
     assert result.refined_estimate is None
+
+
+def drive_adl(cfg, plant_params, hooks) -> np.ndarray:
+    """The ADL controller on a noise-free plant, sample by sample; the torque sequence."""
+    from adl_slew.core.controllers import AdlController
+    from adl_slew.core.sensors import Measurement
+
+    ctrl = AdlController(cfg, MODEL)
+    plant = Plant(plant_params, DT_S)
+    torques = []
+    for k in range(20000):
+        if k in hooks:
+            hooks[k](ctrl)
+        if ctrl.finished:
+            break
+        torque, _ = ctrl.command_run(1)
+        out = plant.advance(torque, 1)
+        ctrl.observe(Measurement(gauge_v=out.root_moment_n_m, root_moment_n_m=out.root_moment_n_m,
+                                 hub_angle_rad=out.hub_angle_rad,
+                                 hub_rate_rad_s=out.hub_rate_rad_s))
+        torques.append(torque)
+    assert ctrl.finished
+    return np.array(torques)
+
+
+def first_mode_residual_ratio(torque: np.ndarray, omega: float, model) -> float:
+    steps = np.diff(np.concatenate([[0.0], torque, [0.0]]))
+    phasor = np.exp(-1j * omega * np.arange(steps.size) * DT_S) @ steps
+    return float(abs(phasor) * model.static_moment_gain_n_m_per_n_m[0]
+                 / CFG.controller.allowable_root_moment_n_m)
+
+
+@pytest.mark.parametrize('error', [0.97, 1.03])
+def test_mid_coast_cancels_the_first_mode_left_by_an_early_omega_error(error):
+    # The first half is designed on an omega_1 3 % off (as the t* estimate and the first
+    # refinement may be); the late refinement brings the truth before t4.
+    omega = float(MODEL.flexible_omega_rad_s[0])
+    gain = float(MODEL.static_moment_gain_n_m_per_n_m.sum())
+    level = CFG.controller.trigger_fraction * CFG.controller.allowable_root_moment_n_m
+    k_star = int(np.flatnonzero(Plant(TABLE1, DT_S).advance(T_N_M, 1000).root_moment_n_m
+                                >= level)[0])
+
+    def hooks():
+        return {k_star + 1: lambda c: c.apply_estimate(FrequencyEstimate(
+                    'model_fit', error * omega, error * omega * 5.88, gain, 100)),
+                k_star + 450: lambda c: c.apply_estimate(FrequencyEstimate(
+                    'model_fit', omega, omega * 5.88, gain, 560))}
+
+    residual = {}
+    for on in (False, True):
+        cfg = dataclasses.replace(CFG, controller=dataclasses.replace(
+            CFG.controller, adl_mid_coast_correction=on))
+        torque = drive_adl(cfg, TABLE1, hooks())
+        assert torque.sum() == pytest.approx(0.0, abs=1e-12)
+        np.testing.assert_array_equal(torque[::-1], -torque)  # still antisymmetric
+        residual[on] = first_mode_residual_ratio(torque, omega, MODEL)
+    assert residual[False] > 0.02
+    assert residual[True] < 0.005
