@@ -185,6 +185,7 @@ def test_paper_variant_never_free_fits():
     from adl_slew.tools.sweep import paper_variant
 
     paper = paper_variant(CFG)
+    assert not paper.controller.adl_mid_coast_correction
     result = simulate(paper, 'adl', 'etfe', plant=CFG.plant.with_changes(tip_mass_kg=0.005))
     assert 'model_mismatch' not in result.status.flags
     assert result.refined_estimate is None
