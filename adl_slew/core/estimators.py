@@ -55,13 +55,13 @@ stiffness), ``rho_r`` and ``s_r`` are off and both estimators are biased, as is 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 from scipy.optimize import minimize_scalar
-from scipy.signal import fftconvolve
 
 from .params import EstimatorParams, check_choice, check_range
 from .plant import ModalModel
@@ -78,6 +78,10 @@ _GRID_MIN_POINTS = 32
 _DIRECT_MAX_STEPS = 16
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
+# Gauss-Newton tolerance of the free fit, relative; far below its noise (~0.2 % and ~1 %).
+_FREE_XTOL_RATIO = 1e-7
+# A reported ratio omega_2 / omega_1 this far from the model's means the free fit was taken.
+_RATIO_REPORT_TOL = 1e-7
 
 
 def _vector(name: str, value) -> np.ndarray:
@@ -281,7 +285,10 @@ def _superpose(kernels: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """``sum_j steps_j kernel_(k-j)`` for each row: the held torque as a sum of steps."""
     jumps = np.flatnonzero(steps)
     if jumps.size > _DIRECT_MAX_STEPS:
-        return fftconvolve(kernels, steps[None, :], axes=-1)[:, :steps.size]
+        # numpy's FFT rather than scipy.signal, whose import costs more than a maneuver.
+        size = 1 << int(2 * steps.size - 1).bit_length()
+        product = np.fft.rfft(kernels, size, axis=-1) * np.fft.rfft(steps, size)
+        return np.fft.irfft(product, size, axis=-1)[:, :steps.size]
     # Few steps (a constant or bang-bang torque): shifted copies are exact and cheaper than
     # an FFT or a BLAS product, whose thread pool adds millisecond outliers on small arrays.
     out = np.zeros_like(kernels)
@@ -466,8 +473,132 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
         'search_band_rad_s': (low, high),
         'grid_points': n_grid,
     }
-    return FrequencyEstimate('model_fit', omega_1, omega_1 * structure.omega_2_ratio, gain,
+    bound = FrequencyEstimate('model_fit', omega_1, omega_1 * structure.omega_2_ratio, gain,
+                              window.n_samples, diagnostics)
+    if 0 < params.free_fit_min_samples <= window.n_samples:
+        return _consistency_checked(bound, window, steps, structure, params,
+                                    float(np.sum(residual ** 2)) + _prior_cost(gain, gain_0,
+                                                                               weight))
+    return bound
+
+
+def _prior_cost(gain: float, gain_0: float, weight: float) -> float:
+    return 0.0 if math.isinf(weight) else weight * (gain - gain_0) ** 2
+
+
+def _with_ratio(structure: _Structure, ratio_2: float) -> _Structure:
+    """``structure`` with omega_2 / omega_1 = ``ratio_2`` (the other ratios kept)."""
+    ratios = structure.ratios.copy()
+    ratios[1] = ratio_2
+    return dataclasses.replace(structure, ratios=ratios)
+
+
+def _mode_responses(omega_1_rad_s: float, steps: np.ndarray, dt_s: float,
+                    structure: _Structure) -> tuple[np.ndarray, np.ndarray]:
+    """Unit step responses of each mode under the held torque and their derivatives in the
+    mode's own frequency, shape (R, N) each (see :func:`_response`)."""
+    t = np.arange(steps.size) * dt_s
+    zeta = structure.damping_ratio
+    root = math.sqrt(1.0 - zeta ** 2)
+    wt = (omega_1_rad_s * structure.ratios)[:, None] * t  # (R, N)
+    decay = np.exp(-zeta * wt) if zeta > 0.0 else 1.0
+    cos, sin = np.cos(root * wt), np.sin(root * wt)
+    kernels = np.vstack([1.0 - decay * (cos + zeta / root * sin), t / root * decay * sin])
+    both = _superpose(kernels, steps)
+    return both[:structure.ratios.size], both[structure.ratios.size:]
+
+
+def _free_fit(omega_1_rad_s: float, ratio_2: float, gain: float, moment: np.ndarray,
+              steps: np.ndarray, dt_s: float, structure: _Structure, max_iter: int = 30):
+    """Gauss-Newton least squares of (omega_1, omega_2 / omega_1, gain), no prior.
+
+    Returns ``((omega_1, ratio_2), gain, jacobian (N, 3), cost)``, the Jacobian of the fitted
+    response at the solution (analytic: each mode's response depends on its w t only).
+    """
+    x = np.array([omega_1_rad_s, ratio_2, gain])
+
+    def evaluate(x):
+        trial = _with_ratio(structure, x[1])
+        k, d = _mode_responses(x[0], steps, dt_s, trial)
+        z = structure.shares @ k
+        jac = np.stack([x[2] * ((structure.shares * trial.ratios) @ d),
+                        x[2] * structure.shares[1] * x[0] * d[1], z], axis=1)
+        r = moment - x[2] * z
+        return r, jac, float(r @ r)
+
+    r, jac, cost = evaluate(x)
+    damping = 1e-3  # Levenberg-Marquardt: omega_1 and the gain are strongly correlated
+    for _ in range(max_iter):
+        normal = jac.T @ jac
+        step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), jac.T @ r)
+        trial_x = x + step
+        trial = evaluate(trial_x)
+        if trial[2] > cost:
+            damping *= 10.0
+            if damping > 1e6:
+                break
+            continue
+        damping = max(damping / 10.0, 1e-9)
+        # Converged when the step or the cost decrease is negligible against the noise.
+        converged = ((abs(step[0]) <= _FREE_XTOL_RATIO * x[0]
+                      and abs(step[1]) <= _FREE_XTOL_RATIO * x[1])
+                     or cost - trial[2] <= 1e-9 * cost)
+        x, (r, jac, cost) = trial_x, trial
+        if converged:
+            break
+    return x[:2], float(x[2]), jac, cost
+
+
+def _consistency_checked(bound: FrequencyEstimate, window: EstimationWindow, steps: np.ndarray,
+                         structure: _Structure, params: EstimatorParams, cost_bound: float
+                         ) -> FrequencyEstimate:
+    """The model-bound estimate, or the free fit when the data disagree with the model.
+
+    The free fit leaves the static gain without its prior and the ratio omega_2 / omega_1
+    unknown (the other ratios and the modal shares stay the model's: they move by less than
+    0.3 % for the mismatches of a lab, a tip payload, hub inertia or beam mass, while the gain
+    moves by up to 30 % and the ratio by up to 4 %). Its cost is at most the bound fit's; the
+    drop, in units of the noise variance, is a chi-square with 2 degrees of freedom when the
+    model is right. Above ``params.mismatch_chi2`` the free fit is returned, its ratio differing
+    from the model's (:func:`model_mismatch` reads that), with the diagnostics
+    ``model_mismatch``, ``chi2_drop``, ``gain_std_ratio`` and ``omega_2_ratio_std``.
+    """
+    sigma = window.noise_std_n_m
+    moment = window.moment_n_m
+    x, gain, jac, cost_free = _free_fit(bound.omega_1_rad_s, structure.omega_2_ratio,
+                                        float(bound.static_gain_n_m_per_n_m), moment, steps,
+                                        window.dt_s, structure)
+    drop = (cost_bound - cost_free) / sigma ** 2 if sigma > 0.0 else math.inf
+    with np.errstate(all='ignore'):
+        cov = sigma ** 2 * np.linalg.pinv(jac.T @ jac)
+    std = np.sqrt(np.abs(np.diag(cov)))
+    diagnostics = dict(bound.diagnostics)
+    diagnostics.update({'chi2_drop': float(drop), 'model_mismatch': bool(
+        drop > params.mismatch_chi2 and abs(x[1] / structure.omega_2_ratio - 1.0)
+        > _RATIO_REPORT_TOL), 'free_omega_1_rad_s': float(x[0]),
+        'free_omega_2_ratio': float(x[1]), 'free_gain_ratio': gain / structure.gain_n_m_per_n_m,
+        'gain_std_ratio': float(std[2] / structure.gain_n_m_per_n_m),
+        'omega_2_ratio_std': float(std[1])})
+    if not diagnostics['model_mismatch']:
+        return dataclasses.replace(bound, diagnostics=diagnostics)
+    diagnostics.update({'omega_1_std_rad_s': float(std[0]), 'gain_ratio': diagnostics[
+        'free_gain_ratio'], 'residual_rms_n_m': math.sqrt(cost_free / moment.size)})
+    return FrequencyEstimate('model_fit', float(x[0]), float(x[0] * x[1]), float(gain),
                              window.n_samples, diagnostics)
+
+
+def model_mismatch(estimate: FrequencyEstimate, model: ModalModel) -> bool:
+    """Whether ``estimate`` says the plant is not the model (its ratio is not the model's).
+
+    ``model_fit`` reports the model's ratio omega_2 / omega_1 (to rounding) unless its
+    consistency check found the data at odds with the model; the estimate's scalar fields,
+    which are all the node graph carries, thus hold the verdict.
+    """
+    omega = model.flexible_omega_rad_s
+    if omega.size < 2:
+        return False
+    ratio = estimate.omega_2_rad_s / estimate.omega_1_rad_s
+    return abs(ratio / float(omega[1] / omega[0]) - 1.0) > _RATIO_REPORT_TOL
 
 
 ESTIMATORS: dict[str, Callable[[EstimationWindow, ModalModel, EstimatorParams],

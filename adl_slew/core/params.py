@@ -207,13 +207,43 @@ class PlantParams:
     def __post_init__(self):
         check_rules(self, 'plant')
 
-    def with_changes(self, ei_scale: float = 1.0, tip_mass_kg: float | None = None
+    def with_changes(self, ei_scale: float = 1.0, tip_mass_kg: float | None = None,
+                     tip_inertia_kg_m2: float | None = None, hub_inertia_scale: float = 1.0,
+                     beam_mass_scale: float = 1.0, damping_ratio: float | None = None
                      ) -> 'PlantParams':
-        """Return a copy with EI scaled by ``ei_scale`` and optionally another tip mass."""
+        """A copy of the plant with the mismatches a lab meets; every default is no change.
+
+        Used for the simulated plant only (the model the controllers assume stays as it is).
+        Each keyword is validated by name: a scale as ``plant_<keyword>``, an absolute value
+        by the copy's own validation (``plant.<field>``), each with its allowed range.
+
+        Parameters
+        ----------
+        ei_scale : float
+            Factor on the bending stiffness EI, in (0, 100] [-].
+        tip_mass_kg : float or None
+            Point mass at the tip (a payload, an accelerometer) [kg]; None keeps it.
+        tip_inertia_kg_m2 : float or None
+            Rotary inertia of that payload about its own centre [kg m^2]; None keeps it.
+        hub_inertia_scale : float
+            Factor on the hub inertia I_r, in (0, 100] [-].
+        beam_mass_scale : float
+            Factor on the beam mass per length rho, in (0, 100] [-].
+        damping_ratio : float or None
+            Modal damping ratio of every flexible mode, in [0, 0.5] [-]; None keeps it.
+        """
         check_range('plant_ei_scale', ei_scale, 0.0, 100.0, low_open=True)
-        changes = {'flexural_rigidity_n_m2': self.flexural_rigidity_n_m2 * ei_scale}
-        if tip_mass_kg is not None:
-            changes['tip_mass_kg'] = tip_mass_kg
+        check_range('plant_hub_inertia_scale', hub_inertia_scale, 0.0, 100.0, low_open=True)
+        check_range('plant_beam_mass_scale', beam_mass_scale, 0.0, 100.0, low_open=True)
+        changes = {'flexural_rigidity_n_m2': self.flexural_rigidity_n_m2 * ei_scale,
+                   'hub_inertia_kg_m2': self.hub_inertia_kg_m2 * hub_inertia_scale,
+                   'mass_per_length_kg_m': self.mass_per_length_kg_m * beam_mass_scale}
+        # The absolute values are checked by the copy's own validation (plant.<field>).
+        absolute = {'tip_mass_kg': tip_mass_kg, 'tip_inertia_kg_m2': tip_inertia_kg_m2,
+                    'damping_ratio': damping_ratio}
+        for name, value in absolute.items():
+            if value is not None:
+                changes[name] = value
         return dataclasses.replace(self, **changes)
 
 
@@ -337,6 +367,10 @@ class ControllerParams:
     adl_mode2_shaping : bool
         Convolve the ADL command with a ZV shaper at the estimated second mode so that the
         switches do not excite it (not in the paper).
+    adl_mid_coast_correction : bool
+        Lengthen or shorten the mid coast t5 - t4 so that the t4/t5 pair cancels the
+        first-mode vibration the first half left (t3 timed on an omega_1 less accurate than
+        the last refinement's); the command stays antisymmetric (not in the paper).
     plausible_omega_min_ratio, plausible_omega_max_ratio : float
         An estimate of omega_1 outside [min, max] x the model's omega_1 is rejected.
     fallback_margin_ratio : float
@@ -362,6 +396,7 @@ class ControllerParams:
     ei_vtol_ratio: float = 0.05
     adl_dl_rule: str = 'estimator'
     adl_mode2_shaping: bool = True
+    adl_mid_coast_correction: bool = False
     plausible_omega_min_ratio: float = 0.5
     plausible_omega_max_ratio: float = 2.0
     fallback_margin_ratio: float = 1.0
@@ -377,6 +412,7 @@ class ControllerParams:
         'ei_vtol_ratio': Rule.range(0.0, 0.5, low_open=True),
         'adl_dl_rule': Rule.choice(DL_RULES),
         'adl_mode2_shaping': Rule.boolean(),
+        'adl_mid_coast_correction': Rule.boolean(),
         'plausible_omega_min_ratio': Rule.range(0.0, 1.0, low_open=True),
         'plausible_omega_max_ratio': Rule.range(1.0, 100.0),
         'fallback_margin_ratio': Rule.range(1.0, 10.0),
@@ -414,6 +450,15 @@ class EstimatorParams:
         Time after t* of a last estimate on the window that now holds the whole first coast;
         too late to re-time t3, it sets omega_1 for t4..t8 (where a 1 % error leaves ~4 % of
         first-mode residual); 0 disables it [s].
+    free_fit_min_samples : int
+        ``model_fit`` on a window at least this long (the refinements) also fits the static
+        gain without its prior and the ratio omega_2 / omega_1, and reports them instead of
+        the model-bound fit when the data disagree with the model beyond what the noise
+        explains (``model_mismatch``); 0 never does [samples].
+    mismatch_chi2 : float
+        Threshold of that consistency check: the drop of the least-squares cost (in units
+        of the noise variance) from the model-bound fit to the free one, a chi-square with 2
+        degrees of freedom when the model is right (30: a false alarm rate of 3e-7) [-].
     """
 
     name: str = 'model_fit'
@@ -423,6 +468,8 @@ class EstimatorParams:
     gain_prior_ratio: float = 0.01
     refine_delay_s: float = 0.1
     refine_late_delay_s: float = 0.0
+    free_fit_min_samples: int = 0
+    mismatch_chi2: float = 30.0
 
     #: Allowed value of each field (validated by check_rules; read by the node descriptors).
     RULES: ClassVar[dict] = {
@@ -432,6 +479,8 @@ class EstimatorParams:
         'gain_prior_ratio': Rule.range(0.0, 1e6),
         'refine_delay_s': Rule.range(0.0, 10.0),
         'refine_late_delay_s': Rule.range(0.0, 10.0),
+        'free_fit_min_samples': Rule.integer(0, 10 ** 7),
+        'mismatch_chi2': Rule.range(0.0, 1e9, low_open=True),
     }
 
     def __post_init__(self):
