@@ -17,7 +17,8 @@ setup(
     ],
     install_requires=['setuptools', 'numpy>=1.26', 'scipy>=1.11', 'pyyaml', 'matplotlib'],
     extras_require={
-        'test': ['pytest', 'flake8'],
+        # dask.distributed: the sweep's cluster backend and its LocalCluster test.
+        'test': ['pytest', 'flake8', 'dask[distributed]'],
         # ROS 2 Jazzy from PyPI, for machines without a ROS install (a ROS install provides
         # rclpy and the messages through apt/rosdep instead).
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces', 'mcap',

@@ -22,7 +22,9 @@ from adl_slew.core.params import CONTROLLERS, TestbedConfig, load_config
 from adl_slew.core.plant import modal_model
 from adl_slew.command import run_command
 from adl_slew.core.simulate import simulate, table_row
-from adl_slew.tools.sweep import default_runs, paper_variant, sweep
+from adl_slew.tools.plant_grid import plant_parameters
+from adl_slew.tools.sweep import (EI_SCALES, RUN_LABELS, SweepSpec, bag_name, default_runs,
+                                  paper_variant, run_sweep)
 
 #: The paper's Table 2 (volts at 1 V = allowable), for the side-by-side comparison.
 PAPER_TABLE2 = {'bang_bang': (2.9, 1.5), 'dl': (1.8, 0.6), 'adl_paper': (1.4, 0.4)}
@@ -207,72 +209,86 @@ def _plot_runs(path: Path, results, labels, cfg) -> None:
     plt.close(fig)
 
 
-def cmd_sweep(args) -> int:
-    cfg = _config(args)
-    seeds = list(range(args.seeds))
+def _select_runs(runs, text: str | None) -> list:
+    if text is None:
+        return runs
+    labels = [label for label, *_ in runs]
+    chosen = [t.strip() for t in text.split(',')]
+    for label in chosen:
+        if label not in labels:
+            raise ValueError(f'--runs: unknown run {label!r} (allowed: {", ".join(labels)})')
+    return [r for r in runs if r[0] in chosen]
 
-    def progress(done, total):
-        if sys.stderr.isatty() or args.progress:
-            sys.stderr.write(f'\rsweep {done}/{total} runs')
-            sys.stderr.flush()
+
+def cmd_sweep(args) -> int:
+    """Every controller over a grid of plant mismatches and seeds, on the chosen backend."""
+    from adl_slew.tools.backends import make_backend
+    from adl_slew.tools.plant_grid import parse_vary
+    from adl_slew.tools.progress import ProgressBar
+    from adl_slew.tools.sweep_file import RESULTS_NAME, ResultsFile
+    from adl_slew.tools.sweep_report import plot_sweep, print_sweep
+
+    cfg = _config(args)
+    if args.seeds < 1:
+        raise ValueError(f'--seeds = {args.seeds} is out of range; allowed range [1, inf)')
+    vary = parse_vary(args.vary, cfg.plant) if args.vary else {'ei_scale': EI_SCALES}
     record = None
     if args.record:
-        record = Path(args.record)
-        record.mkdir(parents=True, exist_ok=True)
-    rows = sweep(cfg, default_runs(cfg), seeds, progress=progress, record=record)
-    sys.stderr.write('\n')
-    print_sweep(rows)
+        # Absolute, so that workers with another working directory write to the same place.
+        record = Path(args.record).resolve()
+    spec = SweepSpec(cfg=cfg, controllers=tuple(_select_runs(default_runs(cfg), args.runs)),
+                     seeds=tuple(range(args.seeds)), vary=vary,
+                     record=None if record is None else str(record))
+    keep = args.overwrite or args.resume
+    if args.resume and not args.out:
+        raise ValueError('--resume needs --out DIR (the directory of the sweep to continue)')
+    if args.out and (Path(args.out) / 'sweep.png').exists() and not keep:
+        raise ValueError(f'output {str(Path(args.out) / "sweep.png")!r} exists (allowed: '
+                         '--resume to continue its sweep, --overwrite to replace it)')
+    if record is not None and not keep:
+        for task in spec.tasks():
+            for index in task.runs:
+                label = spec.controllers[index % len(spec.controllers)][0]
+                bag = record / bag_name(label, dict(task.point), task.seed)
+                if bag.exists():
+                    raise ValueError(f'output {str(bag)!r} exists (allowed: --overwrite to '
+                                     'replace the recordings, --resume to continue)')
+    backend = make_backend(args.workers, args.scheduler)
+    results = None
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / 'sweep.json').write_text(json.dumps(rows))
-        plot_sweep(out / 'sweep.png', rows)
-        print(f'wrote {out / "sweep.json"} and {out / "sweep.png"}')
+        results = ResultsFile(out / RESULTS_NAME, spec, resume=args.resume,
+                              overwrite=args.overwrite)
+    done = results.done if results else {}
+    if record is not None:
+        record.mkdir(parents=True, exist_ok=True)
+    bar = ProgressBar(initial=len(done)) if sys.stderr.isatty() or args.progress else None
+    try:
+        rows = run_sweep(spec, backend, done=done, progress=bar,
+                         on_rows=results.write if results else None)
+    except KeyboardInterrupt:
+        if bar:
+            bar.close()
+        kept = f'{len(results.done)} of {spec.total_runs} runs' if results else 'nothing'
+        print(f'adl-slew sweep: interrupted; {kept} kept'
+              + (f' in {results.path} (the same command with --resume finishes it)'
+                 if results else ' (give --out DIR to keep runs as they finish)'),
+              file=sys.stderr)
+        return 130
+    finally:
+        backend.close()
+        if results:
+            results.close()
+    print(f'sweep: {len(rows)} runs ({len(done)} from the file), backend {backend.name} '
+          f'({backend.workers} worker(s))')
+    print_sweep(rows, list(vary))
+    if results:
+        plot_sweep(out / 'sweep.png', rows, list(vary))
+        print(f'wrote {results.path} and {out / "sweep.png"}')
     if record is not None:
         print(f'recorded {len(rows)} runs in {record} (adl-slew compare {record} --out DIR)')
     return 0
-
-
-def print_sweep(rows) -> None:
-    """Worst case over seeds per run and EI scale."""
-    labels = list(dict.fromkeys(r['run'] for r in rows))
-    scales = sorted({r['ei_scale'] for r in rows})
-    for key, title in (('max_root_moment_ratio', 'max root moment / allowable (worst seed)'),
-                       ('residual_ratio', 'residual / allowable (worst seed)'),
-                       ('maneuver_time_s', 'maneuver time [s] (worst seed)')):
-        print(f'\n{title}')
-        print(f'{"run":10s}' + ''.join(f'{s:>7.1f}' for s in scales))
-        for label in labels:
-            vals = [max(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
-                    for s in scales]
-            print(f'{label:10s}' + ''.join(f'{v:7.3f}' for v in vals))
-
-
-def plot_sweep(path: Path, rows) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    labels = list(dict.fromkeys(r['run'] for r in rows))
-    scales = sorted({r['ei_scale'] for r in rows})
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for label in labels:
-        for ax, key in zip(axes, ('max_root_moment_ratio', 'residual_ratio')):
-            worst = [max(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
-                     for s in scales]
-            ax.plot(scales, worst, marker='o', label=label)
-    axes[0].axhline(1.0, color='k', ls='--', lw=1)
-    axes[0].set_ylabel('max root moment / allowable [-]')
-    axes[1].axhline(0.05, color='k', ls='--', lw=1)
-    axes[1].set_ylabel('residual root moment / allowable [-]')
-    axes[1].set_yscale('log')
-    for ax in axes:
-        ax.set_xlabel('plant EI / model EI [-]')
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle('Robustness to stiffness error (worst over seeds)')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -317,13 +333,30 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (_, text) in DELEGATED.items():
         sub.add_parser(name, add_help=False, help=f'{text} (see adl-slew {name} -h)')
 
-    p = sub.add_parser('sweep', help='every controller over plant EI 0.6..1.4 and seeds')
+    p = sub.add_parser('sweep', help='every controller over plant mismatches (default EI '
+                       '0.6..1.4) and seeds, on every local core')
     common(p, plant=False)
-    p.add_argument('--seeds', type=int, default=5)
-    p.add_argument('--out', help='directory for sweep.json and sweep.png')
+    p.add_argument('--seeds', type=int, default=5, help='noise seeds 0..N-1 per plant')
+    p.add_argument('--vary', action='append', metavar='NAME=VALUES',
+                   help='a plant mismatch to sweep (repeat for the grid product): NAME a '
+                   f'keyword of PlantParams.with_changes ({", ".join(plant_parameters())}), '
+                   'VALUES a comma list or start:stop:step (default ei_scale=0.6:1.4:0.1)')
+    p.add_argument('--runs', metavar='LABEL,...',
+                   help='only these of the comparison set (default all: '
+                   + ','.join(RUN_LABELS) + ')')
+    p.add_argument('--workers', type=int, default=None,
+                   help='local worker processes (default every core; 1: serial, here)')
+    p.add_argument('--scheduler', metavar='ADDRESS',
+                   help='run on the Dask cluster of this scheduler (e.g. tcp://127.0.0.1:8786)')
+    p.add_argument('--out', metavar='DIR', help='directory for sweep.jsonl (rows as they '
+                   'arrive, after a header line with the sweep) and sweep.png')
+    p.add_argument('--resume', action='store_true',
+                   help='continue the sweep in --out DIR: run only the runs not in it')
+    p.add_argument('--overwrite', action='store_true', help='replace existing output files')
     p.add_argument('--progress', action='store_true', help='show progress even if not a tty')
     p.add_argument('--record', metavar='DIR', help='write every run as an MCAP bag '
-                   '<run>_ei<scale>_seed<seed>.mcap in DIR (for adl-slew compare)')
+                   '<run>_ei<scale>_seed<seed>.mcap (other mismatches: <run>_<name><value>..'
+                   '._seed<seed>.mcap) in DIR, by the worker that ran it (for adl-slew compare)')
     p.set_defaults(func=cmd_sweep)
     return parser
 
