@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
+import threading
+import time
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -16,6 +19,12 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 IN_FLIGHT_PER_WORKER = 3
 #: Module every pool worker imports before its first task (the sweep and its numerics).
 WORKER_PRELOAD = 'adl_slew.tools.sweep'
+#: Thread counts of the numerical libraries in pool workers unless set already: one per
+#: process, as Dask's nanny sets them, since a pool already has a process per core and BLAS
+#: threads that spin-wait on a shared machine slow the small matrices of a run down severalfold.
+WORKER_ENVIRON = {'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1', 'OPENBLAS_NUM_THREADS': '1'}
+#: How often a pool worker checks that the sweep that started it still runs [s].
+PARENT_POLL_S = 1.0
 #: How long to wait for a Dask scheduler to answer [s].
 CONNECT_TIMEOUT_S = 10.0
 
@@ -62,16 +71,50 @@ class PoolBackend:
         if self.workers < 1:
             raise ValueError(f'--workers = {self.workers} is out of range; allowed range '
                              '[1, inf)')
-        context = multiprocessing.get_context('forkserver')
-        context.set_forkserver_preload([WORKER_PRELOAD])
-        self._context = context
+        self._context = multiprocessing.get_context('forkserver')
+
+    def _start_server(self) -> None:
+        """Start the fork server (once per process) with :data:`WORKER_ENVIRON`."""
+        from multiprocessing import forkserver
+
+        self._context.set_forkserver_preload([WORKER_PRELOAD])
+        saved = {name: os.environ.get(name) for name in WORKER_ENVIRON}
+        for name, value in WORKER_ENVIRON.items():
+            os.environ.setdefault(name, value)
+        try:
+            forkserver.ensure_running()
+        finally:
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
 
     def imap_unordered(self, fn, items):
-        with ProcessPoolExecutor(self.workers, mp_context=self._context) as pool:
+        self._start_server()
+        pool = ProcessPoolExecutor(self.workers, mp_context=self._context,
+                                   initializer=_init_worker, initargs=(os.getpid(),))
+        try:
             yield from _bounded(pool.submit, fn, items, self.workers, _done_first)
+        finally:
+            # On an interrupt: wait only for the tasks running now (one per worker).
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def close(self) -> None:
         pass
+
+
+def _init_worker(parent_pid: int) -> None:
+    """Pool worker set-up: Ctrl-C is the sweep's to handle (it stops the pool), and the worker
+    ends when the sweep's process is gone (killed), instead of waiting for tasks forever."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_POLL_S)
+            try:
+                os.kill(parent_pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+    threading.Thread(target=watch, name='adl-slew-parent-watch', daemon=True).start()
 
 
 def _done_first(futures):

@@ -242,9 +242,10 @@ def cmd_sweep(args) -> int:
     keep = args.overwrite or args.resume
     if args.resume and not args.out:
         raise ValueError('--resume needs --out DIR (the directory of the sweep to continue)')
-    if args.out and (Path(args.out) / 'sweep.png').exists() and not keep:
-        raise ValueError(f'output {str(Path(args.out) / "sweep.png")!r} exists (allowed: '
-                         '--resume to continue its sweep, --overwrite to replace it)')
+    for name in (RESULTS_NAME, 'sweep.png'):
+        if args.out and (Path(args.out) / name).exists() and not keep:
+            raise ValueError(f'output {str(Path(args.out) / name)!r} exists (allowed: '
+                             '--resume to continue its sweep, --overwrite to replace it)')
     if record is not None and not keep:
         for task in spec.tasks():
             for index in task.runs:
@@ -254,6 +255,7 @@ def cmd_sweep(args) -> int:
                     raise ValueError(f'output {str(bag)!r} exists (allowed: --overwrite to '
                                      'replace the recordings, --resume to continue)')
     backend = make_backend(args.workers, args.scheduler)
+    where = f'backend {backend.name} ({backend.workers} worker(s))'
     results = None
     if args.out:
         out = Path(args.out)
@@ -270,7 +272,7 @@ def cmd_sweep(args) -> int:
     except KeyboardInterrupt:
         if bar:
             bar.close()
-        kept = f'{len(results.done)} of {spec.total_runs} runs' if results else 'nothing'
+        kept = f'{results.count} of {spec.total_runs} runs' if results else 'nothing'
         print(f'adl-slew sweep: interrupted; {kept} kept'
               + (f' in {results.path} (the same command with --resume finishes it)'
                  if results else ' (give --out DIR to keep runs as they finish)'),
@@ -280,8 +282,7 @@ def cmd_sweep(args) -> int:
         backend.close()
         if results:
             results.close()
-    print(f'sweep: {len(rows)} runs ({len(done)} from the file), backend {backend.name} '
-          f'({backend.workers} worker(s))')
+    print(f'sweep: {len(rows)} runs ({len(done)} from the file), {where}')
     print_sweep(rows, list(vary))
     if results:
         plot_sweep(out / 'sweep.png', rows, list(vary))

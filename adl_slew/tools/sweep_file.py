@@ -97,6 +97,8 @@ class ResultsFile:
                              'sweep in the file, or replace the file)')
         self.path = Path(path)
         self.done: dict = {}
+        #: Rows in the file (those read back and those written since).
+        self.count = 0
         header = spec.header()
         # A JSON round trip, so that the header compares equal to the one read back.
         header = json.loads(json.dumps(header))
@@ -113,6 +115,7 @@ class ResultsFile:
                                  'sweep, or --overwrite to replace it)')
             for row in rows:
                 self.done.setdefault(spec.run_index(row), row)
+            self.count = len(self.done)
             self._stream = open(self.path, 'r+b')
             self._stream.truncate(end)
             self._stream.seek(end)
@@ -128,6 +131,7 @@ class ResultsFile:
         """Append ``(index, row)`` pairs and flush them to the file."""
         for _, row in rows:
             self._write_line(row)
+            self.count += 1
         self._stream.flush()
         os.fsync(self._stream.fileno())
 
