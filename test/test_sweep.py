@@ -5,6 +5,8 @@ import dataclasses
 import io
 import json
 import re
+import subprocess
+import sys
 
 import pytest
 
@@ -421,3 +423,16 @@ def test_worst_case_over_seeds_and_the_other_varied_parameters(capsys):
     assert 'residual / allowable vs tip_mass_kg (worst seed and every ei_scale)' in out
     assert re.search(r'^run +0\.5 +1\.5$', out, re.M)
     assert re.search(r'^adl +2\.750 +3\.750$', out, re.M)
+
+
+def test_sweep_command_imports_neither_rclpy_nor_dask_unless_asked(tmp_path):
+    script = (
+        'import json, sys\n'
+        'from adl_slew.tools import cli\n'
+        f"code = cli.main(['sweep', '--seeds', '1', '--vary', 'ei_scale=1', '--runs', 'zv', "
+        f"'--workers', '1', '--out', {str(tmp_path)!r}])\n"
+        "print(json.dumps([code, 'rclpy' in sys.modules, 'distributed' in sys.modules]))\n")
+    done = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.splitlines()[-1]) == [0, False, False]
