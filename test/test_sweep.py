@@ -4,6 +4,7 @@ arrive and resumed after an interruption, the progress line, the worst-case repo
 import dataclasses
 import io
 import json
+import pickle
 import re
 import subprocess
 import sys
@@ -213,6 +214,15 @@ def test_record_on_the_pool_writes_each_run_where_the_serial_sweep_would(tmp_pat
         info = read_run_info(row['bag'])
         assert (info.controller, info.seed) == (row['run'], 0)
         assert info.plant == CFG.plant.with_changes(ei_scale=0.8)
+
+
+def test_spec_sent_with_each_task_does_not_grow_with_the_sweep():
+    spec = dataclasses.replace(SPEC, seeds=tuple(range(200)))
+    size = len(pickle.dumps(spec))
+    assert spec.run_index({'ei_scale': 1.2, 'seed': 199, 'run': 'adl'}) == spec.total_runs - 1
+    assert len(pickle.dumps(spec)) == size
+    again = pickle.loads(pickle.dumps(spec))
+    assert again == spec and again.run_index({'ei_scale': 0.8, 'seed': 1, 'run': 'zv'}) == 2
 
 
 def test_bag_names():

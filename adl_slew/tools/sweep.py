@@ -82,6 +82,11 @@ class SweepSpec:
             raise ValueError(f'sweep vary = {self.vary!r}: allowed one or more names, each '
                              'with one or more values')
 
+    def __getstate__(self) -> dict:
+        # Each task carries the spec to its worker: without the caches, whose index of every
+        # run grows with the sweep.
+        return {k: v for k, v in self.__dict__.items() if k not in ('points', '_indices')}
+
     @cached_property
     def points(self) -> list:
         """The plants, ``{name: value}`` each, in the serial order."""
