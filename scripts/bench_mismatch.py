@@ -22,7 +22,7 @@ from pathlib import Path
 
 from adl_slew.core.params import load_config
 from adl_slew.core.simulate import simulate
-from adl_slew.tools.sweep import paper_variant
+from adl_slew.tools.runs import paper_variant
 
 CONTROLLERS = ('adl', 'adl_paper', 'dl', 'zv', 'zvd', 'ei')
 #: (family, value shown on the plot's axis, with_changes keywords); the first family of a

@@ -182,7 +182,7 @@ def test_adl_flags_model_mismatch_on_mismatched_plants_only(changes, flagged):
 
 
 def test_paper_variant_never_free_fits():
-    from adl_slew.tools.sweep import paper_variant
+    from adl_slew.tools.runs import paper_variant
 
     paper = paper_variant(CFG)
     assert not paper.controller.adl_mid_coast_correction

@@ -21,13 +21,12 @@ from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.frequency_equation import free_hub_frequencies
 from adl_slew.command import run_command
 from adl_slew.core.controllers import CONTROLLERS
-from adl_slew.core.metrics import worst
 from adl_slew.core.params import TestbedConfig, check_estimator_used, load_config
 from adl_slew.core.plant import modal_model
 from adl_slew.core.simulate import simulate, table_row
 from adl_slew.recording.outputs import check_output_dir, check_output_path
+from adl_slew.tools import sweep_command
 from adl_slew.tools.runs import default_runs, paper_variant
-from adl_slew.tools.sweep import EI_SCALES, sweep, sweep_bag_name
 
 #: The paper's Table 2 (volts at 1 V = allowable), for the side-by-side comparison.
 PAPER_TABLE2 = {'bang_bang': (2.9, 1.5), 'dl': (1.8, 0.6), 'adl_paper': (1.4, 0.4)}
@@ -228,80 +227,6 @@ def _plot_runs(path: Path, results, labels, cfg) -> None:
     plt.close(fig)
 
 
-def cmd_sweep(args) -> int:
-    if args.seeds < 1:
-        raise ValueError(f'--seeds = {args.seeds!r} is not allowed; allowed range [1, inf) '
-                         '(the number of noise seeds per run)')
-    cfg = _config(args)
-    seeds = list(range(args.seeds))
-    runs = default_runs(cfg)
-    out = (check_output_dir(args.out, ('sweep.json', 'sweep.png'), args.overwrite)
-           if args.out else None)
-    record = None
-    if args.record:
-        record = check_output_dir(
-            args.record, [sweep_bag_name(label, scale, seed) for label, *_ in runs
-                          for scale in EI_SCALES for seed in seeds], args.overwrite,
-            '--record')
-
-    def progress(done, total):
-        if sys.stderr.isatty() or args.progress:
-            sys.stderr.write(f'\rsweep {done}/{total} runs')
-            sys.stderr.flush()
-    rows = sweep(cfg, runs, seeds, progress=progress, record=record)
-    sys.stderr.write('\n')
-    print_sweep(rows)
-    if out is not None:
-        (out / 'sweep.json').write_text(json.dumps(rows))
-        plot_sweep(out / 'sweep.png', rows)
-        print(f'wrote {out / "sweep.json"} and {out / "sweep.png"}')
-    if record is not None:
-        print(f'recorded {len(rows)} runs in {record} (adl-slew compare {record} --out DIR)')
-    return 0
-
-
-def print_sweep(rows) -> None:
-    """Worst case over seeds per run and EI scale."""
-    labels = list(dict.fromkeys(r['run'] for r in rows))
-    scales = sorted({r['ei_scale'] for r in rows})
-    for key, title in (('max_root_moment_ratio', 'max root moment / allowable (worst seed)'),
-                       ('residual_ratio', 'residual / allowable (worst seed)'),
-                       ('maneuver_time_s', 'maneuver time [s] (worst seed)')):
-        print(f'\n{title}')
-        print(f'{"run":10s}' + ''.join(f'{s:>7.1f}' for s in scales))
-        for label in labels:
-            vals = [worst(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
-                    for s in scales]
-            print(f'{label:10s}' + ''.join(f'{v:7.3f}' for v in vals))
-
-
-def plot_sweep(path: Path, rows) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    labels = list(dict.fromkeys(r['run'] for r in rows))
-    scales = sorted({r['ei_scale'] for r in rows})
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for label in labels:
-        for ax, key in zip(axes, ('max_root_moment_ratio', 'residual_ratio')):
-            worst = [worst(r[key] for r in rows if r['run'] == label and r['ei_scale'] == s)
-                     for s in scales]
-            ax.plot(scales, worst, marker='o', label=label)
-    axes[0].axhline(1.0, color='k', ls='--', lw=1)
-    axes[0].set_ylabel('max root moment / allowable [-]')
-    axes[1].axhline(0.05, color='k', ls='--', lw=1)
-    axes[1].set_ylabel('residual root moment / allowable [-]')
-    axes[1].set_yscale('log')
-    for ax in axes:
-        ax.set_xlabel('plant EI / model EI [-]')
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle('Robustness to stiffness error (worst over seeds)')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = command.ArgumentParser(prog='adl-slew', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', required=True)
@@ -346,16 +271,11 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (_, text) in DELEGATED.items():
         sub.add_parser(name, add_help=False, help=f'{text} (see adl-slew {name} -h)')
 
-    p = sub.add_parser('sweep', help='every controller over plant EI 0.6..1.4 and seeds')
+    p = sub.add_parser('sweep', help='every controller over plant mismatches (default EI '
+                       '0.6..1.4) and seeds, on every local core')
     common(p, plant=False)
-    p.add_argument('--seeds', type=int, default=5)
-    p.add_argument('--out', help='directory for sweep.json and sweep.png')
-    p.add_argument('--progress', action='store_true', help='show progress even if not a tty')
-    p.add_argument('--record', metavar='DIR', help='write every run as an MCAP bag '
-                   '<run>_ei<scale>_seed<seed>.mcap in DIR (for adl-slew compare)')
-    p.add_argument('--overwrite', action='store_true',
-                   help='replace existing output files and bags (default: refuse)')
-    p.set_defaults(func=cmd_sweep)
+    sweep_command.add_arguments(p)
+    p.set_defaults(func=sweep_command.cmd_sweep)
     return parser
 
 
