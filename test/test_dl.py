@@ -272,3 +272,18 @@ def test_bad_inputs_raise_naming_the_parameter(call, name):
     with pytest.raises(ValueError, match=name) as info:
         call()
     assert 'allowed' in str(info.value)
+
+
+def test_the_feasibility_command_defaults_to_the_configured_trigger(capsys):
+    import json
+
+    from adl_slew.core.params import load_config
+    from adl_slew.tools.cli import main
+
+    trigger = load_config().controller.trigger_fraction
+    assert main(['feasibility', '--ratio', '5.88', '--json']) == 0
+    default = json.loads(capsys.readouterr().out)
+    assert main(['feasibility', '--ratio', '5.88', '--json', '--trigger-fraction',
+                 repr(trigger)]) == 0
+    assert json.loads(capsys.readouterr().out) == default
+    assert default['dl_min_ratio'] == dl.feasible_dl_band(5.88, trigger)[0]

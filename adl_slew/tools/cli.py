@@ -93,6 +93,9 @@ def cmd_modes(args) -> int:
 def cmd_feasibility(args) -> int:
     if args.plot:
         check_output_path(args.plot, overwrite=args.overwrite, what='--plot')
+    if args.trigger_fraction is None:
+        # The trigger the configuration flies with, not a second default.
+        args.trigger_fraction = _config(args).controller.trigger_fraction
     low, high = dl.feasible_dl_band(args.ratio, args.trigger_fraction)
     out = {'ratio_2_1': args.ratio, 'dl_min_ratio': low, 'dl_max_ratio': high,
            'feasible': low < high}
@@ -246,7 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('feasibility', help='feasible DL band for a frequency ratio (eq 18)')
     p.add_argument('--ratio', type=float, required=True, help='omega_2 / omega_1 [-]')
-    p.add_argument('--trigger-fraction', type=float, default=0.4)
+    p.add_argument('--trigger-fraction', type=float, default=None,
+                   help='trigger fraction of t* (default: the configuration\'s)')
+    p.add_argument('--config', help='parameter YAML (default: config/table1.yaml)')
     p.add_argument('--json', action='store_true')
     p.add_argument('--plot', help='write a Fig. 5-like PNG here')
     p.add_argument('--overwrite', action='store_true', help='replace an existing --plot file')
