@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# The node-graph benchmark in one command:  bash scripts/bench_graph.sh [--runs N]
-# Runs `adl-slew bench --compare --floor` (real time and lockstep with EventsExecutor and the
-# contract's QoS, then SingleThreadedExecutor and the 1 kHz QoS variants), printing the
-# figures with the machine load and the transport floor (bare rclpy relays, same run).
-# About 2 min on an idle 2-core machine for --runs 1; give it an idle machine, every figure
-# depends on the load. Extra arguments go to the bench.
+# The node-graph benchmark in one command:  bash scripts/bench_graph.sh [bench options]
+# Runs `adl-slew bench`: ADL at plant EI x 0.6-1.4, three seeds each, in lockstep (the
+# reference) and in real time idle, with one core kept busy and with 5 % DAQ loss, then the
+# transport floor (bare rclpy relays, same run); every run printed with the load average.
+# Each run takes ~15-60 s, the whole set 30-60 min on this 2-core machine; try
+# `--scales 1.0 --seeds 1` first. Every real-time figure depends on the load.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${ADL_SLEW_VENV:-.venv}
@@ -16,4 +16,4 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-$(( $$ % 100 + 1 ))}
 AMENT_PREFIX_PATH="$(cd "$VENV" && pwd)${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export AMENT_PREFIX_PATH
-exec "$VENV/bin/adl-slew" bench --compare --floor "$@"
+exec "$VENV/bin/adl-slew" bench "$@"

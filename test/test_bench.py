@@ -1,11 +1,12 @@
-"""``adl-slew bench``: its statistics on synthetic timing records with known answers, its
-parsing and refusals, the node-side switches, and one short lockstep run through the graph
+"""``adl-slew bench``: its figures on small synthetic records with known answers, its options
+and refusals, the node-side benchmark switches, and one short lockstep run through the graph
 (figures printed there are not asserted: no timed assertions)."""
 import os
 import subprocess
 import sys
 
 import pytest
+import yaml
 
 pytest.importorskip('rclpy')
 
@@ -14,135 +15,172 @@ from adl_slew.nodes import base  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 MS = 1_000_000  # ns
+ORIGIN = 10 * 10 ** 9  # the driver's sample 0 [ns]
+RATE = 1000.0
 
 
-def plant_record(published_ms, commands, start_ns=5 * 10 ** 9, rate_hz=1000.0):
-    """A plant timing record: sample k published at published_ms[k]; commands (k, at ms)."""
-    return {'start_ns': start_ns, 'sample_rate_hz': rate_hz,
-            'sample_steady_ns': [int(t * MS) for t in published_ms],
-            'commands_stamp_steady_ns': [[start_ns + k * MS, int(t * MS)] for k, t in commands]}
+def event(first, arrival, late=None, refused=None):
+    """A driver/plan_events record, stamped at its arrival sample as plant_sim stamps it."""
+    late = max(0, arrival - first) if late is None else late
+    return {'first_sample': first, 'arrival_sample': arrival, 'late_samples': late,
+            'refused': refused, 'stamp_ns': None if arrival is None else ORIGIN + arrival * MS}
 
 
-def test_command_timing_counts_on_time_late_and_missing_commands():
-    # Samples every 1 ms; commands for 1..5: 1 and 2 early, 3 after sample 3 went out,
-    # 4 missing, 5 early; a command for sample 0 (before anything) is ignored.
-    published = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
-    commands = [(0, 0.0), (1, 0.3), (2, 1.5), (3, 3.2), (5, 4.9)]
-    out = bench.command_timing(plant_record(published, commands))
-    assert out['samples'] == 5          # samples 1..5
-    assert out['on_time'] == 3          # 1, 2, 5
-    assert out['missing'] == 1          # 4
-    assert out['on_time_ratio'] == pytest.approx(0.6)
-    lat = out['latency']                # arrival - publication of the sample before
-    assert lat['n'] == 4
-    assert lat['min_s'] == pytest.approx(0.3e-3)
-    assert lat['max_s'] == pytest.approx(1.2e-3)
-    assert lat['p50_s'] == pytest.approx(0.7e-3)   # median of 0.3, 0.5, 1.2, 0.9
-    slack = out['to_next_sample']
-    assert slack['min_s'] == pytest.approx(-0.2e-3)  # sample 3: 0.2 ms late
-    assert out['tick_late']['max_s'] == pytest.approx(0.0, abs=1e-12)
+def plan(maneuver_start_sample, points):
+    """A recorded torque_plan: stamp at the maneuver's sample 0, points [(sample, torque)]
+    relative to it."""
+    return {'stamp_ns': ORIGIN + maneuver_start_sample * MS,
+            'points': [[k * MS, t] for k, t in points]}
 
 
-def test_command_timing_uses_the_first_arrival_and_the_plant_start_stamp():
-    published = [10.0, 11.0, 12.5, 13.0]  # sample 2 published 0.5 ms late
-    commands = [(1, 10.4), (1, 10.9), (2, 12.0), (3, 12.8)]
-    out = bench.command_timing(plant_record(published, commands, start_ns=123))
-    assert out['samples'] == 3 and out['on_time'] == 3 and out['missing'] == 0
-    assert out["latency"]["min_s"] == pytest.approx(0.3e-3)  # sample 3: 12.8 - 12.5
-    assert out['tick_late']['max_s'] == pytest.approx(0.5e-3)
+def test_percentiles_known_values():
+    out = bench.percentiles(list(range(1, 101)))
+    assert out['n'] == 100 and out['min'] == 1 and out['max'] == 100
+    assert out['p50'] == pytest.approx(50.5)
+    assert out['p1'] == pytest.approx(1.99)
+    assert bench.percentiles([None]) == {'n': 0, 'p50': None, 'p1': None, 'min': None,
+                                         'max': None}
 
 
-def test_command_timing_in_lockstep_looks_one_sample_ahead():
-    # Lockstep: sample k + 1 goes out when the command for k arrives (0.1 ms later).
-    commands = [(k, k + 0.9) for k in range(1, 6)]
-    published = [0.0] + [k + 1.0 for k in range(6)]   # sample k + 1 at k + 1.0 ms
-    record = dict(plant_record(published, commands), mode='lockstep')
-    out = bench.command_timing(record)
-    assert out['samples'] == 5 and out['on_time_ratio'] == 1.0
-    assert out['to_next_sample']['p50_s'] == pytest.approx(0.1e-3)
-    assert out['latency']['p50_s'] == pytest.approx(1.9e-3)   # sample k - 1 -> command k
+def test_lead_times_count_late_and_refused_revisions():
+    events = [event(20, 5), event(30, 28), event(40, 43), event(50, 50),
+              event(None, 60, 0, 'plan point 0: torque = nan is not finite')]
+    out = bench.lead_times(events, RATE)
+    assert out['revisions'] == 5 and out['refused'] == 1
+    assert out['late'] == 1 and out['late_samples'] == 3
+    lead = out['lead_ms']     # 15, 2, -3, 0 ms
+    assert lead['n'] == 4 and lead['min'] == pytest.approx(-3.0)
+    assert lead['p50'] == pytest.approx(1.0)
+    assert lead['max'] == pytest.approx(15.0)
 
 
-def test_command_timing_without_commands():
-    out = bench.command_timing(plant_record([0.0, 1.0], []))
-    assert out['samples'] == 0 and out['on_time_ratio'] is None
-    assert out['latency']['n'] == 0 and out['latency']['p99_s'] is None
+def test_plan_on_the_driver_grid():
+    assert bench.driver_origin_ns([event(20, 7)], RATE) == ORIGIN
+    assert bench.driver_origin_ns([event(None, None, 0, 'x'), event(20, 7)], RATE) == ORIGIN
+    assert bench.driver_origin_ns([event(None, None, 0, 'x')], RATE) is None
+    grid = bench.plan_on_driver_grid(plan(3, [(2, 1.0), (7, 0.0)]), ORIGIN, RATE)
+    assert grid.samples == (5, 10) and grid.torque_n_m == (1.0, 0.0)
 
 
-def test_estimate_latency_against_the_t2_budget():
-    start = 5 * 10 ** 9
-    plant = plant_record([float(k) for k in range(300)], [], start_ns=start)
-    # The controller's maneuver starts at plant sample 10; t* at its sample 100 (window of
-    # 101 samples ends at plant sample 110, published at 110 ms), t2 at 0.106 s.
-    ctrl_start = start + 10 * MS
-    status = {'maneuver_start_ns': ctrl_start, 't_star_s': 0.100,
-              'switch_times_s': [0.0, 0.106, 0.2]}
-    controller = {'estimates': [
-        {'maneuver_start_ns': ctrl_start - 1, 'n_samples': 5, 'arrival_steady_ns': 0,
-         'k_commanded': 0, 'compute_time_s': 0.0},           # an earlier maneuver: skipped
-        {'maneuver_start_ns': ctrl_start, 'n_samples': 101,
-         'arrival_steady_ns': int(111.5 * MS), 'k_commanded': 102, 'compute_time_s': 1e-3},
-        {'maneuver_start_ns': ctrl_start, 'n_samples': 201,
-         'arrival_steady_ns': int(215.0 * MS), 'k_commanded': 205, 'compute_time_s': 2e-3}]}
-    rows = bench.estimate_latency(plant, controller, status)
-    assert [r['n_samples'] for r in rows] == [101, 201]
-    assert rows[0]['latency_s'] == pytest.approx(1.5e-3)
-    assert rows[0]['budget_s'] == pytest.approx(0.006)
-    assert rows[0]['before_t2'] is True
-    assert rows[1]['latency_s'] == pytest.approx(5e-3)
-    assert 'budget_s' not in rows[1]
-    status['switch_times_s'] = [0.0, 0.101]
-    assert bench.estimate_latency(plant, controller, status)[0]['before_t2'] is False
+# The driver's grid: the maneuver starts at driver sample 3; plan A (maneuver samples 2, 7,
+# 12 -> driver 5, 10, 15) +1, -1, 0; revision B from driver sample 12 (0.5, then 0 from 14)
+# arrives when sample 13 is next: one sample late.
+PLANS = [plan(3, [(2, 1.0), (7, -1.0), (12, 0.0)]), plan(3, [(9, 0.5), (11, 0.0)])]
+EVENTS = [event(5, 1), event(12, 13)]
+APPLIED = [0.0] * 5 + [1.0] * 5 + [-1.0] * 3 + [0.5] + [0.0] * 6   # driver samples 0..19
 
 
-def test_latency_stats_known_values():
-    out = bench.latency_stats([0.001 * k for k in range(1, 101)])
-    assert out['n'] == 100
-    assert out['p50_s'] == pytest.approx(0.0505)
-    assert out['p99_s'] == pytest.approx(0.09901)
-    assert out['max_s'] == pytest.approx(0.1) and out['min_s'] == pytest.approx(0.001)
+def truth(torques, first=0):
+    return [ORIGIN + (first + k) * MS for k in range(len(torques))], torques
 
 
-def test_cpu_of_this_process_and_its_group(tmp_path):
-    pid = os.getpid()
-    before = bench.proc_cpu_s(pid)
-    sum(i * i for i in range(300_000))
-    after = bench.proc_cpu_s(pid)
-    assert before is not None and after >= before
-    assert pid in bench.group_pids(os.getpgid(pid))
-    assert bench.proc_cpu_s(2 ** 22 + 12345) is None   # above pid_max: never a process
-    # A fake /proc: utime 150 and stime 50 ticks.
-    ticks = os.sysconf('SC_CLK_TCK')
-    (tmp_path / '42').mkdir()
-    (tmp_path / '42' / 'stat').write_text(
-        '42 (a (b) c) S 1 42 42 0 -1 0 0 0 0 0 150 50 0 0 20 0 1 0 0 0 0\n')
-    assert bench.proc_cpu_s(42, tmp_path) == pytest.approx(200 / ticks)
-    assert bench.group_pids(42, tmp_path) == [42]
-    table = bench.cpu_table({'a': 1.0}, {'a': 1.5}, 2.0)
-    assert table == {'a': {'cpu_s': 0.5, 'cpu_pct': 25.0}}
+def test_plan_execution_of_a_driver_that_follows_the_contract():
+    out = bench.plan_execution(PLANS, EVENTS, *truth(APPLIED), RATE)
+    assert out['samples'] == 20 and out['unmatched'] == 0
+    assert out['mismatched'] == 0             # the driver replayed = the ground truth
+    assert out['switches'] == 4               # planned: 5, 10, 12 (B in time), 14
+    assert out['switches_on_plan'] == 3       # 12 was late: applied from 13
+    assert out['off_plan_samples'] == 1       # sample 12
+    assert out['off_plan_in_time'] == 0       # ... inside B's late window [12, 13)
 
 
-def test_variants_and_refusals():
-    assert bench.Variant('lockstep').label == 'lockstep events reliable:1000'
-    with pytest.raises(ValueError, match="mode = 'fast'"):
-        bench.Variant('fast')
-    with pytest.raises(ValueError, match="executor = 'multi'"):
-        bench.Variant('realtime', 'multi')
-    with pytest.raises(ValueError, match=r"--stream-qos = 'best_effort:0'.*\[1, 100000\]"):
-        bench.Variant('realtime', stream_qos='best_effort:0')
-    args = bench.build_parser().parse_args(['--compare', '--mode', 'realtime'])
-    chosen = bench.variants_of(args)
-    assert chosen[0] == bench.Variant('realtime')
-    assert len(chosen) == len(set(chosen)) == 1 + len(bench.COMPARE)
+def test_plan_execution_finds_a_switch_off_its_planned_sample():
+    wrong = list(APPLIED)
+    wrong[10] = 1.0                           # the switch at 10 happened at 11
+    out = bench.plan_execution(PLANS, EVENTS, *truth(wrong), RATE)
+    assert out['mismatched'] == 1 and out['off_plan_in_time'] == 1
+    assert out['switches_on_plan'] == 2
 
 
-@pytest.mark.parametrize('argv, text', [(['--runs', '0'], '--runs = 0'),
-                                        (['--seed', '-1'], '--seed = -1'),
-                                        (['--stream-qos', 'fast:10'], "'fast:10'")])
+def test_plan_execution_from_a_recording_that_starts_late_and_without_events():
+    out = bench.plan_execution(PLANS, EVENTS, *truth(APPLIED[4:], first=4), RATE)
+    assert out['samples'] == 16 and out['mismatched'] == 0 and out['off_plan_in_time'] == 0
+    # An event whose plan was not recorded is counted, not paired with another plan.
+    out = bench.plan_execution(PLANS[:1], EVENTS, *truth(APPLIED), RATE)
+    assert out['unmatched'] == 1
+    assert bench.plan_execution(PLANS, [], *truth(APPLIED), RATE)['mismatched'] is None
+
+
+def test_driver_clock_share_within_half_a_millisecond():
+    t0 = 5 * MS
+    offsets_ms = [0.0, 0.1, 0.6, 0.2, 2.0, 0.5]
+    plant = {'sample_rate_hz': RATE, 't0_steady_ns': t0,
+             'sample_steady_ns': [int(t0 + k * MS + o * MS) for k, o in enumerate(offsets_ms)]}
+    out = bench.driver_clock(plant)
+    assert out['samples'] == 6 and out['within'] == 4
+    assert out['within_ratio'] == pytest.approx(4 / 6)
+    assert out['offset_ms']['max'] == pytest.approx(2.0)
+    part = bench.driver_clock(plant, first=2, count=3)     # samples 2, 3, 4
+    assert part['samples'] == 3 and part['within'] == 1
+    assert bench.driver_clock({'sample_rate_hz': RATE})['within_ratio'] is None
+
+
+def test_maneuver_samples_and_speed():
+    plant = {'sample_rate_hz': RATE, 'start_ns': ORIGIN}
+    status = {'maneuver_start_ns': ORIGIN + 17 * MS, 'samples': 5500}
+    assert bench.maneuver_samples(plant, status) == (17, 5500)
+    assert bench.maneuver_samples(plant, {}) == (0, None)
+    assert bench.speed_ratio(5.5, 1.1) == pytest.approx(5.0)
+    assert bench.speed_ratio(None, 1.0) is None and bench.speed_ratio(1.0, 0.0) is None
+
+
+def test_each_real_time_run_beside_its_lockstep_run():
+    def row(mode, condition, scale, seed, peak, residual, flags=(), error=None):
+        return {'mode': mode, 'condition': condition, 'ei_scale': scale, 'seed': seed,
+                'max_root_moment_ratio': peak, 'residual_ratio': residual,
+                'flags': list(flags), 'error': error}
+    rows = bench.beside_lockstep([
+        row('lockstep', 'idle', 1.0, 0, 0.95, 0.02),
+        row('lockstep', 'idle', 1.0, 1, 0.90, 0.01),
+        row('realtime', 'idle', 1.0, 0, 0.97, 0.03),
+        row('realtime', 'idle', 1.0, 1, 0.85, 0.01, ['fallback_model']),
+        row('realtime', 'busy', 1.0, 0, None, None, error='RunTimeout: x'),
+        row('realtime', 'idle', 1.4, 0, 0.9, 0.0)])
+    assert rows[2]['max_ratio_diff'] == pytest.approx(0.02)
+    assert rows[2]['residual_ratio_diff'] == pytest.approx(0.01)
+    assert rows[3]['max_ratio_diff'] == pytest.approx(-0.05)
+    assert rows[4]['max_ratio_diff'] is None
+    assert rows[5]['lockstep_max_ratio'] is None and rows[5]['max_ratio_diff'] is None
+    summary = {(s['mode'], s['condition']): s for s in bench.condition_summary(rows)}
+    idle = summary[('realtime', 'idle')]
+    assert idle['runs'] == 3 and idle['max_ratio'] == pytest.approx(0.97)
+    assert idle['max_ratio_diff'] == pytest.approx(0.05)      # worst |difference|
+    assert idle['fallback_model'] == 1 and idle['errors'] == 0
+    assert summary[('realtime', 'busy')]['errors'] == 1
+    assert summary[('realtime', 'busy')]['max_ratio'] is None
+
+
+def test_runs_options_and_refusals(tmp_path):
+    assert bench.plan_runs((1.0,), (0, 1), ('idle', 'loss')) == [
+        ('lockstep', 1.0, 0, 'idle'), ('realtime', 1.0, 0, 'idle'),
+        ('realtime', 1.0, 0, 'loss'), ('lockstep', 1.0, 1, 'idle'),
+        ('realtime', 1.0, 1, 'idle'), ('realtime', 1.0, 1, 'loss')]
+    args = bench.build_parser().parse_args([])
+    assert bench.options(args) == (bench.SCALES, (0, 1, 2), bench.CONDITIONS)
+    args = bench.build_parser().parse_args(['--scales', '1.0', '--seeds', '1', '--busy'])
+    assert bench.options(args) == ((1.0,), (0,), ('busy',))
+    document = yaml.safe_load(bench.loss_params(tmp_path).read_text())
+    assert document['/**/plant_sim']['ros__parameters']['fault_drop_ratio'] == bench.LOSS_RATIO
+
+
+@pytest.mark.parametrize('argv, text', [(['--scales', '0'], "--scales = '0'"),
+                                        (['--scales', '1,x'], "--scales = '1,x'"),
+                                        (['--seeds', '0'], '--seeds = 0'),
+                                        (['--conditions', 'idle,hot'], '--conditions'),
+                                        (['--timeout-s', '0'], '--timeout-s = 0.0')])
 def test_bad_input_exits_2_naming_the_option(argv, text, capsys):
     assert bench.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith('adl-slew bench: error:') and text in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_the_busy_core_runs_only_inside():
+    with bench.busy_core() as proc:
+        assert proc.poll() is None
+    assert proc.poll() is not None
+    with bench.busy_core(False) as none:
+        assert none is None
 
 
 def test_node_switches():
@@ -169,33 +207,22 @@ def test_a_node_with_a_bad_executor_exits_2_naming_it():
     assert "ADL_SLEW_EXECUTOR = 'multi' is not allowed" in done.stderr + done.stdout
 
 
-def test_one_lockstep_run_through_the_graph(monkeypatch):
-    """A short bang-bang run in lockstep: every figure present; the lockstep invariants."""
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(DOMAIN_ID))
-    row = bench.run_once(bench.Variant('lockstep'), 'bang_bang', 0)
-    assert row['error'] is None, row['error']
-    assert set(row['cpu']) == set(bench.NODE_NAMES)
-    assert all(v['cpu_s'] >= 0 for v in row['cpu'].values())
-    assert row['speed_ratio'] > 0 and row['startup_s'] > 0
-    cmds = row['commands']
-    assert cmds['samples'] == round(row['simulated_s'] * 1000) - 1
-    # Lockstep: the plant publishes sample k + 2 only once the command for k + 1 is in.
-    assert cmds['missing'] == 0 and cmds['on_time_ratio'] == 1.0
-    assert cmds['to_next_sample']['min_s'] > 0
-    assert os.environ.get(base.TIMING_DIR_ENV) is None   # restored
-
-
-def test_the_transport_floor_answers_every_sample_in_lockstep():
-    from adl_slew.graph import bench_floor
-    from adl_slew.graph.bringup import ros_environment
-
-    row = bench_floor.measure('lockstep', samples=300, env=ros_environment(domain_id=DOMAIN_ID))
-    assert row['answered'] == 300
-    assert row['speed_ratio'] > 0 and row['latency_s']['p50'] > 0
-    assert row['latency_s']['p50'] <= row['latency_s']['p99'] <= row['latency_s']['max']
-
-
 def test_the_floor_driver_refuses_a_bad_command_line():
     done = subprocess.run([sys.executable, '-m', 'adl_slew.graph.bench_floor', 'drive', 'fast',
                            '1', '1'], capture_output=True, text=True)
     assert done.returncode == 2 and 'usage' in done.stderr
+
+
+def test_one_lockstep_run_through_the_graph(monkeypatch):
+    """A bang-bang run in lockstep: every figure present; the driver executed the plans."""
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(DOMAIN_ID))
+    row = bench.run_once('lockstep', 1.0, 0, controller='bang_bang', timeout_s=600.0)
+    assert row['error'] is None, row['error']
+    assert row['speed_ratio'] > 0 and row['startup_s'] > 0
+    assert row['plan_events']['revisions'] >= 1 and row['plan_events']['refused'] == 0
+    execution = row['execution']
+    assert execution['samples'] >= round(row['simulated_s'] * 1000)
+    assert execution['unmatched'] == 0 and execution['mismatched'] == 0
+    assert execution['off_plan_in_time'] == 0 and execution['switches'] >= 2
+    assert 'driver_clock' not in row       # real time only
+    assert os.environ.get(base.TIMING_DIR_ENV) is None   # restored

@@ -340,9 +340,11 @@ class PlanningSession(ManeuverSession):
         """The complete plan from sample 0, before any measurement."""
         return self.planner.revision(self.ctrl, 0)
 
-    def step(self, measurement: Measurement) -> TorquePlan | None:
+    def step(self, measurement: Measurement, behind: bool = False) -> TorquePlan | None:
         """Observe the measurement of the next sample (after applying the estimates due at it,
-        see :meth:`due_windows`); return the revision to publish, if any."""
+        see :meth:`due_windows`); return the revision to publish, if any. ``behind``: the
+        caller is more than the lead behind the driver (real time), so only the generator's
+        own decisions make a new plan (see :meth:`Planner.revision`)."""
         k = self.k_observed
         torque, _ = self.ctrl.command_run(1)
         self.planner.executed(torque, 1)
@@ -350,7 +352,8 @@ class PlanningSession(ManeuverSession):
         self.observe(measurement)
         if self.done:
             return None
-        return self.planner.revision(self.ctrl, k + 1, self.replan_interval)
+        return self.planner.revision(self.ctrl, k + 1, self.replan_interval,
+                                     follow_prediction=not behind)
 
     @property
     def deciding(self) -> bool:

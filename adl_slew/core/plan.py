@@ -293,7 +293,8 @@ class Planner:
                 expected = key
         return _decision_key(ctrl) != expected
 
-    def revision(self, ctrl, sample: int, min_interval: int = 0) -> TorquePlan | None:
+    def revision(self, ctrl, sample: int, min_interval: int = 0,
+                 follow_prediction: bool = True) -> TorquePlan | None:
         """The revision to publish after the generator observed samples up to ``sample - 1``
         (and was asked for its command of ``sample``), or None when the published plan holds.
 
@@ -301,13 +302,15 @@ class Planner:
         every ``min_interval`` samples unless the generator itself decided something new (a
         model that predicts a decision too early would otherwise replan at every sample; any
         change such a decision makes lies at least the lead ahead, so a replan within the
-        lead is in time).
+        lead is in time). With ``follow_prediction`` false (a controller that is behind the
+        driver, whose revisions would be late anyway) only the generator's own decisions make
+        a new plan: replanning on every divergence would only put it further behind.
         """
         if self.published is None:
             self.published = self.plan(ctrl, sample)
             return self.published
         own = _decision_key(ctrl) != self._own_key
-        if not own and (not self.diverged(ctrl, sample)
+        if not own and (not follow_prediction or not self.diverged(ctrl, sample)
                         or sample - self._made_at < min_interval):
             return None
         new = self.plan(ctrl, sample)

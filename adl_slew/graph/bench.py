@@ -1,36 +1,42 @@
-"""``adl-slew bench``: real-time and lockstep benchmark of the node graph.
+"""``adl-slew bench``: the node graph on torque plans, in real time and in lockstep.
 
-Every figure comes from runs made by this command, through
-:func:`adl_slew.graph.bringup.run_bringup`
-(the same five processes as ``adl-slew bringup``), with ``ADL_SLEW_TIMING_DIR`` set so that
-``plant_sim`` and ``adl_controller`` write their per-sample timing when they shut down:
+Every figure comes from runs made by this command through
+:func:`adl_slew.graph.bringup.run_bringup` (the five processes of ``adl-slew bringup``), with
+the recording kept and ``ADL_SLEW_TIMING_DIR`` set so that ``plant_sim`` and
+``adl_controller`` write their timing when they stop. For each plant EI scale and seed the
+bench runs ADL once in lockstep (the reference) and once in real time per condition:
 
-(a) real time at the sample rate: for each sample k the plant publishes (steady clock), the
-    command that answers it (stamped k + 1) should arrive before the plant takes sample
-    k + 1, which is when it is applied: the fraction of samples of the maneuver whose command
-    did (a missing command counts as late), and the sample-to-command latency (publication of
-    sample k to arrival of the command for k + 1, both at the plant) p50/p99/max; also how
-    late the plant's own timer took the samples;
-(b) ADL in real time: from the plant's publication of each estimator window's last sample
-    (t* for the first) to the estimate's arrival at the controller, which applies it at
-    once; against the t2 - t* budget of the same run;
-(c) lockstep: simulated time of the run (maneuver and residual window) / wall time from
-    ``~/start`` to ``done``, and the bringup's start-up time (process start to a connected
-    graph) separately;
-(d) CPU per node: user + system time of each node's process group from ``/proc/<pid>/stat``
-    between ``~/start`` and ``done``, in seconds and in % of one core.
+- ``idle``: nothing added (the machine's own load, printed with every run);
+- ``busy``: one core kept busy by a pure-Python busy loop the bench starts before the run
+  and stops after it;
+- ``loss``: 5 % of the DAQ readings dropped (``plant_sim`` ``fault_drop_ratio``, from a
+  parameter file, as ``adl-slew faults`` does; real time only: lockstep refuses drops).
 
-``--compare`` adds the executor and QoS variants (:data:`COMPARE`); ``os.getloadavg()`` is
-printed with every run, since a loaded machine changes every figure here.
+Figures (the computations are the pure functions of this module, over plain data):
+
+(a)/(b) max root moment and residual over the allowable level (the bringup's summary), each
+    beside the lockstep run with the same seed and scale (difference), and the flags;
+(c) plan execution, from the recording's ``driver/plan_events``, ``torque_plan`` and ground
+    truth (:func:`plan_execution`): revisions, late revisions and late samples, the lead
+    time (first sample - arrival sample) p50 / p1 / min, and whether every switch happened at
+    its planned sample where its revision was in time (the driver replayed from the recorded
+    plans against the applied torque); the driver's own clock in real time
+    (:func:`driver_clock`): the share of samples published within 0.5 ms of their tick;
+(d) lockstep speed (simulated maneuver and residual window / wall time from ``~/start`` to
+    ``done``) and start-up (process start to a connected graph), beside the transport floor
+    measured in the same run (:mod:`adl_slew.graph.bench_floor`).
+
+``os.getloadavg()`` is printed with every run: this 2-core machine is shared, and its load
+changes every real-time figure.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import io
+import contextlib
 import json
-import math
 import os
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -38,231 +44,323 @@ from pathlib import Path
 
 import numpy as np
 
-from adl_slew.core.controllers import CONTROLLERS
-from adl_slew.nodes.base import EXECUTOR_ENV, EXECUTORS, STREAM_QOS_ENV, TIMING_DIR_ENV, stream_qos
+from adl_slew import command
+from adl_slew.core.plan import TorquePlan
+from adl_slew.nodes.base import TIMING_DIR_ENV
 
-NODE_NAMES = ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controller', 'recorder')
-MODES = ('realtime', 'lockstep')
-#: The figures the real-time graph aims at.
-GOAL_ON_TIME_RATIO = 0.999
-GOAL_LATENCY_P99_S = 1e-3
-GOAL_ESTIMATE_LATENCY_S = 2e-3
-GOAL_LOCKSTEP_SPEED_RATIO = 3.0
+SCALES = (0.6, 0.8, 1.0, 1.2, 1.4)
+SEEDS = (0, 1, 2)
+CONDITIONS = ('idle', 'busy', 'loss')
+#: DAQ readings dropped in the ``loss`` condition [-].
+LOSS_RATIO = 0.05
+#: A sample counts as on its tick when published within this of it [s].
+TICK_TOLERANCE_S = 0.5e-3
+#: Longest wall time of one maneuver from ``~/start`` before the bench gives up on it [s]
+#: (the ADL maneuver and its residual window take ~5.5 s of simulated time).
+RUN_TIMEOUT_S = 120.0
+#: Figures the design aims at (printed beside the measured ones, never asserted).
+GOAL_MAX_RATIO = 1.00
+GOAL_RESIDUAL_RATIO = 0.05
+GOAL_LOCKSTEP_DIFF = 0.02
+GOAL_CLOCK_RATIO = 0.999
+GOAL_LOCKSTEP_SPEED_RATIO = 5.0
+GOAL_STARTUP_S = 2.0
+NODE_NAMES = ('plant_sim', 'adl_controller')
 
 
-@dataclasses.dataclass(frozen=True)
-class Variant:
-    """One configuration of the graph: mode, executor and 1 kHz stream QoS.
+# ----------------------------------------------------------------------------- figures
+def percentiles(values, qs=(50, 1)) -> dict:
+    """``{'n', 'p<q>', 'min', 'max'}`` of ``values`` (None each when empty)."""
+    data = np.asarray([v for v in values if v is not None], dtype=float)
+    out = {'n': int(data.size)}
+    for q in qs:
+        out[f'p{q:g}'] = float(np.percentile(data, q)) if data.size else None
+    out['min'] = float(data.min()) if data.size else None
+    out['max'] = float(data.max()) if data.size else None
+    return out
 
-    Attributes
-    ----------
-    mode : str
-        ``realtime`` or ``lockstep``.
-    executor : str
-        ``events`` (rclpy's EventsExecutor) or ``single`` (SingleThreadedExecutor).
-    stream_qos : str
-        ``''`` for the contract's (reliable, depth 1000), else ``RELIABILITY:DEPTH``.
+
+def driver_origin_ns(events: list, sample_rate_hz: float) -> int | None:
+    """Stamp of the driver's sample 0, from its plan events (stamped at their arrival sample).
+
+    None without an event that names its arrival sample.
     """
-
-    mode: str
-    executor: str = 'events'
-    stream_qos: str = ''
-
-    def __post_init__(self):
-        for name, value, allowed in (('mode', self.mode, MODES),
-                                     ('executor', self.executor, EXECUTORS)):
-            if value not in allowed:
-                raise ValueError(f'{name} = {value!r} is not allowed; choose one of '
-                                 f'{list(allowed)}')
-        stream_qos(self.stream_qos, '--stream-qos')
-
-    @property
-    def label(self) -> str:
-        """Short name, e.g. ``realtime events reliable:1000``."""
-        return f'{self.mode} {self.executor} {self.stream_qos or "reliable:1000"}'
+    for ev in events:
+        if ev.get('arrival_sample') is not None and ev.get('stamp_ns') is not None:
+            return int(ev['stamp_ns']) - int(round(ev['arrival_sample'] * 1e9
+                                                   / sample_rate_hz))
+    return None
 
 
-#: The variants ``--compare`` adds to the default pair (real time and lockstep, events,
-#: the contract's QoS). Best effort is not run in lockstep: one lost sample stalls it.
-COMPARE = (Variant('realtime', 'single'), Variant('lockstep', 'single'),
-           Variant('realtime', 'events', 'best_effort:1000'),
-           Variant('realtime', 'events', 'reliable:10'),
-           Variant('lockstep', 'events', 'reliable:10'),
-           Variant('realtime', 'events', 'best_effort:10'))
+def plan_on_driver_grid(plan: dict, origin_ns: int, sample_rate_hz: float) -> TorquePlan:
+    """A recorded ``torque_plan`` (``stamp_ns``, ``points`` [[offset ns, torque]]) as a
+    :class:`TorquePlan` in samples of the driver's grid from ``origin_ns``."""
+    samples = tuple(int(round((plan['stamp_ns'] + offset - origin_ns) * sample_rate_hz / 1e9))
+                    for offset, _ in plan['points'])
+    return TorquePlan(samples, tuple(float(t) for _, t in plan['points']))
 
 
-# ----------------------------------------------------------------------------- statistics
-def latency_stats(values_s) -> dict:
-    """min, p50, p99 and max [s] and the count of a set of latencies (None when empty)."""
-    values = np.asarray(values_s, dtype=float)
-    if values.size == 0:
-        return {'n': 0, 'min_s': None, 'p50_s': None, 'p99_s': None, 'max_s': None}
-    return {'n': int(values.size), 'min_s': float(values.min()),
-            'p50_s': float(np.percentile(values, 50)),
-            'p99_s': float(np.percentile(values, 99)), 'max_s': float(values.max())}
-
-
-def sample_index(stamp_ns: int, start_ns: int, sample_rate_hz: float) -> int:
-    """Index of the sample stamped ``stamp_ns`` (as ``adl_slew.nodes.conversions``)."""
-    return int(round((stamp_ns - start_ns) * sample_rate_hz / 1e9))
-
-
-def command_timing(plant: dict) -> dict:
-    """Sample-to-command figures from the plant's timing record.
+def lead_times(events: list, sample_rate_hz: float) -> dict:
+    """Revision counts and lead times from the driver's plan events.
 
     Parameters
     ----------
-    plant : dict
-        ``plant_sim``'s timing: ``mode``, ``start_ns`` (stamp of sample 0), ``sample_rate_hz``,
-        ``sample_steady_ns`` (steady time [ns] at which sample k was published, index k) and
-        ``commands_stamp_steady_ns`` (pairs of the command's stamp and its steady arrival
-        time [ns]).
+    events : list of dict
+        ``driver/plan_events`` values: ``first_sample``, ``arrival_sample`` (the next sample
+        to execute when the revision arrived), ``late_samples``, ``refused``.
+    sample_rate_hz : float
+        Sample rate [Hz].
 
     Returns
     -------
     dict
-        Over the samples from the first command's to the last command's: ``samples``, the
-        number of them whose command arrived before the plant took the next sample
-        (``on_time``, and ``on_time_ratio``), ``missing`` (never arrived); the latency from
-        the publication of sample k to the arrival of the command for k + 1
-        (:func:`latency_stats`, first arrival per sample); ``to_next_sample``, from the
-        arrival of the command for k + 1 to the next sample the plant publishes (real time:
-        sample k + 1, the slack, negative when late; lockstep: sample k + 2, since the plant
-        publishes k + 1 on the command for k (two samples in flight) and k + 2 on the command
-        for k + 1: the plant's own step); and ``tick_late`` (how late the plant published
-        its samples against the first one's time plus k / rate).
-
-        In lockstep every command arrives before the sample after it by construction
-        (``on_time_ratio`` 1); the figures there are the loop's per-sample breakdown.
+        ``revisions`` (events), ``refused``, ``late`` (revisions with late samples),
+        ``late_samples`` (sum), and ``lead_ms``: :func:`percentiles` (p50, p1, min) of
+        (first_sample - arrival_sample) [ms] over the revisions not refused (negative: late).
     """
-    start = plant['start_ns']
-    rate = float(plant['sample_rate_hz'])
-    published = np.asarray(plant['sample_steady_ns'], dtype=np.int64)
-    ahead = 1 if plant.get('mode') == 'lockstep' else 0
-    arrival: dict = {}
-    for stamp, steady in plant['commands_stamp_steady_ns']:
-        j = sample_index(stamp, start, rate)
-        if 1 <= j <= published.size and j not in arrival:
-            arrival[j] = steady
-    period_ns = 1e9 / rate
-    late = (published - published[0] - np.arange(published.size) * period_ns) * 1e-9 \
-        if published.size else np.array([])
-    if not arrival:
-        return {'samples': 0, 'on_time': 0, 'on_time_ratio': None, 'missing': 0,
-                'latency': latency_stats([]), 'to_next_sample': latency_stats([]),
-                'tick_late': latency_stats(late)}
-    first, last = min(arrival), max(arrival)
-    # The command for j is due when the plant takes sample j; the last one published has no
-    # successor yet, so the span ends at the last sample taken.
-    last = min(last, published.size - 1 - ahead)
-    span = range(first, last + 1)
-    on_time = sum(1 for j in span if j in arrival and arrival[j] < published[j + ahead])
-    missing = sum(1 for j in span if j not in arrival)
-    latency = [(arrival[j] - published[j - 1]) * 1e-9 for j in span if j in arrival]
-    to_next = [(published[j + ahead] - arrival[j]) * 1e-9 for j in span if j in arrival]
-    n = len(span)
-    return {'samples': n, 'on_time': on_time, 'on_time_ratio': on_time / n if n else None,
-            'missing': missing, 'latency': latency_stats(latency),
-            'to_next_sample': latency_stats(to_next),
-            'tick_late': latency_stats(late[first - 1:last + 1])}
+    leads = [(ev['first_sample'] - ev['arrival_sample']) * 1e3 / sample_rate_hz
+             for ev in events if not ev.get('refused') and ev.get('first_sample') is not None]
+    return {'revisions': len(events),
+            'refused': sum(1 for ev in events if ev.get('refused')),
+            'late': sum(1 for ev in events if (ev.get('late_samples') or 0) > 0),
+            'late_samples': int(sum(ev.get('late_samples') or 0 for ev in events)),
+            'lead_ms': percentiles(leads)}
 
 
-def estimate_latency(plant: dict, controller: dict, status: dict) -> list:
-    """Window end (t* for the first) to the estimate's arrival at the controller [s].
+def _pair(plans: list, events: list, origin_ns: int, rate: float) -> tuple:
+    """Each accepted event with its recorded plan (same first sample, in order); the count of
+    events without a recorded plan."""
+    grid = [plan_on_driver_grid(p, origin_ns, rate) for p in plans]
+    pairs, i, unmatched = [], 0, 0
+    for ev in events:
+        if ev.get('refused') or ev.get('first_sample') is None:
+            continue
+        j = next((j for j in range(i, len(grid)) if grid[j].first == ev['first_sample']), None)
+        if j is None:
+            unmatched += 1
+            continue
+        pairs.append((ev, grid[j]))
+        i = j + 1
+    return pairs, unmatched
+
+
+def _replay(pairs: list, samples, in_time: bool) -> np.ndarray:
+    """Torque of each sample in ``samples`` under the contract: a revision replaces the plan
+    from its first sample on, or from its arrival sample if it came later (``in_time``: from
+    its first sample always); the last revision published that applies to a sample wins;
+    zero before any."""
+    samples = np.asarray(samples, dtype=np.int64)
+    out = np.zeros(samples.size)
+    for ev, plan in pairs:
+        start = plan.first if in_time else max(plan.first, ev['arrival_sample'])
+        hit = samples >= start
+        # The plan's value at each sample: its last point at or before it (as value_at).
+        point = np.searchsorted(plan.samples, samples[hit], side='right') - 1
+        out[hit] = np.asarray(plan.torque_n_m)[point]
+    return out
+
+
+def plan_execution(plans: list, events: list, truth_stamp_ns, truth_torque_n_m,
+                   sample_rate_hz: float) -> dict:
+    """Whether the driver applied the plans: replayed from the recording, sample by sample.
+
+    Parameters
+    ----------
+    plans : list of dict
+        Recorded ``torque_plan`` revisions in order (``stamp_ns``, ``points``).
+    events : list of dict
+        Recorded ``driver/plan_events`` values in order (with ``stamp_ns``).
+    truth_stamp_ns, truth_torque_n_m : array_like
+        Ground truth stamps [ns] and applied torque [N m].
+    sample_rate_hz : float
+        Sample rate [Hz].
+
+    Returns
+    -------
+    dict
+        ``samples`` (ground truth samples checked), ``unmatched`` (events without a recorded
+        plan), ``mismatched`` (samples whose applied torque differs from the driver replayed
+        with the recorded arrivals: 0 when the driver executes the plans),
+        ``switches`` (torque changes of the plans as planned, every revision in time),
+        ``switches_on_plan`` (of those, at their planned sample in the ground truth),
+        ``off_plan_samples`` (samples off the planned torque) and ``off_plan_in_time``
+        (of those, outside every late revision's [first, arrival) window: 0 when every switch
+        whose revision arrived in time happened at its planned sample).
+    """
+    stamps = np.asarray(truth_stamp_ns, dtype=np.int64)
+    applied = np.asarray(truth_torque_n_m, dtype=float)
+    origin = driver_origin_ns(events, sample_rate_hz)
+    empty = {'samples': 0, 'unmatched': 0, 'mismatched': None, 'switches': 0,
+             'switches_on_plan': 0, 'off_plan_samples': None, 'off_plan_in_time': None}
+    if origin is None or stamps.size == 0:
+        return empty
+    k = np.round((stamps - origin) * sample_rate_hz / 1e9).astype(np.int64)
+    pairs, unmatched = _pair(plans, events, origin, sample_rate_hz)
+    executed = _replay(pairs, k, in_time=False)
+    planned = _replay(pairs, k, in_time=True)
+    late = np.zeros(k.size, dtype=bool)
+    for ev, plan in pairs:
+        if ev['arrival_sample'] > plan.first:
+            late |= (k >= plan.first) & (k < ev['arrival_sample'])
+    off = planned != applied
+    consecutive = np.diff(k) == 1
+    switch = np.zeros(k.size, dtype=bool)
+    switch[1:] = consecutive & (planned[1:] != planned[:-1])
+    on_plan = switch.copy()
+    on_plan[1:] &= ~off[1:] & ~off[:-1]
+    return {'samples': int(k.size), 'unmatched': unmatched,
+            'mismatched': int(np.sum(executed != applied)),
+            'switches': int(switch.sum()), 'switches_on_plan': int(on_plan.sum()),
+            'off_plan_samples': int(off.sum()), 'off_plan_in_time': int(np.sum(off & ~late))}
+
+
+def driver_clock(plant: dict, first: int = 0, count: int | None = None,
+                 tolerance_s: float = TICK_TOLERANCE_S) -> dict:
+    """How well the driver kept its own sample clock in real time.
 
     Parameters
     ----------
     plant : dict
-        See :func:`command_timing`.
-    controller : dict
-        ``adl_controller``'s timing: ``estimates``, each with ``maneuver_start_ns``,
-        ``n_samples`` (window length), ``arrival_steady_ns``, ``k_commanded`` (commands sent
-        before it arrived) and ``compute_time_s``.
-    status : dict
-        The controller's last status (``maneuver_start_ns``, ``t_star_s``,
-        ``switch_times_s``).
+        ``plant_sim``'s timing: ``sample_rate_hz``, ``t0_steady_ns`` (steady time of sample
+        0's tick) and ``sample_steady_ns`` (steady time sample k was published, index k).
+    first, count : int
+        The samples judged: ``first`` .. ``first + count - 1`` (default: all).
+    tolerance_s : float
+        Largest distance from the tick t0 + k / rate that counts as on time [s].
 
     Returns
     -------
-    list of dict
-        Per estimate of this maneuver: ``n_samples``, ``latency_s`` (steady time from the
-        plant's publication of sample n - 1 to the arrival), ``compute_time_s``,
-        ``k_commanded``; the first also has ``budget_s`` = t2 - t* and ``before_t2``
-        (whether it arrived before the command of the t2 sample went out).
+    dict
+        ``samples``, ``within`` (published within ``tolerance_s`` of their tick),
+        ``within_ratio``, and ``offset_ms``: p50 / p99 / max of (publication - tick) [ms].
     """
-    start = status.get('maneuver_start_ns')
-    rate = float(plant['sample_rate_hz'])
-    published = plant['sample_steady_ns']
-    switches = status.get('switch_times_s') or []
-    t_star = status.get('t_star_s')
+    published = np.asarray(plant.get('sample_steady_ns') or [], dtype=np.int64)
+    t0 = plant.get('t0_steady_ns')
+    end = published.size if count is None else min(published.size, first + count)
+    ks = np.arange(max(0, first), end)
+    if t0 is None or ks.size == 0:
+        return {'samples': 0, 'within': 0, 'within_ratio': None,
+                'offset_ms': percentiles([], (50, 99))}
+    offset = (published[ks] - t0 - ks * (1e9 / plant['sample_rate_hz'])) * 1e-9
+    within = int(np.sum(np.abs(offset) <= tolerance_s))
+    return {'samples': int(ks.size), 'within': within, 'within_ratio': within / ks.size,
+            'offset_ms': percentiles(1e3 * offset, (50, 99))}
+
+
+def maneuver_samples(plant: dict, status: dict) -> tuple:
+    """(first sample, count) of the maneuver on the driver's grid, from the plant's
+    ``start_ns`` and the controller's last status (``maneuver_start_ns``, ``samples``);
+    ``(0, None)`` (every sample) when either is unknown."""
+    start, origin = status.get('maneuver_start_ns'), plant.get('start_ns')
+    if start is None or origin is None:
+        return 0, None
+    first = int(round((start - origin) * plant['sample_rate_hz'] / 1e9))
+    return first, status.get('samples')
+
+
+def speed_ratio(simulated_s: float | None, wall_s: float | None) -> float | None:
+    """Simulated time / wall time (None when either is unknown or the wall time is 0)."""
+    if not simulated_s or not wall_s or wall_s <= 0:
+        return None
+    return simulated_s / wall_s
+
+
+def beside_lockstep(rows: list) -> list:
+    """Each real-time row with its lockstep reference's figures and the differences.
+
+    Rows are dicts with ``mode``, ``ei_scale``, ``seed``, ``max_root_moment_ratio`` and
+    ``residual_ratio``; a real-time row gets ``lockstep_max_ratio``,
+    ``lockstep_residual_ratio``, ``max_ratio_diff`` and ``residual_ratio_diff`` (real time
+    minus lockstep; None where a figure is missing). Lockstep rows are returned as they are.
+    """
+    ref = {(r['ei_scale'], r['seed']): r for r in rows if r['mode'] == 'lockstep'}
+
+    def diff(a, b):
+        return None if a is None or b is None else a - b
     out = []
-    for i, est in enumerate(e for e in controller.get('estimates', [])
-                            if e['maneuver_start_ns'] == start):
-        n = est['n_samples']
-        stamp = start + int(round((n - 1) * 1e9 / rate))
-        j = sample_index(stamp, plant['start_ns'], rate)
-        row = {'n_samples': n, 'compute_time_s': est.get('compute_time_s'),
-               'k_commanded': est['k_commanded'],
-               'latency_s': ((est['arrival_steady_ns'] - published[j]) * 1e-9
-                             if 0 <= j < len(published) else None)}
-        if i == 0 and t_star is not None and len(switches) > 1:
-            k2 = int(round(switches[1] * rate))
-            row['budget_s'] = switches[1] - t_star
-            row['before_t2'] = est['k_commanded'] <= k2
-        out.append(row)
+    for row in rows:
+        if row['mode'] == 'lockstep':
+            out.append(row)
+            continue
+        lock = ref.get((row['ei_scale'], row['seed']), {})
+        out.append(dict(row, lockstep_max_ratio=lock.get('max_root_moment_ratio'),
+                        lockstep_residual_ratio=lock.get('residual_ratio'),
+                        max_ratio_diff=diff(row.get('max_root_moment_ratio'),
+                                            lock.get('max_root_moment_ratio')),
+                        residual_ratio_diff=diff(row.get('residual_ratio'),
+                                                 lock.get('residual_ratio'))))
     return out
 
 
-def proc_cpu_s(pid: int, proc: Path = Path('/proc')) -> float | None:
-    """User + system CPU time [s] of one process (``/proc/<pid>/stat``), None if gone."""
-    try:
-        text = (proc / str(pid) / 'stat').read_text()
-    except OSError:
-        return None
-    fields = text[text.rindex(')') + 2:].split()
-    # After the command: state is field 3, utime and stime fields 14 and 15 (proc(5)).
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+def condition_summary(rows: list) -> list:
+    """Per (mode, condition): runs, worst max ratio, worst residual, worst |difference to
+    lockstep|, runs flagged ``fallback_model``, runs with an error; rows as
+    :func:`beside_lockstep` returns them."""
+    out = []
+    for key in dict.fromkeys((r['mode'], r['condition']) for r in rows):
+        group = [r for r in rows if (r['mode'], r['condition']) == key]
+
+        def worst(name, group=group):
+            values = [abs(r[name]) if name.endswith('diff') else r[name]
+                      for r in group if r.get(name) is not None]
+            return max(values) if values else None
+        out.append({'mode': key[0], 'condition': key[1], 'runs': len(group),
+                    'max_ratio': worst('max_root_moment_ratio'),
+                    'residual_ratio': worst('residual_ratio'),
+                    'max_ratio_diff': worst('max_ratio_diff'),
+                    'residual_ratio_diff': worst('residual_ratio_diff'),
+                    'fallback_model': sum(1 for r in group
+                                          if 'fallback_model' in (r.get('flags') or ())),
+                    'errors': sum(1 for r in group if r.get('error'))})
+    return out
 
 
-def group_pids(pgid: int, proc: Path = Path('/proc')) -> list:
-    """PIDs of the live processes in process group ``pgid``."""
-    pids = []
-    for entry in proc.iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            text = (entry / 'stat').read_text()
-        except OSError:
-            continue
-        if int(text[text.rindex(')') + 2:].split()[2]) == pgid:
-            pids.append(int(entry.name))
-    return pids
+def loss_params(folder: Path) -> Path:
+    """A ROS 2 parameter file that makes ``plant_sim`` drop :data:`LOSS_RATIO` of its DAQ
+    readings (seeded)."""
+    import yaml
 
-
-def cpu_table(before: dict, after: dict, wall_s: float) -> dict:
-    """``{node: {'cpu_s', 'cpu_pct'}}`` from two snapshots of :func:`proc_cpu_s` sums."""
-    return {name: {'cpu_s': after[name] - before[name],
-                   'cpu_pct': 100.0 * (after[name] - before[name]) / wall_s if wall_s > 0
-                   else None}
-            for name in before if name in after}
+    path = Path(folder) / 'daq_loss.yaml'
+    path.write_text(yaml.safe_dump({'/**/plant_sim': {'ros__parameters': {
+        'fault_drop_ratio': LOSS_RATIO, 'fault_seed': 11}}}))
+    return path
 
 
 # ----------------------------------------------------------------------------- runs
-def _hooks_class():
+@contextlib.contextmanager
+def busy_core(active: bool = True):
+    """One core kept busy (a pure-Python busy loop in its own process group) while inside."""
+    if not active:
+        yield None
+        return
+    proc = subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        yield proc
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+class RunTimeout(RuntimeError):
+    """A maneuver did not finish within the bench's deadline."""
+
+
+def _hooks(timeout_s: float):
     from adl_slew.graph.bringup import BringupHooks
 
     class Hooks(BringupHooks):
-        """Times and CPU snapshots at start-up, start and done; the last status.
-
-        While the maneuver runs, the CPU is also sampled every second, so that a run that
-        fails still has figures up to its last second.
-        """
+        """Times of start-up, start and done; the last status; a deadline on the maneuver."""
 
         def __init__(self):
             self.t_begin = time.monotonic()
-            self.t_ready = self.t_done = self.t_last = None
-            self.cpu_start = self.cpu_done = self.cpu_last = None
-            self.pids: dict = {}
+            self.t_ready = self.t_done = None
             self.monitor = None
             self.summary: dict | None = None
 
@@ -270,326 +368,306 @@ def _hooks_class():
         def status(self) -> dict:
             return dict(self.monitor.status) if self.monitor is not None else {}
 
-        def _cpu(self) -> dict:
-            return {name: sum(proc_cpu_s(pid) or 0.0 for pid in pids)
-                    for name, pids in self.pids.items()}
-
         def on_ready(self, processes, monitor) -> None:
-            self.monitor = monitor
-            self.pids = {p.name: group_pids(p.popen.pid) for p in processes}
-            self.t_ready = self.t_last = time.monotonic()
-            self.cpu_start = self.cpu_last = self._cpu()
+            self.monitor, self.t_ready = monitor, time.monotonic()
 
         def on_spin(self, processes, monitor) -> None:
-            now = time.monotonic()
-            if self.t_done is None and monitor.status.get('state') == 'done':
-                self.t_done, self.cpu_done = now, self._cpu()
-            elif now - self.t_last >= 1.0:
-                self.t_last, self.cpu_last = now, self._cpu()
-
-        def on_maneuver_done(self, processes, monitor) -> None:
-            if self.t_done is None:
-                self.t_done, self.cpu_done = time.monotonic(), self._cpu()
+            if monitor.status.get('state') == 'done':
+                self.t_done = self.t_done or time.monotonic()
+            elif time.monotonic() - self.t_ready > timeout_s:
+                raise RunTimeout(f'the maneuver did not finish within {timeout_s:g} s of wall '
+                                 f'time (controller state {monitor.status.get("state")!r}, '
+                                 f'phase {monitor.status.get("phase")!r})')
 
         def on_summary(self, summary) -> None:
             self.summary = summary
 
-    return Hooks
+    return Hooks()
 
 
-def run_once(variant: Variant, controller: str, seed: int) -> dict:
-    """One bringup run of ``variant``; the figures of this run (see the module docstring).
+def _recording_figures(path: Path, rate: float) -> dict:
+    from adl_slew.recording.mcap_files import read_recording
 
-    A run whose graph fails (:class:`adl_slew.graph.bringup.BringupError`, e.g. a real-time graph
-    that falls behind and stalls) has ``error`` set and the figures up to the failure.
+    rec = read_recording(path)
+    return {'plan_events': lead_times(rec.plan_events, rate),
+            'plans_recorded': len(rec.plans),
+            'execution': plan_execution(rec.plans, rec.plan_events,
+                                        rec.ground_truth['stamp_ns'],
+                                        rec.ground_truth['torque_n_m'], rate)}
+
+
+def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
+             controller: str = 'adl', timeout_s: float = RUN_TIMEOUT_S) -> dict:
+    """One bringup run; its figures (see the module docstring).
+
+    A run whose graph fails or times out has ``error`` set and the figures the recording and
+    the timing files still give.
     """
+    from adl_slew.core.params import load_config
     from adl_slew.graph.bringup import BringupError, build_parser, run_bringup
 
-    args = build_parser().parse_args(['--controller', controller, '--mode', variant.mode,
-                                      '--seed', str(seed), '--json'])
-    hooks = _hooks_class()()
-    saved = {k: os.environ.get(k) for k in (EXECUTOR_ENV, STREAM_QOS_ENV, TIMING_DIR_ENV)}
+    cfg = load_config()
+    rate = cfg.maneuver.sample_rate_hz
+    hooks = _hooks(timeout_s)
+    saved = os.environ.get(TIMING_DIR_ENV)
     load_before = os.getloadavg()
-    with tempfile.TemporaryDirectory(prefix='adl_slew_bench_') as timing_dir:
-        os.environ[EXECUTOR_ENV] = variant.executor
-        os.environ[TIMING_DIR_ENV] = timing_dir
-        if variant.stream_qos:
-            os.environ[STREAM_QOS_ENV] = variant.stream_qos
-        else:
-            os.environ.pop(STREAM_QOS_ENV, None)
-        error = summary_error = None
+    row = {'mode': mode, 'condition': condition, 'controller': controller,
+           'ei_scale': ei_scale, 'seed': seed, 'error': None,
+           'loadavg_before': list(load_before)}
+    with tempfile.TemporaryDirectory(prefix='adl_slew_bench_') as folder:
+        record = Path(folder) / 'run.mcap'
+        argv = ['--controller', controller, '--mode', mode, '--seed', str(seed),
+                '--plant-ei-scale', repr(ei_scale), '--record', str(record), '--json']
+        if condition == 'loss':
+            argv += ['--params-file', str(loss_params(Path(folder)))]
+        timing_dir = Path(folder) / 'timing'
+        timing_dir.mkdir()
+        os.environ[TIMING_DIR_ENV] = str(timing_dir)
         try:
-            run_bringup(args, out=io.StringIO(), hooks=hooks)
-        except BringupError as exc:
-            error = str(exc)
-            if hooks.t_ready is None:
-                raise
-        except ValueError as exc:
-            # The maneuver ran and every node stopped, but its metrics could not be computed
-            # from the recording (e.g. real time lost samples): the timing figures stand.
-            if hooks.t_done is None:
-                raise
-            summary_error = str(exc)
+            with busy_core(condition == 'busy'):
+                run_bringup(build_parser().parse_args(argv), out=open(os.devnull, 'w'),
+                            hooks=hooks)
+        except (BringupError, RunTimeout, ValueError) as exc:
+            # With the tail of the failing node's log that bringup errors carry.
+            row['error'] = f'{type(exc).__name__}: {exc}'[:2000]
         finally:
-            for key, value in saved.items():
-                if value is None:
-                    os.environ.pop(key, None)
-                else:
-                    os.environ[key] = value
-        timing = {}
-        for name in NODE_NAMES:
-            path = Path(timing_dir) / f'{name}.json'
-            if path.is_file():
-                timing[name] = json.loads(path.read_text())
-    t_end = time.monotonic()
-    if hooks.t_done is None:
-        hooks.t_done, hooks.cpu_done = hooks.t_last, hooks.cpu_last
-    wall = hooks.t_done - hooks.t_ready
+            if saved is None:
+                os.environ.pop(TIMING_DIR_ENV, None)
+            else:
+                os.environ[TIMING_DIR_ENV] = saved
+        row['loadavg_after'] = list(os.getloadavg())
+        timing = {name: json.loads((timing_dir / f'{name}.json').read_text())
+                  for name in NODE_NAMES if (timing_dir / f'{name}.json').is_file()}
+        if record.is_file():
+            try:
+                row.update(_recording_figures(record, rate))
+            except ValueError as exc:
+                row['recording_error'] = str(exc)[:300]
     status = hooks.status
-    rate = timing.get('plant_sim', {}).get('sample_rate_hz') or 1000.0
-    simulated = (status.get('samples') or 0) / rate
     summary = hooks.summary or {}
-    row = {'variant': variant.label, 'mode': variant.mode, 'executor': variant.executor,
-           'stream_qos': variant.stream_qos or 'reliable:1000', 'controller': controller,
-           'seed': seed, 'error': error, 'summary_error': summary_error,
-           'loadavg_before': list(load_before),
-           'loadavg_after': list(os.getloadavg()),
-           'startup_s': hooks.t_ready - hooks.t_begin, 'maneuver_wall_s': wall,
-           'simulated_s': simulated, 'total_s': t_end - hooks.t_begin,
-           'cpu': cpu_table(hooks.cpu_start, hooks.cpu_done, wall),
-           'flags': summary.get('flags'),
-           'max_root_moment_ratio': summary.get('max_root_moment_ratio'),
-           'residual_ratio': summary.get('residual_ratio')}
-    if variant.mode == 'lockstep':
-        row['speed_ratio'] = simulated / wall if wall > 0 else None
-    if 'plant_sim' in timing:
-        row['commands'] = command_timing(timing['plant_sim'])
-        if variant.mode == 'realtime' and controller == 'adl' and 'adl_controller' in timing:
-            row['estimates'] = estimate_latency(timing['plant_sim'], timing['adl_controller'],
-                                                status)
+    row.update({'startup_s': (hooks.t_ready - hooks.t_begin) if hooks.t_ready else None,
+                'wall_time_s': summary.get('wall_time_s'),
+                'simulated_s': (status.get('samples') or 0) / rate or None,
+                'flags': summary.get('flags', status.get('flags')),
+                'max_root_moment_ratio': summary.get('max_root_moment_ratio'),
+                'residual_ratio': summary.get('residual_ratio'),
+                'plan_counts': status.get('plan'), 'inputs': status.get('inputs')})
+    row['speed_ratio'] = speed_ratio(row['simulated_s'], row['wall_time_s'])
+    plant = timing.get('plant_sim')
+    if plant is not None and mode == 'realtime':
+        first, count = maneuver_samples(plant, status)
+        row['driver_clock'] = driver_clock(plant, first, count)
+        row['driver_clock_all'] = driver_clock(plant)
     return row
 
 
-# ----------------------------------------------------------------------------- report
-def pooled(rows: list) -> dict:
-    """Figures of one variant over its runs (means of ratios, pooled latencies' extremes)."""
-    out = {'variant': rows[0]['variant'], 'runs': len(rows),
-           'loadavg_1min': [r['loadavg_before'][0] for r in rows],
-           'startup_s': [r['startup_s'] for r in rows]}
-    names = list(rows[0]['cpu'])
-    out['cpu_pct'] = {n: float(np.mean([r['cpu'][n]['cpu_pct'] for r in rows])) for n in names}
-    out['cpu_s'] = {n: float(np.mean([r['cpu'][n]['cpu_s'] for r in rows])) for n in names}
-    cmds = [r['commands'] for r in rows if 'commands' in r]
-    for key in ('latency', 'to_next_sample', 'tick_late'):
-        out[key] = {'p50_s': [c[key]['p50_s'] for c in cmds],
-                    'p99_s': [c[key]['p99_s'] for c in cmds],
-                    'min_s': min((c[key]['min_s'] for c in cmds if c[key]['min_s'] is not None),
-                                 default=None),
-                    'max_s': max((c[key]['max_s'] for c in cmds if c[key]['max_s'] is not None),
-                                 default=None)}
-    if rows[0]['mode'] == 'lockstep':
-        out['speed_ratio'] = [r['speed_ratio'] for r in rows]
-        out['maneuver_wall_s'] = [r['maneuver_wall_s'] for r in rows]
-        return out
-    samples = sum(c['samples'] for c in cmds)
-    out['on_time_ratio'] = sum(c['on_time'] for c in cmds) / samples if samples else None
-    out['missing'] = sum(c['missing'] for c in cmds)
-    first = [r['estimates'][0] for r in rows if r.get('estimates')]
-    out['estimate_latency_s'] = [e['latency_s'] for e in first]
-    out['estimate_budget_s'] = [e.get('budget_s') for e in first]
-    out['estimate_before_t2'] = [e.get('before_t2') for e in first]
-    out['refined_latency_s'] = [e['latency_s'] for r in rows for e in r.get('estimates', [])[1:]]
-    out['flags'] = [r['flags'] for r in rows]
-    out['summary_errors'] = [r['summary_error'] for r in rows if r['summary_error']]
+def plan_runs(scales, seeds, conditions) -> list:
+    """(mode, scale, seed, condition) of every run, in order: per scale and seed the
+    lockstep reference, then real time in each condition."""
+    out = []
+    for scale in scales:
+        for seed in seeds:
+            out.append(('lockstep', scale, seed, 'idle'))
+            out += [('realtime', scale, seed, c) for c in conditions]
     return out
 
 
-def _error_line(rows: list) -> str:
-    failed = [r for r in rows if r['error']]
-    return (f'  FAILED {len(failed)} of {len(rows)} run(s) (figures up to the failure): '
-            + failed[0]['error'].splitlines()[0][:300]) if failed else ''
+# ----------------------------------------------------------------------------- report
+def _f(value, fmt='.3f') -> str:
+    return '-' if value is None else format(value, fmt)
 
 
-def _ms(value) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return '-'
-    return f'{1e3 * value:.3f}'
+def _pct(value) -> str:
+    return '-' if value is None else f'{100 * value:.2f} %'
 
 
-def _list(values, fmt) -> str:
-    return ', '.join('-' if v is None else fmt(v) for v in values) or '-'
-
-
-def report(rows: list, out=sys.stdout) -> list:
-    """Print the figures per variant; return the pooled ones."""
-    variants = list(dict.fromkeys(r['variant'] for r in rows))
-    result = []
-    for label in variants:
-        p = pooled([r for r in rows if r['variant'] == label])
-        result.append(p)
-        print(f'\n== {label} ({p["runs"]} run(s); load avg 1 min at start: '
-              f'{_list(p["loadavg_1min"], lambda v: f"{v:.2f}")})', file=out)
-        print(f'  start-up (processes to connected graph) [s]: '
-              f'{_list(p["startup_s"], lambda v: f"{v:.1f}")}', file=out)
-        if _error_line([r for r in rows if r['variant'] == label]):
-            print(_error_line([r for r in rows if r['variant'] == label]), file=out)
-        if 'speed_ratio' in p:
-            print(f'  (c) lockstep speed [x real time]: '
-                  f'{_list(p["speed_ratio"], lambda v: f"{v:.2f}")} (goal >= '
-                  f'{GOAL_LOCKSTEP_SPEED_RATIO:g}); maneuver wall time [s]: '
-                  f'{_list(p["maneuver_wall_s"], lambda v: f"{v:.2f}")}', file=out)
-            lat, step = p['latency'], p['to_next_sample']
-            print(f'      loop [ms] (two samples in flight): sample k published -> command '
-                  f'k + 1 at the plant (sensor_publisher, adl_controller, 3 hops) p50 '
-                  f'{_list(lat["p50_s"], _ms)}, p99 {_list(lat["p99_s"], _ms)}; plant step '
-                  f'(command k + 1 -> sample k + 2 published) p50 {_list(step["p50_s"], _ms)}'
-                  f', p99 {_list(step["p99_s"], _ms)}', file=out)
+def report(rows: list, floor: list, out=sys.stdout) -> None:
+    """Print the runs, the summary per condition and the floor."""
+    print('\n(a)/(b) ADL: max root moment and residual / allowable (real time - lockstep, same '
+          f'seed and scale); goal <= {GOAL_MAX_RATIO:.2f}x, <= {_pct(GOAL_RESIDUAL_RATIO)}, '
+          f'within {GOAL_LOCKSTEP_DIFF}x', file=out)
+    for r in rows:
+        line = (f'  {r["mode"]:8s} {r["condition"]:4s} EI x {r["ei_scale"]:.1f} seed '
+                f'{r["seed"]}: max {_f(r.get("max_root_moment_ratio"))}x, residual '
+                f'{_pct(r.get("residual_ratio"))}')
+        if r['mode'] == 'realtime':
+            line += (f' (diff {_f(r.get("max_ratio_diff"), "+.3f")}x, '
+                     f'{_f(r.get("residual_ratio_diff"), "+.4f")})')
+        line += (f'; flags {r.get("flags")}; load avg {r["loadavg_before"][0]:.2f} -> '
+                 f'{r["loadavg_after"][0]:.2f}')
+        print(line, file=out)
+        if r.get('error'):
+            print(f'      FAILED: {r["error"].splitlines()[0][:300]}', file=out)
+    print('  per condition (worst over runs):', file=out)
+    for s in condition_summary(rows):
+        print(f'    {s["mode"]:8s} {s["condition"]:4s} {s["runs"]} run(s): max '
+              f'{_f(s["max_ratio"])}x, residual {_pct(s["residual_ratio"])}, |diff| '
+              f'{_f(s["max_ratio_diff"])}x / {_f(s["residual_ratio_diff"], ".4f")}; '
+              f'fallback_model {s["fallback_model"]}; failed {s["errors"]}', file=out)
+    print('\n(c) plan execution (recorded driver/plan_events and ground truth):', file=out)
+    for r in rows:
+        ev, ex = r.get('plan_events'), r.get('execution')
+        if ev is None:
+            print(f'  {r["mode"]:8s} {r["condition"]:4s} EI x {r["ei_scale"]:.1f} seed '
+                  f'{r["seed"]}: no recording ({r.get("recording_error")})', file=out)
+            continue
+        lead = ev['lead_ms']
+        line = (f'  {r["mode"]:8s} {r["condition"]:4s} EI x {r["ei_scale"]:.1f} seed '
+                f'{r["seed"]}: {ev["revisions"]} revisions, {ev["late"]} late '
+                f'({ev["late_samples"]} samples), {ev["refused"]} refused; lead [ms] p50 '
+                f'{_f(lead["p50"], ".1f")} p1 {_f(lead["p1"], ".1f")} min '
+                f'{_f(lead["min"], ".1f")}; switches on plan {ex["switches_on_plan"]} of '
+                f'{ex["switches"]}, off plan outside late windows {ex["off_plan_in_time"]}, '
+                f'driver replay mismatches {ex["mismatched"]} of {ex["samples"]}')
+        print(line, file=out)
+        clock = r.get('driver_clock')
+        if r['mode'] == 'realtime' and not (clock and clock['samples']):
+            print('      driver clock: no plant_sim timing (the node did not write it on its '
+                  'stop)', file=out)
+        elif clock and clock['samples']:
+            off = clock['offset_ms']
+            print(f'      driver clock: {_pct(clock["within_ratio"])} of {clock["samples"]} '
+                  f'maneuver samples within {TICK_TOLERANCE_S * 1e3:g} ms of their tick '
+                  f'(goal >= {_pct(GOAL_CLOCK_RATIO)}; all samples '
+                  f'{_pct(r["driver_clock_all"]["within_ratio"])}); offset [ms] p50 '
+                  f'{_f(off["p50"])} p99 {_f(off["p99"])} max {_f(off["max"])}', file=out)
+    print('\n(d) lockstep speed (simulated / wall, ~/start to done) and start-up:', file=out)
+    for r in rows:
+        if r['mode'] == 'lockstep':
+            print(f'  EI x {r["ei_scale"]:.1f} seed {r["seed"]}: {_f(r["speed_ratio"], ".2f")}x'
+                  f' ({_f(r["simulated_s"], ".2f")} s in {_f(r["wall_time_s"], ".2f")} s; goal'
+                  f' >= {GOAL_LOCKSTEP_SPEED_RATIO:g}x); start-up {_f(r["startup_s"], ".1f")} s'
+                  f' (goal <= {GOAL_STARTUP_S:g} s)', file=out)
+    starts = [r['startup_s'] for r in rows if r.get('startup_s') is not None]
+    if starts:
+        print(f'  start-up over all runs [s]: min {min(starts):.1f}, max {max(starts):.1f}',
+              file=out)
+    for f in floor:
+        lat = f.get('latency_s') or {}
+        text = (f'  transport floor, {f["mode"]} (bare rclpy, 3 hops; load avg '
+                f'{f["load_avg_1min"]:.2f}): ')
+        if f.get('error'):
+            text += f'FAILED: {f["error"]}'
+        elif f['mode'] == 'lockstep':
+            speeds = [r['speed_ratio'] for r in rows
+                      if r['mode'] == 'lockstep' and r.get('speed_ratio')]
+            text += f'{f["speed_ratio"]:.2f}x real time (the old per-sample loop)'
+            if speeds:
+                text += f'; testbed / floor {np.mean(speeds) / f["speed_ratio"]:.2f}'
         else:
-            ratio = p['on_time_ratio']
-            print(f'  (a) commands before the next sample: '
-                  f'{"-" if ratio is None else f"{100 * ratio:.2f} %"} (goal >= '
-                  f'{100 * GOAL_ON_TIME_RATIO:g} %), missing {p["missing"]}', file=out)
-            lat = p['latency']
-            print(f'      sample-to-command latency [ms]: p50 {_list(lat["p50_s"], _ms)}; p99 '
-                  f'{_list(lat["p99_s"], _ms)} (goal < {_ms(GOAL_LATENCY_P99_S)}); max '
-                  f'{_ms(lat["max_s"])}', file=out)
-            slack = p['to_next_sample']
-            print(f'      slack (command arrival -> next sample) [ms]: p50 '
-                  f'{_list(slack["p50_s"], _ms)}; min {_ms(slack["min_s"])}', file=out)
-            tick = p['tick_late']
-            print(f'      plant timer late [ms]: p50 {_list(tick["p50_s"], _ms)}; p99 '
-                  f'{_list(tick["p99_s"], _ms)}; max {_ms(tick["max_s"])}', file=out)
-            if p['estimate_latency_s']:
-                print(f'  (b) t* -> estimate applied [ms]: {_list(p["estimate_latency_s"], _ms)}'
-                      f' (goal <= {_ms(GOAL_ESTIMATE_LATENCY_S)}); budget t2 - t* [ms]: '
-                      f'{_list(p["estimate_budget_s"], _ms)}; before t2: '
-                      f'{p["estimate_before_t2"]}; refinements [ms]: '
-                      f'{_list(p["refined_latency_s"], _ms)}', file=out)
-            print(f'      flags: {p["flags"]}'
-                  + (f'; no metrics: {p["summary_errors"]}' if p['summary_errors'] else ''),
-                  file=out)
-        cpu = ', '.join(f'{n} {p["cpu_s"][n]:.2f} s {p["cpu_pct"][n]:.0f} %' for n in p['cpu_pct'])
-        print(f'  (d) CPU over the maneuver (s, % of one core): {cpu}', file=out)
-    return result
+            text += (f'{_pct(f["on_time_ratio"])} of round trips within one sample; one-way '
+                     f'budget: round trip p50 {_f(lat.get("p50") and 1e3 * lat["p50"])} ms, p99 '
+                     f'{_f(lat.get("p99") and 1e3 * lat["p99"])} ms, max '
+                     f'{_f(lat.get("max") and 1e3 * lat["max"])} ms (vs the plan lead above)')
+        print(text, file=out)
 
 
-def measure_floor(chosen: list) -> list:
-    """The transport floor (:func:`adl_slew.graph.bench_floor.measure`) in each mode of
-    ``chosen``."""
+def measure_floor(modes=('realtime', 'lockstep')) -> list:
+    """The transport floor (:func:`adl_slew.graph.bench_floor.measure`) in each mode."""
     from adl_slew.graph.bench_floor import measure
     from adl_slew.graph.bringup import ros_environment
 
     out = []
-    for mode in dict.fromkeys(v.mode for v in chosen):
+    for mode in modes:
         sys.stderr.write(f'adl-slew bench: transport floor, {mode}\n')
-        row = measure(mode, env=ros_environment())
-        row['load_avg_1min'] = os.getloadavg()[0]
+        load = os.getloadavg()[0]
+        try:
+            row = measure(mode, env=ros_environment())
+        except (RuntimeError, subprocess.TimeoutExpired) as exc:
+            row = {'mode': mode, 'error': str(exc).splitlines()[0][:300]}
+        row['load_avg_1min'] = load
         out.append(row)
     return out
 
 
-def report_floor(floor: list, rows: list, out=sys.stdout) -> None:
-    """Print the floor beside the testbed's figures of the same mode (default variant)."""
-    for row in floor:
-        mine = [r for r in rows if r.get('mode') == row['mode']
-                and r.get('variant', '').endswith('events reliable:1000')]
-        lat = row.get('latency_s') or {}
-        print(f'\n== transport floor, {row["mode"]} (bare rclpy relays, 3 hops, passive '
-              f'readers as in the testbed; load avg {row["load_avg_1min"]:.2f}): '
-              f'{row["answered"]} of {row["samples"]} answered')
-        print(f'  loop latency [ms]: p50 {_ms(lat.get("p50"))}; p99 {_ms(lat.get("p99"))}; '
-              f'max {_ms(lat.get("max"))}')
-        if row['mode'] == 'realtime':
-            print(f'  answers before the next sample: {100 * row["on_time_ratio"]:.2f} %')
-            ratios = [r['commands']['on_time_ratio'] for r in mine
-                      if (r.get('commands') or {}).get('on_time_ratio') is not None]
-            if ratios:
-                print(f'  testbed: {100 * np.mean(ratios):.2f} % on time')
-        else:
-            print(f'  lockstep speed [x real time]: {row["speed_ratio"]:.2f}')
-            speeds = [r['speed_ratio'] for r in mine if r.get('speed_ratio')]
-            if speeds:
-                print(f'  testbed / floor speed: {np.mean(speeds) / row["speed_ratio"]:.2f}')
+def _floats(text: str, name: str, low: float, high: float) -> tuple:
+    try:
+        values = tuple(float(v) for v in text.split(','))
+    except ValueError:
+        values = ()
+    if not values or not all(low <= v <= high for v in values):
+        raise ValueError(f'{name} = {text!r} is not allowed; give comma-separated numbers in '
+                         f'[{low:g}, {high:g}]')
+    return values
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='adl-slew bench', description=__doc__.splitlines()[0])
-    parser.add_argument('--runs', type=int, default=1,
-                        help='runs per variant (default 1; each takes ~15-30 s)')
-    parser.add_argument('--controller', choices=CONTROLLERS, default='adl')
-    parser.add_argument('--seed', type=int, default=0, help='sensor noise seed')
-    parser.add_argument('--mode', choices=MODES + ('both',), default='both',
-                        help='which of the default pair to run')
-    parser.add_argument('--executor', choices=EXECUTORS, default='events',
-                        help='executor of the default pair (events = EventsExecutor)')
-    parser.add_argument('--stream-qos', default='',
-                        help='QoS of the 1 kHz streams of the default pair, RELIABILITY:DEPTH '
-                        '(reliable or best_effort; default: the contract, reliable:1000)')
-    parser.add_argument('--compare', action='store_true',
-                        help='also run the executor and QoS variants ('
-                        + '; '.join(v.label for v in COMPARE) + ')')
-    parser.add_argument('--floor', action='store_true',
-                        help='also measure the transport floor: bare rclpy relays in the '
-                        "testbed's topology (adl_slew.graph.bench_floor), for the ratios")
+    parser = command.ArgumentParser(prog='adl-slew bench',
+                                    description=__doc__.splitlines()[0])
+    parser.add_argument('--scales', default=','.join(f'{s:g}' for s in SCALES),
+                        help='plant EI scales, comma-separated (default 0.6,0.8,1,1.2,1.4)')
+    parser.add_argument('--seeds', type=int, default=len(SEEDS),
+                        help='seeds per scale: 0..N-1 (default 3)')
+    parser.add_argument('--conditions', default=','.join(CONDITIONS),
+                        help='real-time conditions, comma-separated from idle, busy (one core '
+                        'kept busy by the bench), loss (5 %% DAQ loss); default all three')
+    parser.add_argument('--busy', action='store_true',
+                        help='only the busy condition (same as --conditions busy)')
+    parser.add_argument('--no-floor', action='store_true',
+                        help='skip the transport floor (bare rclpy relays, same run)')
+    parser.add_argument('--timeout-s', type=float, default=RUN_TIMEOUT_S,
+                        help=f'wall-time limit of one maneuver (default {RUN_TIMEOUT_S:g} s)')
     parser.add_argument('--json', action='store_true', help='print the runs as JSON')
     return parser
 
 
-def variants_of(args) -> list:
-    """The variants ``args`` asks for, in order, without repeats."""
-    modes = MODES if args.mode == 'both' else (args.mode,)
-    chosen = [Variant(m, args.executor, args.stream_qos) for m in modes]
-    if args.compare:
-        chosen += [v for v in COMPARE if v not in chosen]
-    return chosen
+def options(args) -> tuple:
+    """(scales, seeds, conditions) of ``args``.
+
+    Raises
+    ------
+    ValueError
+        Naming the option, its value and the allowed range.
+    """
+    scales = _floats(args.scales, '--scales', 0.1, 10.0)
+    if not 1 <= args.seeds <= 100:
+        raise ValueError(f'--seeds = {args.seeds} is not allowed; allowed range [1, 100]')
+    conditions = ('busy',) if args.busy else tuple(args.conditions.split(','))
+    bad = [c for c in conditions if c not in CONDITIONS]
+    if bad or not conditions:
+        raise ValueError(f'--conditions = {args.conditions!r} is not allowed; choose from '
+                         f'{list(CONDITIONS)}, comma-separated')
+    if not args.timeout_s > 0:
+        raise ValueError(f'--timeout-s = {args.timeout_s!r} is not allowed; allowed range '
+                         '(0, inf)')
+    return scales, tuple(range(args.seeds)), tuple(dict.fromkeys(conditions))
 
 
 def main(argv=None) -> int:
     """Entry point of ``adl-slew bench`` (``argv`` without the word ``bench``)."""
     args = build_parser().parse_args(argv)
     try:
-        if not 1 <= args.runs <= 100:
-            raise ValueError(f'--runs = {args.runs} is not allowed; allowed range [1, 100]')
-        if args.seed < 0:
-            raise ValueError(f'--seed = {args.seed} is not allowed; allowed range [0, inf)')
-        chosen = variants_of(args)
+        scales, seeds, conditions = options(args)
     except ValueError as exc:
-        print(f'adl-slew bench: error: {exc}', file=sys.stderr)
+        print(f'adl-slew bench: error: {command.one_line(exc)}', file=sys.stderr)
         return 2
-    from adl_slew.graph.bringup import BringupError, _Interrupted
+    from adl_slew.graph.bringup import _Interrupted
 
-    rows, failures = [], []
+    runs = plan_runs(scales, seeds, conditions)
+    rows = []
     t0 = time.monotonic()
-    for variant in chosen:
-        for i in range(args.runs):
-            sys.stderr.write(f'adl-slew bench: {variant.label}, run {i + 1}/{args.runs}\n')
-            try:
-                row = run_once(variant, args.controller, args.seed)
-                rows.append(row)
-                if row['error']:
-                    print(f'adl-slew bench: {variant.label}: {row["error"]}', file=sys.stderr)
-                    failures.append({'variant': variant.label, 'error': row['error'],
-                                     'partial': True})
-            except BringupError as exc:
-                failures.append({'variant': variant.label, 'error': str(exc)})
-                print(f'adl-slew bench: {variant.label}: {exc}', file=sys.stderr)
-            except (KeyboardInterrupt, _Interrupted):
-                print('adl-slew bench: interrupted; all nodes stopped', file=sys.stderr)
-                return 130
-    floor = measure_floor(chosen) if args.floor else []
+    try:
+        for i, (mode, scale, seed, condition) in enumerate(runs):
+            sys.stderr.write(f'adl-slew bench: run {i + 1}/{len(runs)}: {mode} {condition}, '
+                             f'EI x {scale:g}, seed {seed}; load avg '
+                             f'{os.getloadavg()[0]:.2f}\n')
+            rows.append(run_once(mode, scale, seed, condition, timeout_s=args.timeout_s))
+            if rows[-1]['error']:
+                sys.stderr.write(f'adl-slew bench:   {rows[-1]["error"]}\n')
+        floor = [] if args.no_floor else measure_floor()
+    except (KeyboardInterrupt, _Interrupted):
+        print('adl-slew bench: interrupted; all nodes stopped', file=sys.stderr)
+        return 130
+    rows = beside_lockstep(rows)
     elapsed = time.monotonic() - t0
     if args.json:
-        print(json.dumps({'runs': rows, 'failures': failures, 'elapsed_s': elapsed,
-                          'cpu_count': os.cpu_count(), 'floor': floor}))
+        print(json.dumps({'runs': rows, 'summary': condition_summary(rows), 'floor': floor,
+                          'elapsed_s': elapsed, 'cpu_count': os.cpu_count()}))
     else:
-        print(f'adl-slew bench: {args.controller}, seed {args.seed}, {len(rows)} run(s) in '
-              f'{elapsed:.0f} s on {os.cpu_count()} cores')
-        report(rows)
-        report_floor(floor, rows)
-        for fail in failures:
-            if not fail.get('partial'):
-                print(f'\nFAILED {fail["variant"]}: {fail["error"]}')
-    return 1 if failures else 0
+        print(f'adl-slew bench: {len(rows)} run(s) in {elapsed:.0f} s on {os.cpu_count()} '
+              f'cores; load avg now {", ".join(f"{v:.2f}" for v in os.getloadavg())}')
+        report(rows, floor)
+    return 1 if any(r['error'] for r in rows) else 0
 
 
 if __name__ == '__main__':

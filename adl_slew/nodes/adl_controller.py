@@ -19,9 +19,12 @@ the command has gone to zero for good (or after ``MAX_MANEUVER_S``, flag ``timeo
     there, and waits for the estimate due at sample n + L (the plant then waits too) for at
     most ``estimate_timeout_s`` of wall time: the run equals the offline simulation.
 ``realtime`` (hardware)
-    The plan starts ``plan_lead_s`` plus two samples after the next fresh measurement (at
-    most ``START_MAX_LAG_S`` old); an estimate that has arrived by sample n + L is applied
-    there, one that arrives later is applied on arrival (counted, ``estimates_late``).
+    The plan starts ``plan_lead_s`` plus two samples after the driver's current sample, as
+    the next fresh measurement (at most ``START_MAX_LAG_S`` old, or the newest one after
+    ``START_TIMEOUT_S``) and its age tell it; an estimate that has arrived by sample n + L
+    is applied there, one that arrives later is applied on arrival (counted,
+    ``estimates_late``). A controller more than the lead behind the driver's clock replans
+    only on its own decisions (``behind_samples`` in the status's ``plan``).
 
 The status (``controller/status``, latched) is published whenever it changes: state
 (``idle``, ``starting``, ``running``, ``waiting_for_estimate``, ``done``), phase, switch times,
@@ -50,6 +53,7 @@ Faults (defined behaviour; each flagged in the status and counted in ``inputs``)
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -191,8 +195,12 @@ class AdlControllerNode(TestbedNode):
             if lag_ns > START_MAX_LAG_S * 1e9:
                 self.get_logger().warning(f'starting on a sample {lag_ns / 1e6:.0f} ms old: '
                                           'this graph does not keep up with the sample rate')
-            ahead = run.lead + 2
-            self._begin(stamp + round(ahead * contract.NS_PER_S / run.rate_hz))
+            # The plan starts the lead (and two samples) ahead of the driver's clock as this
+            # node sees it, on the sample grid of the measurement: in time even when the
+            # measurements arrive late.
+            dt_ns = contract.NS_PER_S / run.rate_hz
+            ahead = run.lead + 2 + max(0, math.ceil(lag_ns / dt_ns))
+            self._begin(stamp + round(ahead * dt_ns))
             # This sample is the neighbour a lost sample 0 is filled from.
             run.last_received = (-ahead, values)
             return
@@ -268,7 +276,13 @@ class AdlControllerNode(TestbedNode):
                     run.applied_windows.add(n)
                     run.apply(run.arrived[n])
             exceeded = run.limit.exceeded
-            revision = run.step(run.pending.pop(run.k_observed))
+            # Real time: more than the lead behind the driver's clock, a revision would be
+            # late anyway; only the generator's own decisions are replanned then.
+            behind = not self.lockstep and (
+                self.get_clock().now().nanoseconds - contract.sample_time_ns(
+                    run.start_ns, run.k_observed, run.rate_hz) > run.lead_ns)
+            revision = run.step(run.pending.pop(run.k_observed), behind)
+            run.behind_samples += behind
             if revision is not None:
                 self._publish_plan(revision)
             if run.limit.exceeded and not exceeded:
@@ -329,7 +343,9 @@ class AdlControllerNode(TestbedNode):
         values.update(dataclasses.asdict(status))
         values['estimates_applied_omega_1_rad_s'] = [e.omega_1_rad_s for e in run.applied]
         values['inputs'] = run.inputs()
-        values['plan'] = run.plan_counts()
+        # Samples observed more than the lead behind the driver (real time), not part of the
+        # change key: it would publish the status at every such sample.
+        values['plan'] = dict(run.plan_counts(), behind_samples=run.behind_samples)
         return values
 
     def _publish_status(self) -> None:
@@ -384,6 +400,8 @@ class _Run(PlanningSession):
         self.jumps: dict = {}
         self.jumps_at_start = 0
         self.final_published = 0
+        self.lead_ns = int(round(self.lead * contract.NS_PER_S / self.rate_hz))
+        self.behind_samples = 0
         # Lockstep: final_until goes out every half lead while the generator decides (at
         # least every sample), else every quarter of the look-ahead.
         self.final_step = max(1, self.lead // 2)
