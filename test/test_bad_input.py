@@ -283,8 +283,8 @@ def test_outputs_are_never_replaced_nor_followed(bag, tmp_path):
             'symbolic link', kind='output')
     assert target.read_text() == 'keep me too'
     (tmp_path / 'sw').mkdir()
-    (tmp_path / 'sw' / 'sweep.json').write_text('old')
-    refused(['sweep', '--seeds', '1', '--out', str(tmp_path / 'sw')], 'sweep.json', 'exists',
+    (tmp_path / 'sw' / 'sweep.jsonl').write_text('old')
+    refused(['sweep', '--seeds', '1', '--out', str(tmp_path / 'sw')], 'sweep.jsonl', 'exists',
             kind='output')
     bags = tmp_path / 'bags'
     bags.mkdir()
