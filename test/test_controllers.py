@@ -6,7 +6,6 @@ import math
 import numpy as np
 import pytest
 
-from adl_slew.core import dl
 from adl_slew.core.controllers import (AdlController, SampledCommand, TStarDetector,
                                        bang_bang_torque, dl_torque, make_controller)
 from adl_slew.core.estimators import FrequencyEstimate
@@ -16,7 +15,11 @@ from adl_slew.core.plant import Plant, modal_model
 from adl_slew.core.sensors import Measurement
 from adl_slew.core.simulate import simulate
 
+#: The sample-synchronous timing these tests were written for (no plan lead, estimates at
+#: once, t* at 35 %); the plan lead's own behaviour is tested in test_plan.py.
 CFG = load_config()
+CFG = dataclasses.replace(CFG, controller=dataclasses.replace(
+    CFG.controller, plan_lead_s=0.0, estimate_latency_s=0.0, trigger_fraction=0.35))
 MODEL = modal_model(CFG.plant)
 DT_S = CFG.maneuver.dt_s
 T_MAX = CFG.plant.max_torque_n_m
@@ -266,8 +269,13 @@ def test_adl_with_no_estimate_falls_back_on_the_model():
     assert status.omega_1_rad_s == pytest.approx(OMEGA_1, rel=1e-12)
     assert status.t_star_s == pytest.approx(t_star_sample() * DT_S, abs=1e-12)
     # Eq 11 with the model omega gives the DL it used, up to grid rounding of t2.
+    # The fallback's hold from the model's static gain (adl_dl_rule: estimator): A3 T g =
+    # (1 - margin) x allowable, A3 = 2 DL (the split weight and the grid move it < 3 %).
+    ctl = CFG.controller
+    gain = float(np.sum(modal_model(CFG.plant).static_moment_gain_n_m_per_n_m))
     assert status.dl_ratio == pytest.approx(
-        dl.dl_from_t_star(OMEGA_1, status.t_star_s, CFG.controller.trigger_fraction), rel=0.01)
+        (1 - ctl.limit_margin_ratio) * ctl.allowable_root_moment_n_m
+        / (2 * gain * CFG.plant.max_torque_n_m), rel=0.03)
     assert len(status.switch_times_s) == 8
     assert torque.sum() == pytest.approx(0.0, abs=1e-12)
     assert np.abs(torque).max() <= T_MAX

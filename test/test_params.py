@@ -75,7 +75,8 @@ def test_defaults_load_and_are_table1():
     assert cfg.maneuver.sample_rate_hz == 1000.0
     assert cfg.maneuver.slew_angle_rad == pytest.approx(math.pi / 3.0, rel=1e-15)
     assert cfg.maneuver.dt_s == pytest.approx(1e-3, rel=1e-15)
-    assert cfg.controller.trigger_fraction == 0.35  # documented in config/table1.yaml
+    assert cfg.controller.trigger_fraction == 0.22  # documented in config/table1.yaml
+    assert cfg.controller.plan_lead_s == cfg.controller.estimate_latency_s == 0.015
     assert cfg.estimator.etfe_n_fft == 1024
     # The nested dict round-trips through the loader's own builder.
     assert config_from_dict(cfg.to_dict()) == cfg

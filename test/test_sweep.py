@@ -319,7 +319,7 @@ def test_resume_of_a_complete_sweep_runs_nothing(finished, tmp_path, monkeypatch
     ('--seeds', '2', ['seeds = [0] there, [0, 1] here']),
     ('--vary', 'ei_scale=0.8,1.3', ['vary.ei_scale[1] = 1.2 there, 1.3 here']),
     ('--runs', 'zv', ['runs = ']),
-    ('--config', 'OTHER', ['config.controller.trigger_fraction = 0.35 there, 0.36 here']),
+    ('--config', 'OTHER', ['config.controller.trigger_fraction = 0.22 there, 0.23 here']),
 ])
 def test_resume_of_another_sweep_is_refused_by_name(finished, tmp_path, option, value, words,
                                                     capsys):
@@ -327,9 +327,9 @@ def test_resume_of_another_sweep_is_refused_by_name(finished, tmp_path, option, 
     before = path.read_bytes()
     if value == 'OTHER':
         text = default_config_path().read_text()
-        assert 'trigger_fraction: 0.35' in text
+        assert 'trigger_fraction: 0.22' in text
         value = tmp_path / 'other.yaml'
-        value.write_text(text.replace('trigger_fraction: 0.35', 'trigger_fraction: 0.36'))
+        value.write_text(text.replace('trigger_fraction: 0.22', 'trigger_fraction: 0.23'))
     assert _run(tmp_path, '--resume', **{option: str(value)}) == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and 'holds another sweep' in err and '--overwrite' in err

@@ -559,7 +559,8 @@ class AdlController:
         n = moment.size
         k = self.sample
         consumed = n
-        if self._phase_at(k) == 'accel' and self.omega is None and self.t_star_s is None:
+        if (self._phase_at(k) == 'accel' and self.omega is None and self.t_star_s is None
+                and 'no_trigger' not in self.flags):
             consumed = self.detector.observe(moment)
             half = np.flatnonzero(np.asarray(measurement.hub_angle_rad[:consumed])
                                   >= 0.5 * self.cfg.maneuver.slew_angle_rad)
