@@ -58,7 +58,9 @@ def test_dead_estimator_falls_back_on_time(rows):
 def test_late_estimate_is_flagged(rows):
     row = rows['estimate_late']
     assert row['state'] == 'done' and row['detected'], row
-    assert 'estimate_late' in row['flags']
+    # Later than its t2: re-timed at once (estimate_late) or, past the fallback's deadline,
+    # the fallback first and the estimate for what is still to come (both defined).
+    assert {'estimate_late', 'estimate_after_commit'} & set(row['flags'])
 
 
 def test_nan_and_spikes_never_reach_a_command(rows):

@@ -95,8 +95,8 @@ FAULTS = (
     Fault('estimator_dead_lockstep', '1. estimator killed before the maneuver (lockstep, '
           'estimate_timeout_s 2 s)', params={'adl_controller': {'estimate_timeout_s': 2.0}},
           kill=('etfe_estimator', None, None)),
-    Fault('estimate_late', '2. estimate 10 ms after t* (t2 is due ~6 ms after t*; lockstep)',
-          params={'adl_controller': {'controller': {'estimate_latency_s': 0.01}}}),
+    Fault('estimate_late', '2. estimate 60 ms after t* (t2 is due ~30 ms after t*; lockstep)',
+          params={'adl_controller': {'controller': {'estimate_latency_s': 0.06}}}),
     Fault('estimate_late_realtime', '2. estimator publishes 50 ms late (real time)',
           'realtime', params={'etfe_estimator': {'fault_publish_delay_s': 0.05}}),
     Fault('controller_dead', '3. controller killed in the hold phase (real time)', 'realtime',
