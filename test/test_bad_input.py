@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from adl_slew.core import simulate as simulate_module
+from adl_slew.core import maneuver as maneuver_module
 from adl_slew.core.controllers import CONTROLLERS
 from adl_slew.core.estimators import ESTIMATOR_NAMES
 from adl_slew.core.params import load_config, required_names
@@ -546,7 +546,7 @@ def test_argument_errors_are_one_line_too():
 
 def test_a_maneuver_that_times_out_has_no_residual_not_zero(monkeypatch):
     # Bang-bang needs 1.16 s; stopped at 0.5 s the command has not ended.
-    monkeypatch.setattr(simulate_module, 'MAX_MANEUVER_S', 0.5)
+    monkeypatch.setattr(maneuver_module, 'MAX_MANEUVER_S', 0.5)
     result = simulate(CFG, 'bang_bang', seed=0)
     CASES['meaningless'] += 1
     assert 'timeout' in result.status.flags
