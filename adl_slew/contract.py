@@ -372,6 +372,7 @@ def estimate_message(start_ns: int, done: WindowResult, k_star: int, cfg: Testbe
 
 # ----------------------------------------------------------------------------- raw CDR
 _CDR_LE = b'\x00\x01\x00\x00'
+_STAMP = struct.Struct('<iI')
 
 
 class _CdrWriter:
@@ -504,6 +505,73 @@ def read_joint_state_cdr(r: _CdrReader) -> tuple:
     return stamp, r.strings(), r.doubles(), r.doubles(), r.doubles()
 
 
+class JointStateLayout:
+    """A ``sensor_msgs/JointState`` whose frame, names and field lengths are fixed.
+
+    Its CDR bytes are then a template in which only the stamp and the doubles change: the
+    1 kHz streams are encoded by filling the template and decoded by checking its constant
+    bytes and unpacking the numbers in one call each (a few microseconds instead of a
+    general CDR walk). Any other layout of the same message (another driver's names, order
+    or frame) is not matched, and its readers fall back to the general path.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Joint (or channel) names.
+    lengths : tuple of int
+        Lengths of ``position``, ``velocity`` and ``effort``.
+    frame_id : str
+        ``header.frame_id``.
+    """
+
+    def __init__(self, names, lengths: tuple[int, int, int], frame_id: str = ''):
+        w = _CdrWriter()
+        w.time(0)
+        w.string(frame_id)
+        w.strings(names)
+        # Offsets below count the 4-byte encapsulation header.
+        self._fields = []
+        for n in lengths:
+            w.put(struct.pack('<I', n), 4)
+            if n:
+                w._align(8)
+                self._fields.append((4 + w.size, struct.Struct(f'<{n}d')))
+                w.put(b'\x00' * (8 * n))
+            else:
+                self._fields.append((None, None))
+        self.template = w.bytes()
+        self.lengths = tuple(lengths)
+        # The bytes that never change: everything but the stamp and the doubles.
+        constant, start = [], 12
+        for offset, fmt in self._fields:
+            if offset is not None:
+                constant.append((start, offset))
+                start = offset + fmt.size
+        constant.append((start, len(self.template)))
+        self._constant = [(a, b, self.template[a:b]) for a, b in constant if b > a]
+
+    def encode(self, stamp_ns: int, *fields) -> bytes:
+        """CDR bytes for ``stamp_ns`` and the ``position``, ``velocity``, ``effort`` values."""
+        out = bytearray(self.template)
+        _STAMP.pack_into(out, 4, stamp_ns // NS_PER_S, stamp_ns % NS_PER_S)
+        for (offset, fmt), values in zip(self._fields, fields):
+            if offset is not None:
+                fmt.pack_into(out, offset, *values)
+        return bytes(out)
+
+    def decode(self, data: bytes) -> tuple | None:
+        """``(stamp [ns], position, velocity, effort)`` of bytes in this layout, else None."""
+        if len(data) != len(self.template) or data[:4] != _CDR_LE:
+            return None
+        for a, b, same in self._constant:
+            if data[a:b] != same:
+                return None
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        return (sec * NS_PER_S + nanosec,) + tuple(
+            () if offset is None else fmt.unpack_from(data, offset)
+            for offset, fmt in self._fields)
+
+
 def daq_values(message: tuple) -> tuple:
     """(stamp [ns], encoder counts, bridge voltage [V], applied torque [N m]) of a read
     ``daq/raw`` message."""
@@ -514,16 +582,18 @@ def daq_values(message: tuple) -> tuple:
 def read_daq_raw_cdr(data: bytes) -> tuple:
     """(stamp [ns], encoder counts, bridge voltage [V], applied torque [N m]) of a CDR
     ``daq/raw`` message."""
-    return daq_values(read_joint_state_cdr(data))
+    fast = DAQ_LAYOUT.decode(data)
+    if fast is None:
+        return daq_values(read_joint_state_cdr(data))
+    return (fast[0],) + daq_channels(DAQ_NAMES, fast[1])
 
 
 def joint_state_values_cdr(stamp_ns: int, angle_rad: float, rate_rad_s: float,
                            root_moment_n_m: float, hub_torque_n_m: float = NAN) -> bytes:
     """Hub angle [rad] and rate [rad/s], root moment [N m] and, ground truth only, the
     applied torque [N m] (else NaN) as a CDR ``sensor_msgs/JointState``."""
-    return joint_state_cdr(stamp_ns, JOINT_NAMES, (float(angle_rad), NAN),
-                           (float(rate_rad_s), NAN), (float(hub_torque_n_m),
-                                                      float(root_moment_n_m)))
+    return JOINT_LAYOUT.encode(int(stamp_ns), (float(angle_rad), NAN), (float(rate_rad_s), NAN),
+                               (float(hub_torque_n_m), float(root_moment_n_m)))
 
 
 def joint_state_values(message: tuple) -> tuple:
@@ -535,7 +605,11 @@ def joint_state_values(message: tuple) -> tuple:
 
 def read_joint_state_values_cdr(data: bytes) -> tuple:
     """(stamp [ns], angle [rad], rate [rad/s], root moment [N m], hub torque [N m])."""
-    return joint_state_values(read_joint_state_cdr(data))
+    fast = JOINT_LAYOUT.decode(data)
+    if fast is None:
+        return joint_state_values(read_joint_state_cdr(data))
+    stamp, position, velocity, effort = fast
+    return stamp, position[0], velocity[0], effort[1], effort[0]
 
 
 def diagnostic_array_cdr(stamp_ns: int, name: str, values: Mapping[str, Any],
@@ -581,8 +655,13 @@ def daq_raw_cdr(stamp_ns: int, encoder_counts: int, gauge_v: float,
                 hub_torque_n_m: float) -> bytes:
     """What a DAQ driver publishes on ``daq/raw`` for one sample, as CDR bytes: the encoder,
     the bridge voltage and the torque the driver applied from this sample on."""
-    return joint_state_cdr(stamp_ns, DAQ_NAMES, (float(encoder_counts), float(gauge_v),
-                                                 float(hub_torque_n_m)))
+    return DAQ_LAYOUT.encode(int(stamp_ns), (float(encoder_counts), float(gauge_v),
+                                             float(hub_torque_n_m)))
+
+
+#: The layouts this package publishes (:class:`JointStateLayout`).
+DAQ_LAYOUT = JointStateLayout(DAQ_NAMES, (len(DAQ_NAMES), 0, 0))
+JOINT_LAYOUT = JointStateLayout(JOINT_NAMES, (2, 2, 2))
 
 
 def time_cdr(stamp_ns: int) -> bytes:

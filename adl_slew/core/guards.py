@@ -54,7 +54,7 @@ class LimitMonitor:
         self.window = int(window)
         self.allowable_n_m = float(allowable_n_m)
         self.threshold_n_m = allowable_n_m + sigmas * noise_std_n_m / math.sqrt(self.window)
-        self._tail = np.zeros(0)
+        self._tail: list = []     # the last window - 1 moments (Python floats)
         self.peak_ratio = 0.0
         self.exceeded_at = None
         self._seen = 0
@@ -62,9 +62,10 @@ class LimitMonitor:
     def observe(self, moment_n_m) -> bool:
         """Add measured moments; True if this call first found the level exceeded."""
         values = np.asarray(moment_n_m, dtype=float)
-        if values.size == 1 and self._tail.size == self.window - 1:
+        if values.size == 1 and 1 < self.window == len(self._tail) + 1:
             return self._observe_one(float(values.flat[0]))
-        x = np.concatenate([self._tail, values])
+        tail = np.array(self._tail, dtype=float)
+        x = np.concatenate([tail, values])
         n = x.size - self.window + 1
         first = False
         if n > 0:
@@ -76,18 +77,18 @@ class LimitMonitor:
             self.peak_ratio = max(self.peak_ratio, float(mean.max()) / self.allowable_n_m)
             if over.size and self.exceeded_at is None:
                 # Sample index (from the first observed) of the last sample of that window.
-                self.exceeded_at = self._seen - self._tail.size + int(over[0]) + self.window - 1
+                self.exceeded_at = self._seen - tail.size + int(over[0]) + self.window - 1
                 first = True
-        self._seen += np.asarray(moment_n_m).size
-        self._tail = x[-(self.window - 1):] if self.window > 1 else np.zeros(0)
+        self._seen += values.size
+        self._tail = x[-(self.window - 1):].tolist() if self.window > 1 else []
         return first
 
     def _observe_one(self, value: float) -> bool:
         """:meth:`observe` of one sample (the node's case), with the same float operations."""
         tail = self._tail
-        total = float(tail[0])
+        total = tail[0]
         for i in range(1, self.window - 1):
-            total += float(tail[i])
+            total += tail[i]
         total += value
         mean = abs(total / self.window)
         self.peak_ratio = max(self.peak_ratio, mean / self.allowable_n_m)
@@ -95,7 +96,7 @@ class LimitMonitor:
         if first:
             self.exceeded_at = self._seen
         self._seen += 1
-        self._tail = np.append(tail[1:], value)
+        self._tail = tail[1:] + [value]
         return first
 
     @property

@@ -21,6 +21,7 @@ whole. ``stop`` zeroes the torque at once and drops the plan.
 """
 from __future__ import annotations
 
+import bisect
 import copy
 import math
 from dataclasses import dataclass
@@ -51,6 +52,8 @@ class TorquePlan:
     torque_n_m: tuple
 
     def __post_init__(self):
+        object.__setattr__(self, 'samples', tuple(int(k) for k in self.samples))
+        object.__setattr__(self, 'torque_n_m', tuple(float(t) for t in self.torque_n_m))
         if len(self.samples) != len(self.torque_n_m) or not self.samples:
             raise ValueError(f'plan: {len(self.samples)} samples for {len(self.torque_n_m)} '
                              'torques; a plan needs one torque per point and at least one')
@@ -85,7 +88,7 @@ class TorquePlan:
 
     def value_at(self, k: int) -> float:
         """Torque of sample k (before the first point: nan, the plan does not say)."""
-        i = int(np.searchsorted(self.samples, k, side='right')) - 1
+        i = bisect.bisect_right(self.samples, k) - 1
         return math.nan if i < 0 else self.torque_n_m[i]
 
     def end(self) -> int:
@@ -99,7 +102,7 @@ class TorquePlan:
 
     def tail(self, k: int) -> 'TorquePlan':
         """The plan from sample k on (its value at k first)."""
-        i = int(np.searchsorted(self.samples, k, side='right'))
+        i = bisect.bisect_right(self.samples, k)
         head = self.value_at(k)
         samples = (k,) + tuple(self.samples[i:])
         torques = (head,) + tuple(self.torque_n_m[i:])
@@ -179,7 +182,7 @@ class PlanExecutor:
         if self.plan is None or revision.first <= self.plan.first:
             self.plan = revision
         else:
-            keep = int(np.searchsorted(self.plan.samples, revision.first, side='left'))
+            keep = bisect.bisect_left(self.plan.samples, revision.first)
             self.plan = TorquePlan(self.plan.samples[:keep] + revision.samples,
                                    self.plan.torque_n_m[:keep] + revision.torque_n_m)
         self.counts['revisions'] += 1
@@ -187,9 +190,14 @@ class PlanExecutor:
                             late, None))
         return late, None
 
-    def stop(self) -> None:
-        """Zero the torque at once and drop the plan."""
-        self.plan = None
+    def stop(self, from_sample: int | None = None) -> None:
+        """Zero the torque from ``from_sample`` on (default: drop the plan altogether)."""
+        if from_sample is None or self.plan is None or from_sample <= self.plan.first:
+            self.plan = None
+        else:
+            keep = bisect.bisect_left(self.plan.samples, from_sample)
+            self.plan = TorquePlan(self.plan.samples[:keep] + (int(from_sample),),
+                                   self.plan.torque_n_m[:keep] + (0.0,))
         self.counts['stops'] += 1
 
     def torque_at(self, k: int) -> float:

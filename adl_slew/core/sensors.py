@@ -298,6 +298,16 @@ class Daq:
         self._max_code = 2 ** params.adc_bits - 1
         self._counts_per_rad = params.encoder_counts_per_rev / (2.0 * math.pi)
 
+    def noise_state(self) -> dict:
+        """The position of the noise stream, for :meth:`rewind`."""
+        return self._rng.bit_generator.state
+
+    def rewind(self, state: dict, n_samples: int) -> None:
+        """Put the noise stream back to ``state`` and past ``n_samples`` samples' draws."""
+        self._rng.bit_generator.state = state
+        if self._params.gauge_noise_v > 0.0 and n_samples > 0:
+            self._rng.standard_normal(int(n_samples))
+
     def sample(self, root_moment_n_m: np.ndarray, hub_angle_rad: np.ndarray) -> DaqSample:
         """Digitise a block of true root moments and hub angles.
 
@@ -361,12 +371,14 @@ class SensorProcessor:
         numerators, denominator = rate_filter_coefficients(params.rate_window_samples)
         # Oldest-first, to match the rows of a sliding window over the history.
         self._weights = numerators[::-1].copy()
+        self._weight_list = [int(w) for w in self._weights]
         self._weight_abs_sum = int(np.abs(numerators).sum())
         self._rate_scale = 2.0 * math.pi / (params.encoder_counts_per_rev * denominator * dt_s)
         self._rad_per_count = 2.0 * math.pi / params.encoder_counts_per_rev
         self._limits = {'adc_code': (0, 2 ** params.adc_bits - 1),
                         'encoder_counts': (-_COUNT_LIMIT, _COUNT_LIMIT)}
-        self._history: np.ndarray | None = None
+        # The last rate_window_samples - 1 encoder readings, oldest first (Python ints).
+        self._history: list[int] | None = None
 
     def reset(self) -> None:
         """Forget the encoder history, for a new maneuver (the next sample pads it again)."""
@@ -402,13 +414,48 @@ class SensorProcessor:
                            hub_angle_rad=_readonly(angle),
                            hub_rate_rad_s=_readonly(self._rate(counts)))
 
+    def process_one(self, adc_code: int, encoder_counts: int) -> tuple:
+        """Calibrate one raw reading, in plain Python: the 1 kHz path of the sensor node.
+
+        Returns
+        -------
+        tuple
+            ``(gauge_v [V], root moment [N m], hub angle [rad], hub rate [rad/s])``, the same
+            floats :meth:`process` gives for the reading (the same operations on the same
+            exact integers), and the history moves on as it does there.
+
+        Raises
+        ------
+        ValueError
+            As :meth:`process`, naming the argument.
+        """
+        for name, value in (('adc_code', adc_code), ('encoder_counts', encoder_counts)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f'{name} must hold integers; got {value!r}')
+            low, high = self._limits[name]
+            if not low <= value <= high:
+                raise ValueError(f'{name} has values in [{value}, {value}]; '
+                                 f'allowed range [{low}, {high}]')
+        code, counts = int(adc_code), int(encoder_counts)
+        p = self._params
+        gauge_v = _code_to_v(code, p)
+        moment = (gauge_v - p.gauge_offset_v) / p.gauge_gain_v_per_n_m
+        history = self._history
+        if history is None:
+            history = self._history = [counts] * (len(self._weight_list) - 1)
+        history.append(counts)
+        numerator = sum(w * c for w, c in zip(self._weight_list, history))
+        del history[0]
+        return gauge_v, moment, counts * self._rad_per_count, float(numerator) * self._rate_scale
+
     def _rate(self, counts: np.ndarray) -> np.ndarray:
         if counts.size == 0:
             return np.zeros(0)
+        n_history = self._weights.size - 1
         if self._history is None:
-            self._history = np.full(self._weights.size - 1, counts[0], dtype=np.int64)
-        extended = np.concatenate([self._history, counts])
-        self._history = extended[extended.size - self._history.size:].copy()
+            self._history = [int(counts[0])] * n_history
+        extended = np.concatenate([np.array(self._history, dtype=np.int64), counts])
+        self._history = extended[extended.size - n_history:].tolist()
         # The weights sum to zero, so removing a constant leaves the result unchanged and keeps
         # the int64 products small. If even then the sum could overflow, use Python integers:
         # both paths give the same exact integer, so the choice (which depends on the block)
@@ -466,10 +513,9 @@ class SensorChain:
         a trigger cut the chunk, much cheaper than a deep copy.
         """
         history = self.processor._history
-        return (self.daq._rng.bit_generator.state,
-                None if history is None else history.copy())
+        return (self.daq.noise_state(), None if history is None else list(history))
 
     def restore(self, state: tuple) -> None:
         """Return to a state taken by :meth:`snapshot`."""
-        self.daq._rng.bit_generator.state = state[0]
-        self.processor._history = None if state[1] is None else state[1].copy()
+        self.daq.rewind(state[0], 0)
+        self.processor._history = None if state[1] is None else list(state[1])

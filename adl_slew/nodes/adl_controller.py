@@ -26,7 +26,8 @@ the command has gone to zero for good (or after ``MAX_MANEUVER_S``, flag ``timeo
     ``estimates_late``). A controller more than the lead behind the driver's clock replans
     only on its own decisions (``behind_samples`` in the status's ``plan``).
 
-The status (``controller/status``, latched) is published whenever it changes: state
+The status (``controller/status``, latched) is published when it changes (checked every
+``STATUS_CHECK_SAMPLES`` samples, at every revision and every change of state): state
 (``idle``, ``starting``, ``running``, ``waiting_for_estimate``, ``done``), phase, switch times,
 DL, A3, the omega_1 in use, t*, the estimates applied, flags, the input counters (``inputs``)
 and the plan counters (``plan``: revisions published, replans).
@@ -77,8 +78,11 @@ from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_paramete
 NAN_ARRAY = np.array([np.nan])
 #: Real-time mode: the plan starts after a measurement at most this old [s], waiting for one
 #: at most START_TIMEOUT_S [s].
-START_MAX_LAG_S = 0.005
+START_MAX_LAG_S = 0.010
 START_TIMEOUT_S = 2.0
+#: While running, the status is checked for a change every this many samples (and at every
+#: revision): building its key costs more than the rest of a sample's work.
+STATUS_CHECK_SAMPLES = 10
 #: States in which a maneuver is under way.
 ACTIVE = ('starting', 'running', 'waiting_for_estimate')
 
@@ -155,15 +159,15 @@ class AdlControllerNode(TestbedNode):
         response.success = True
         response.message = (f'{self.run.name} maneuver started ({self.own("mode")}, '
                             f'{self.cfg.maneuver.slew_angle_deg:g} deg)')
-        self.get_logger().info(response.message)
+        self.log.info(response.message)
         return response
 
-    def _begin(self, origin_ns: int) -> None:
+    def _begin(self, origin_ns: int, first_plan=None) -> None:
         """Start the plan at ``origin_ns`` (sample 0): publish the complete first plan."""
         run = self.run
         run.start_ns = origin_ns
         self.state = 'running'
-        self._publish_plan(run.first_plan())
+        self._publish_plan(run.first_plan() if first_plan is None else first_plan)
         self._publish_final_until()
         self._publish_status()
 
@@ -175,16 +179,16 @@ class AdlControllerNode(TestbedNode):
         stamp, angle, rate, moment, _ = conversions.read_joint_state_values_cdr(data)
         missing = run.tracker.accept(stamp, self.get_clock().now().nanoseconds)
         if missing is None:
-            self.get_logger().warning(f'measurement at t = {stamp / 1e9:.6f} s ignored '
-                                      f'(stale, older or repeated: {run.tracker.counts})',
-                                      throttle_duration_sec=1.0)
+            self.log.warning(f'measurement at t = {stamp / 1e9:.6f} s ignored '
+                             f'(stale, older or repeated: {run.tracker.counts})',
+                             throttle_duration_sec=1.0)
             self._publish_status()
             return
         (angle, rate, moment), reason = run.guard.check((angle, rate, moment), missing)
         if reason is not None:
-            self.get_logger().warning(f'measurement at t = {stamp / 1e9:.6f} s rejected '
-                                      f'({reason}); holding the last accepted one',
-                                      throttle_duration_sec=1.0)
+            self.log.warning(f'measurement at t = {stamp / 1e9:.6f} s rejected '
+                             f'({reason}); holding the last accepted one',
+                             throttle_duration_sec=1.0)
         values = (angle, rate, moment)
         if self.state == 'starting':
             # Start on a fresh sample: a backlog (this node late after start-up, say) would
@@ -193,14 +197,18 @@ class AdlControllerNode(TestbedNode):
             if lag_ns > START_MAX_LAG_S * 1e9 and STEADY.now().nanoseconds < run.wait_until:
                 return
             if lag_ns > START_MAX_LAG_S * 1e9:
-                self.get_logger().warning(f'starting on a sample {lag_ns / 1e6:.0f} ms old: '
-                                          'this graph does not keep up with the sample rate')
-            # The plan starts the lead (and two samples) ahead of the driver's clock as this
-            # node sees it, on the sample grid of the measurement: in time even when the
-            # measurements arrive late.
+                self.log.warning(f'starting on a sample {lag_ns / 1e6:.0f} ms old: '
+                                 'this graph does not keep up with the sample rate')
+            # The first plan is made before its origin is chosen (flying the generator's
+            # copy over the whole maneuver takes a while), and the plan starts the lead (and
+            # two samples) ahead of the driver's clock as this node sees it then, on the
+            # sample grid of the measurement: in time even when the measurements arrive late
+            # or the plan took long to make.
+            first = run.first_plan()
+            lag_ns = self.get_clock().now().nanoseconds - stamp
             dt_ns = contract.NS_PER_S / run.rate_hz
             ahead = run.lead + 2 + max(0, math.ceil(lag_ns / dt_ns))
-            self._begin(stamp + round(ahead * dt_ns))
+            self._begin(stamp + round(ahead * dt_ns), first)
             # This sample is the neighbour a lost sample 0 is filled from.
             run.last_received = (-ahead, values)
             return
@@ -231,7 +239,7 @@ class AdlControllerNode(TestbedNode):
             estimate = contract.estimate_from_values(values)
         else:
             estimate = None
-            self.get_logger().warning(f'estimator failed: {msg.status[0].message}')
+            self.log.warning(f'estimator failed: {msg.status[0].message}')
         run.arrived[n] = estimate
         if self.timing is not None:
             # Benchmark timing: when each estimate arrived, against the sample observed.
@@ -251,8 +259,8 @@ class AdlControllerNode(TestbedNode):
         run = self.run
         if self.state != 'waiting_for_estimate' or STEADY.now().nanoseconds < run.wait_until:
             return
-        self.get_logger().error(f'no estimate after {self.own("estimate_timeout_s")} s; '
-                                'going on without it')
+        self.log.error(f'no estimate after {self.own("estimate_timeout_s")} s; '
+                       'going on without it')
         for n in run.due_windows(run.k_observed):
             run.arrived.setdefault(n, None)
         self._advance()
@@ -281,12 +289,16 @@ class AdlControllerNode(TestbedNode):
             behind = not self.lockstep and (
                 self.get_clock().now().nanoseconds - contract.sample_time_ns(
                     run.start_ns, run.k_observed, run.rate_hz) > run.lead_ns)
+            if self.timing is not None and run.k_observed % 10 == 0:
+                # Benchmark timing: when every 10th sample was observed (lag behind the driver).
+                self.timing.setdefault('observed', []).append(
+                    [run.start_ns, run.k_observed, time.monotonic_ns()])
             revision = run.step(run.pending.pop(run.k_observed), behind)
             run.behind_samples += behind
             if revision is not None:
                 self._publish_plan(revision)
             if run.limit.exceeded and not exceeded:
-                self.get_logger().warning(
+                self.log.warning(
                     f'measured root moment above the allowable level at sample '
                     f'{run.limit.exceeded_at} (moving mean {run.limit.peak_ratio:.3f} x '
                     f'{run.limit.allowable_n_m:g} N m): flag {LIMIT_FLAG}')
@@ -294,7 +306,9 @@ class AdlControllerNode(TestbedNode):
             if run.done:
                 self._finish()
                 return
-            self._publish_status()
+            if (revision is not None or run.k_observed % STATUS_CHECK_SAMPLES == 0
+                    or run.limit.exceeded != exceeded):
+                self._publish_status()
 
     def _publish_plan(self, plan) -> None:
         run = self.run
@@ -302,7 +316,7 @@ class AdlControllerNode(TestbedNode):
             plan.check(run.cfg.plant.max_torque_n_m)
         except ValueError as exc:
             run.plan_invalid += 1
-            self.get_logger().error(f'plan not published: {exc}')
+            self.log.error(f'plan not published: {exc}')
             return
         self._plan_pub.publish(contract.plan_cdr(run.start_ns, plan, run.rate_hz))
         run.revisions += 1
@@ -328,8 +342,8 @@ class AdlControllerNode(TestbedNode):
     def _finish(self) -> None:
         self.state = 'done'
         self._publish_status()
-        self.get_logger().info(f'maneuver done: {self.run.k_stop} samples, flags '
-                               f'{list(self.run.status().flags)}')
+        self.log.info(f'maneuver done: {self.run.k_stop} samples, flags '
+                      f'{list(self.run.status().flags)}')
 
     # ------------------------------------------------------------------ status
     def _status_values(self, status) -> dict:

@@ -23,10 +23,12 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
 import os
 import re
 import signal
 import sys
+import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -284,6 +286,89 @@ INPUT_PARAMETERS = (
 )
 
 
+class QueuedLog:
+    """A node's log lines from its callbacks, written by its 20 Hz diagnostics timer.
+
+    rclpy's logger looks up the caller's source file at every call (``inspect.getframeinfo``
+    walks ``sys.modules``: milliseconds, and a few hundred the first time after new imports),
+    which a callback on the 1 kHz path cannot afford: the estimator once sat 300 ms on its
+    "maneuver started" line while its t* window went by. Here a call records the line and
+    its call site (``sys._getframe``) in a list; the flush hands both to rcutils the way
+    rclpy's logger does (``rclpy_logging_rcutils_log``), so the output, its severity filter
+    and its source location are rclpy's. ``throttle_duration_sec`` throttles by call site, as
+    rclpy's does; at most :attr:`MAX_QUEUED` lines wait between two flushes, the rest are
+    counted and said.
+
+    Parameters
+    ----------
+    logger : rclpy logger
+        Where the lines go.
+    """
+
+    MAX_QUEUED = 200
+
+    def __init__(self, logger):
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.logging import LoggingSeverity
+
+        self._logger = logger
+        self._write = getattr(rclpy_implementation, 'rclpy_logging_rcutils_log', None)
+        self._severity = {'info': LoggingSeverity.INFO, 'warning': LoggingSeverity.WARN,
+                          'error': LoggingSeverity.ERROR}
+        self._queue: list = []
+        self._last: dict = {}
+        self.dropped = 0
+
+    def _put(self, severity: str, text: str, throttle_duration_sec: float | None) -> None:
+        caller = sys._getframe(2)
+        if throttle_duration_sec:
+            key = (caller.f_code, caller.f_lineno)
+            now = time.monotonic()
+            if now - self._last.get(key, -math.inf) < throttle_duration_sec:
+                return
+            self._last[key] = now
+        if len(self._queue) >= self.MAX_QUEUED:
+            self.dropped += 1
+            return
+        self._queue.append((severity, text, caller.f_code.co_name, caller.f_code.co_filename,
+                            caller.f_lineno))
+
+    def info(self, text: str, throttle_duration_sec: float | None = None) -> None:
+        """Queue an info line."""
+        self._put('info', text, throttle_duration_sec)
+
+    def warning(self, text: str, throttle_duration_sec: float | None = None) -> None:
+        """Queue a warning."""
+        self._put('warning', text, throttle_duration_sec)
+
+    def error(self, text: str, throttle_duration_sec: float | None = None) -> None:
+        """Queue an error."""
+        self._put('error', text, throttle_duration_sec)
+
+    def flush(self) -> None:
+        """Write the queued lines (and how many were dropped)."""
+        queue, self._queue = self._queue, []
+        if self.dropped:
+            queue.append(('warning', f'{self.dropped} log line(s) dropped (more than '
+                          f'{self.MAX_QUEUED} within one flush period)', 'flush', __file__, 0))
+            self.dropped = 0
+        for severity, text, function, path, line in queue:
+            level = self._severity[severity]
+            if self._write is None:
+                # Not this rclpy's internals: its logger, one call site per severity.
+                self._fallback(severity, text)
+            elif self._logger.is_enabled_for(level):
+                self._write(level, self._logger.name, text, function, path, line)
+
+    def _fallback(self, severity: str, text: str) -> None:
+        if severity == 'info':
+            self._logger.info(text)
+        elif severity == 'warning':
+            self._logger.warning(text)
+        else:
+            self._logger.error(text)
+
+
 class TestbedNode(Node):
     """A node whose parameters are (a subset of) the core configuration plus its own.
 
@@ -320,6 +405,8 @@ class TestbedNode(Node):
         self._endpoints: dict = {}
         self._reported: dict | None = None
         self.node_status: dict = {}
+        #: Log lines from callbacks (:class:`QueuedLog`); flushed with the diagnostics.
+        self.log = QueuedLog(self.get_logger())
         self._diagnostics = self.create_publisher(
             conversions.DiagnosticArray, contract.DIAGNOSTICS.name, ros_qos.LATCHED)
         self.create_timer(0.05, self._report_connections, clock=STEADY)
@@ -413,7 +500,9 @@ class TestbedNode(Node):
             reliable=None if writer else reliability == ReliabilityPolicy.RELIABLE)
 
     def destroy_node(self):
-        """Write :attr:`timing` (if on and filled) to ``$ADL_SLEW_TIMING_DIR/<name>.json``."""
+        """Write the queued log lines and :attr:`timing` (if on and filled) to
+        ``$ADL_SLEW_TIMING_DIR/<name>.json``."""
+        self.log.flush()
         if self.timing:
             path = Path(os.environ[TIMING_DIR_ENV]) / f'{self.get_name()}.json'
             tmp = path.with_suffix('.json.tmp')
@@ -427,6 +516,7 @@ class TestbedNode(Node):
         self.destroy_subscription(sub)
 
     def _report_connections(self) -> None:
+        self.log.flush()
         report = {key: count() for key, count in self._endpoints.items()}
         report.update(self.node_status)
         if report != self._reported:

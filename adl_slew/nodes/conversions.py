@@ -61,13 +61,20 @@ def read_time_cdr(data: bytes) -> int:
 
 
 def read_daq_raw_cdr(data: bytes) -> tuple:
-    """(stamp [ns], encoder counts, bridge voltage [V]) of a ``daq/raw`` message."""
-    return contract.daq_values(read_joint_state_cdr(data))
+    """(stamp [ns], encoder counts, bridge voltage [V], applied torque [N m]) of a
+    ``daq/raw`` message (the contract's reader, then rclpy's for another CDR flavour)."""
+    try:
+        return contract.read_daq_raw_cdr(data)
+    except ValueError:
+        return contract.daq_values(read_joint_state_cdr(data))
 
 
 def read_joint_state_values_cdr(data: bytes) -> tuple:
     """(stamp [ns], angle [rad], rate [rad/s], root moment [N m], hub torque [N m])."""
-    return contract.joint_state_values(read_joint_state_cdr(data))
+    try:
+        return contract.read_joint_state_values_cdr(data)
+    except ValueError:
+        return contract.joint_state_values(read_joint_state_cdr(data))
 
 
 # ----------------------------------------------------------------------------- key/values

@@ -27,6 +27,7 @@ for that long (wall clock) before publishing it: fault injection, for the late-e
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -85,7 +86,7 @@ class EtfeEstimator(TestbedNode):
             for entry, sub in self._streams:
                 self.drop_contract_subscription(entry, sub)
             self._streams = []
-            self.get_logger().info('windows done; not listening until the maneuver is over')
+            self.log.info('windows done; not listening until the maneuver is over')
 
     def _on_status(self, msg: DiagnosticArray) -> None:
         state = conversions.diagnostic_values(msg).get('state')
@@ -126,7 +127,7 @@ class EtfeEstimator(TestbedNode):
             self.start_ns = stamp
             self.cfg_run = self.cfg
             self.schedule = EstimationSchedule(self.cfg_run)
-            self.get_logger().info(f'maneuver started at t = {stamp / 1e9:.6f} s')
+            self.log.info(f'maneuver started at t = {stamp / 1e9:.6f} s')
         k = self._index(stamp)
         if k < len(self.moment):
             return  # repeated
@@ -142,11 +143,15 @@ class EtfeEstimator(TestbedNode):
             self._note()
         self.torque.append(torque)
         self._add_one(moment)
+        if self.timing is not None and k % 10 == 0:
+            # Benchmark timing: when every 10th sample was taken in (lag behind the driver).
+            self.timing.setdefault('observed', []).append([self.start_ns, k,
+                                                           time.monotonic_ns()])
         self.zero_samples = self.zero_samples + 1 if torque == 0.0 else 0
         self._run_due()
         residual = self.cfg_run.maneuver.residual_window_s * self.cfg_run.maneuver.sample_rate_hz
         if self.zero_samples >= residual:
-            self.get_logger().info('maneuver over; waiting for the next one')
+            self.log.info('maneuver over; waiting for the next one')
             self._reset()
 
     def _note(self) -> None:
@@ -159,7 +164,7 @@ class EtfeEstimator(TestbedNode):
             self.schedule.observe(np.array([moment]))
             if self.schedule.k_star is not None:
                 dt = self.cfg_run.maneuver.dt_s
-                self.get_logger().info(f't* = {self.schedule.k_star * dt:.3f} s')
+                self.log.info(f't* = {self.schedule.k_star * dt:.3f} s')
 
     # ------------------------------------------------------------------ estimation
     def _run_due(self) -> None:
@@ -177,7 +182,7 @@ class EtfeEstimator(TestbedNode):
         values, details = contract.estimate_message(self.start_ns, done, self.schedule.k_star,
                                                     cfg)
         if done.estimate is None:
-            self.get_logger().error(f'{done.window} estimate failed: {done.error}')
+            self.log.error(f'{done.window} estimate failed: {done.error}')
             self._publish(self._estimate_pub, conversions.diagnostic_array(
                 stamp, 'estimate', values, DiagnosticStatus.ERROR, done.error))
             return
@@ -187,9 +192,9 @@ class EtfeEstimator(TestbedNode):
             f'{done.window}: omega_1 = {result.omega_1_rad_s:.4f} rad/s'))
         self._publish(self._diagnostics_pub, conversions.diagnostic_array(
             stamp, 'estimate/diagnostics', details, DiagnosticStatus.OK, done.window))
-        self.get_logger().info(f'{done.window} estimate over {done.n_samples} samples: '
-                               f'omega_1 = {result.omega_1_rad_s:.4f} rad/s, omega_2 = '
-                               f'{result.omega_2_rad_s:.4f} rad/s')
+        self.log.info(f'{done.window} estimate over {done.n_samples} samples: '
+                      f'omega_1 = {result.omega_1_rad_s:.4f} rad/s, omega_2 = '
+                      f'{result.omega_2_rad_s:.4f} rad/s')
 
     def _publish(self, publisher, msg) -> None:
         """Publish now, or after ``fault_publish_delay_s`` (fault injection)."""

@@ -22,9 +22,14 @@ Time (parameter ``mode``):
     plan sample by sample as fast as the graph takes the samples, then waits. The run is
     deterministic for a seed and equals the offline simulation.
 ``realtime``
-    A steady 1 kHz timer; each sample the plant publishes the reading and applies the plan's
-    torque. Samples missed by a late timer are caught up at once, so the sample clock never
-    drifts from the wall clock.
+    The driver's sample clock is the steady clock from the first tick on: sample k is
+    executed at t0 + k / rate, with the plan's torque for k as the plan stood at that tick
+    (a revision applies from the sample after its arrival, whenever the node gets to it).
+    The samples are published in packets every ``packet_period_s`` (each sample its own
+    message with its own stamp), as a USB or EtherCAT DAQ delivers frames: one wake-up per
+    packet instead of per sample in every process of the chain, which is what lets five
+    Python processes keep up with 1 kHz on two cores. A packet late from its timer carries
+    every sample due by then, so the clock never drifts from the wall clock.
 
 Fault injection (``fault_*`` parameters, :class:`adl_slew.core.injection.FaultInjector`,
 seeded): from the first non-zero torque on, each DAQ reading may be dropped (real time only:
@@ -36,7 +41,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
@@ -45,6 +49,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from adl_slew import contract
+from adl_slew.core.driver import PlanTape
 from adl_slew.core.injection import DROP, FaultInjector
 from adl_slew.core.plan import PlanExecutor
 from adl_slew.core.plant import Plant
@@ -65,6 +70,11 @@ class PlantSim(TestbedNode):
                          'lockstep: run ahead as far as the plan is final and publish /clock '
                          '(simulation time); realtime: run at the wall-clock rate', MODES),
         range_parameter('seed', 0, 'Seed of the gauge noise [-]', 0, 2 ** 63 - 1),
+        range_parameter('packet_period_s', 0.005,
+                        'Real-time mode: the samples are published in packets, every this '
+                        'long (rounded to whole samples, at least one); each sample keeps its '
+                        'own message and stamp and is executed at its own tick, a plan '
+                        'revision from the sample after its arrival [s]', 0.0, 0.05),
         range_parameter('clock_period_s', 0.01,
                         'Lockstep mode: /clock is published every this long of '
                         'simulation time, rounded to whole samples (at least one) [s]',
@@ -80,10 +90,12 @@ class PlantSim(TestbedNode):
         self.plant = Plant(cfg.plant, cfg.maneuver.dt_s)
         self.daq = Daq(cfg.sensors, self.own('seed'))
         self.plans = PlanExecutor(cfg.plant.max_torque_n_m)
+        # The samples ahead are computed in blocks under the plan in force
+        # (core.driver.PlanTape); a revision cuts the tape where it changes the plan.
+        self.tape = PlanTape(self.plant, self.daq, self.plans)
         self.k = 0
         self.start_ns = 0 if self.lockstep else None
         self.final_k = 0
-        self._current = self.plant.outputs(self.plant.state)
         self._clock_every = max(1, int(round(self.own('clock_period_s') * self.rate_hz)))
         self._stepped = False
         faults = fault_params(self, self.lockstep)
@@ -118,7 +130,8 @@ class PlantSim(TestbedNode):
             self.create_timer(0.001, self._run_lockstep, clock=STEADY)
         else:
             self._t0_steady_ns = None
-            self.create_timer(1.0 / self.rate_hz, self._tick, clock=STEADY)
+            packet = max(1, int(round(self.own('packet_period_s') * self.rate_hz)))
+            self.create_timer(packet / self.rate_hz, self._tick, clock=STEADY)
         if self._injector is not None:
             self.node_status['injected'] = dict(self._injector.counts)
         self.get_logger().info(
@@ -130,17 +143,15 @@ class PlantSim(TestbedNode):
         return contract.sample_time_ns(self.start_ns, k, self.rate_hz)
 
     def _step(self) -> None:
-        """Publish the reading and the ground truth of the current sample, apply the plan's
-        torque over it and move to the next one."""
-        torque = self.plans.torque_at(self.k)
-        applied = self.plant.saturate(torque)
+        """Publish the reading and the ground truth of the current sample (computed ahead by
+        the tape under the plan in force) and move to the next one."""
+        sample = self.tape.next()
+        applied = sample.torque_n_m
         self._moved = self._moved or applied != 0.0
-        out = self._current
-        stamp = self._stamp(self.k)
-        raw = self.daq.sample(np.array([out.root_moment_n_m]), np.array([out.hub_angle_rad]))
+        stamp = self._stamp(sample.k)
         if self._sample_steady_ns is not None:
             self._sample_steady_ns.append(time.monotonic_ns())
-        gauge_v = float(raw.gauge_v[0])
+        gauge_v = sample.gauge_v
         drop = False
         if self._injector is not None and self._moved:
             gain = self.cfg.sensors.gauge_gain_v_per_n_m
@@ -149,19 +160,26 @@ class PlantSim(TestbedNode):
             drop = what == DROP
             gauge_v = moment * gain
         if not drop:
-            self._raw_pub.publish(contract.daq_raw_cdr(stamp, int(raw.encoder_counts[0]),
-                                                       gauge_v, applied))
+            self._raw_pub.publish(contract.daq_raw_cdr(stamp, sample.encoder_counts, gauge_v,
+                                                       applied))
         self._truth_pub.publish(contract.joint_state_values_cdr(
-            stamp, float(out.hub_angle_rad), float(out.hub_rate_rad_s),
-            float(out.root_moment_n_m), applied))
-        self.plant.advance(applied, 1)
-        self.k += 1
-        self._current = self.plant.outputs(self.plant.state)
+            stamp, sample.hub_angle_rad, sample.hub_rate_rad_s, sample.root_moment_n_m,
+            applied))
+        self.k = self.tape.k
         self._stepped = True
 
     # ------------------------------------------------------------------ plans
+    def _next_sample(self) -> int:
+        """The next sample to execute: lockstep, the next one stepped; real time, the one
+        after the last tick that has passed (the samples since the last packet have been
+        executed under the plan in force then, even if not yet published)."""
+        if self.lockstep or self._t0_steady_ns is None:
+            return self.k
+        elapsed = STEADY.now().nanoseconds - self._t0_steady_ns
+        return max(self.k, int(elapsed // self.dt_ns) + 1)
+
     def _on_plan(self, data: bytes) -> None:
-        next_sample = self.k
+        next_sample = self._next_sample()
         try:
             plan = contract.plan_from_message(conversions.read_plan_cdr(data),
                                               self.start_ns or 0, self.rate_hz)
@@ -171,12 +189,14 @@ class PlantSim(TestbedNode):
         else:
             first = plan.first
             late, reason = self.plans.revise(plan, next_sample)
+            if reason is None:
+                self.tape.revised(max(first, next_sample))
         if reason is not None:
-            self.get_logger().error(f'torque plan refused: {reason}')
+            self.log.error(f'torque plan refused: {reason}')
         elif late:
-            self.get_logger().warning(f'torque plan revision {late} samples late: applied '
-                                      f'from sample {next_sample} instead of {first}',
-                                      throttle_duration_sec=1.0)
+            self.log.warning(f'torque plan revision {late} samples late: applied '
+                             f'from sample {next_sample} instead of {first}',
+                             throttle_duration_sec=1.0)
         self.node_status['plan'] = dict(self.plans.counts)
         level = b'\x02' if reason else (b'\x01' if late else b'\x00')
         self._events_pub.publish(conversions.diagnostic_array(
@@ -186,11 +206,13 @@ class PlantSim(TestbedNode):
         self._run_lockstep()
 
     def _on_stop(self, request, response):
-        self.plans.stop()
+        next_sample = self._next_sample()
+        self.plans.stop(next_sample)
+        self.tape.revised(next_sample)
         self.node_status['plan'] = dict(self.plans.counts)
         response.success = True
-        response.message = f'torque zeroed at sample {self.k}; plan dropped'
-        self.get_logger().warning(response.message)
+        response.message = f'torque zeroed from sample {next_sample} on; plan dropped'
+        self.log.warning(response.message)
         return response
 
     # ------------------------------------------------------------------ lockstep

@@ -82,7 +82,7 @@ class SensorPublisher(TestbedNode):
             status['injected'] = dict(self.injector.counts)
 
     def _on_raw(self, data: bytes) -> None:
-        log = self.get_logger()
+        log = self.log
         try:
             stamp, counts, volts, torque = conversions.read_daq_raw_cdr(data)
         except ValueError as exc:
@@ -108,22 +108,20 @@ class SensorPublisher(TestbedNode):
                  else interpolate(self._last_raw, raw, missing)) + [raw]
         self._last_raw = raw
         try:
-            meas = self.processor.process([int(round(c)) for c, _ in block],
-                                          [int(round(n)) for _, n in block])
+            for c, n in block:
+                _, moment, angle, rate = self.processor.process_one(int(round(c)),
+                                                                    int(round(n)))
         except ValueError as exc:
             self.bad_messages += 1
             self._note()
             log.error(f'bad DAQ sample: {exc}', throttle_duration_sec=1.0)
             return
-        moment = float(meas.root_moment_n_m[-1])
         if self.injector is not None:
             what, moment = self.injector.sample(moment)
             if what == DROP:
                 self._note()
                 return
-        self._pub.publish(contract.joint_state_values_cdr(
-            stamp, float(meas.hub_angle_rad[-1]), float(meas.hub_rate_rad_s[-1]), moment,
-            torque))
+        self._pub.publish(contract.joint_state_values_cdr(stamp, angle, rate, moment, torque))
         self.published += 1
         self._note()
 
@@ -134,16 +132,16 @@ class SensorPublisher(TestbedNode):
         self._repeats = self._repeats + 1 if same else 0
         if self._repeats == self._stuck_limit - 1:
             self.frozen['events'] += 1
-            self.get_logger().warning(f'gauge reading frozen at t = {stamp / 1e9:.6f} s '
-                                      f'({self._stuck_limit} equal ADC codes in a row)',
-                                      throttle_duration_sec=1.0)
+            self.log.warning(f'gauge reading frozen at t = {stamp / 1e9:.6f} s '
+                             f'({self._stuck_limit} equal ADC codes in a row)',
+                             throttle_duration_sec=1.0)
         if self._repeats >= self._stuck_limit - 1:
             self.frozen['samples'] += 1
 
     def _warn(self, stamp: int, missing, before: dict) -> None:
         counts = self.tracker.counts
         what = [k for k in counts if counts[k] != before[k] and k != 'missing']
-        self.get_logger().warning(
+        self.log.warning(
             f'DAQ sample at t = {stamp / 1e9:.6f} s: {", ".join(what) or "gap"}'
             + ('; ignored' if missing is None else f'; {missing} sample(s) missing before it'),
             throttle_duration_sec=1.0)
