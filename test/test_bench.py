@@ -115,6 +115,28 @@ def test_driver_clock_share_within_half_a_millisecond():
     assert bench.driver_clock({'sample_rate_hz': RATE})['within_ratio'] is None
 
 
+def test_packet_clock_is_the_timer_lateness_against_the_newest_sample():
+    t0 = 5 * MS
+    # Packets of samples 0-4 (timer 0.2 ms late), 5-9 (on time), 10-14 (3 ms late): each
+    # packet's samples go out 0.05 ms apart from the wake-up on.
+    wakes = {4: 0.2, 9: 0.0, 14: 3.0}
+    times = []
+    for last, late in wakes.items():
+        wake = t0 + last * MS + late * MS
+        times += [int(wake + j * 0.05 * MS) for j in range(5)]
+    plant = {'sample_rate_hz': RATE, 't0_steady_ns': t0, 'sample_steady_ns': times}
+    out = bench.packet_clock(plant)
+    assert out['packets'] == 3 and out['within'] == 2
+    assert out['late_ms']['max'] == pytest.approx(3.0)
+    assert out['late_ms']['p50'] == pytest.approx(0.2)
+    # The per-sample publication delay holds the packet period (sample 0 goes out 4.2 ms
+    # after its tick): the two figures differ by design.
+    assert bench.driver_clock(plant)['offset_ms']['max'] > 4.0
+    part = bench.packet_clock(plant, first=5, count=5)
+    assert part['packets'] == 1 and part['within'] == 1
+    assert bench.packet_clock({'sample_rate_hz': RATE})['within_ratio'] is None
+
+
 def test_maneuver_samples_and_speed():
     plant = {'sample_rate_hz': RATE, 'start_ns': ORIGIN}
     status = {'maneuver_start_ns': ORIGIN + 17 * MS, 'samples': 5500}

@@ -59,9 +59,11 @@ def test_a_late_revision_applies_from_the_next_sample_and_is_counted():
     assert executor.torque_at(46) == 0.0 and executor.counts['stops'] == 1
 
 
-def fly(cfg, controller, delay_samples, seed=0, plant=None):
+def fly(cfg, controller, delay_samples, seed=0, plant=None, applied=False, kill_at=None):
     """The graph in one process: the driver executes the plans, the controller sees each
-    measurement and its revisions reach the driver `delay_samples` later."""
+    measurement and its revisions reach the driver `delay_samples` later. ``applied``: the
+    controller is told the torque the driver applied (as the measurements carry it);
+    ``kill_at``: the controller dies at that sample, the driver runs its last plan out."""
     dt = cfg.maneuver.dt_s
     session = PlanningSession(cfg, controller)
     executor = PlanExecutor(cfg.plant.max_torque_n_m)
@@ -85,11 +87,41 @@ def fly(cfg, controller, delay_samples, seed=0, plant=None):
         measured.append(float(meas.root_moment_n_m[0]))
         for _ in session.due_windows(session.k_observed):
             session.apply(session.schedule.run(cfg.estimator.name, torques, measured).estimate)
-        revision = session.step(meas)
+        if kill_at is not None and k >= kill_at:
+            if not executor.torque_at(k) and k >= executor.plan.end():
+                break
+            k += 1
+            continue
+        revision = session.step(meas, applied_torque_n_m=torque if applied else None)
         if revision is not None:
             in_flight.append((k + 1 + delay_samples, revision))
         k += 1
     return np.array(torques), np.array(moments), session, executor
+
+
+def test_plans_are_flown_from_the_torque_the_driver_applied(lead_cfg):
+    """Revisions 60 samples late (six times the 10-sample lead), the controller killed in
+    the coast: its last plan, flown from the torque the driver really applied (and remade
+    when the driver's torque left the command and came back), ends the slew nearer theta_f
+    than one flown from its own commands. Not at it: the last revision was made before the
+    controller could see how late it would be applied."""
+    errors = {}
+    for applied in (True, False):
+        _, _, session, executor = fly(lead_cfg, 'adl', 60, seed=3, applied=applied,
+                                      kill_at=1300)
+        assert executor.counts['late'] > 0
+        angle = _final_angle(lead_cfg, executor)
+        errors[applied] = abs(angle - lead_cfg.maneuver.slew_angle_rad)
+    assert errors[True] < 0.7 * errors[False], errors
+
+
+def _final_angle(cfg, executor) -> float:
+    """Hub angle at rest after the executor's plan, flown from rest on the model."""
+    sim = Plant(cfg.plant, cfg.maneuver.dt_s)
+    end = executor.plan.end()
+    for torque, n in executor.runs(0, end + 3000):
+        sim.state = sim.trajectory(torque, n)[:, -1].copy()
+    return float(sim.outputs(sim.state[:, None]).hub_angle_rad[0])
 
 
 @pytest.fixture(scope='module')

@@ -340,14 +340,21 @@ class PlanningSession(ManeuverSession):
         """The complete plan from sample 0, before any measurement."""
         return self.planner.revision(self.ctrl, 0)
 
-    def step(self, measurement: Measurement, behind: bool = False) -> TorquePlan | None:
+    def step(self, measurement: Measurement, behind: bool = False,
+             applied_torque_n_m: float | None = None) -> TorquePlan | None:
         """Observe the measurement of the next sample (after applying the estimates due at it,
         see :meth:`due_windows`); return the revision to publish, if any. ``behind``: the
         caller is more than the lead behind the driver (real time), so only the generator's
-        own decisions make a new plan (see :meth:`Planner.revision`)."""
+        own decisions make a new plan (see :meth:`Planner.revision`). ``applied_torque_n_m``:
+        the torque the driver reports it applied over the sample; the plans are flown from
+        the state it gives (the command's torque when it is None or not finite, and always
+        in lockstep, where the two are equal)."""
         k = self.k_observed
         torque, _ = self.ctrl.command_run(1)
-        self.planner.executed(torque, 1)
+        if applied_torque_n_m is not None and math.isfinite(applied_torque_n_m):
+            self.planner.executed(float(applied_torque_n_m), 1, commanded=torque)
+        else:
+            self.planner.executed(torque, 1)
         self.commanded(1)
         self.observe(measurement)
         if self.done:

@@ -245,10 +245,23 @@ class Planner:
         self._made_at = -1
         self._own_key = None
         self.plans_made = 0
+        self._off_command = False
+        self._state_changed = False
         self.history: list[tuple[float, int]] = []  # executed (torque, n) runs from sample 0
 
-    def executed(self, torque: float, n: int) -> None:
-        """Note that ``n`` more samples were commanded at ``torque`` (the plan's value)."""
+    def executed(self, torque: float, n: int, commanded: float | None = None) -> None:
+        """Note that ``n`` more samples were executed at ``torque``.
+
+        ``commanded``: the generator's own torque for them; when the driver applied another
+        one (a revision that reached it late) and when it applies the command again, the
+        state the plans were flown from is no longer the one the plant is in, and the next
+        :meth:`revision` makes a new plan from the true one.
+        """
+        if commanded is not None:
+            off = torque != commanded
+            if off != self._off_command:
+                self._off_command = off
+                self._state_changed = True
         if self.history and self.history[-1][0] == torque:
             self.history[-1] = (torque, self.history[-1][1] + n)
         else:
@@ -289,6 +302,7 @@ class Planner:
             predicted.append((k, _decision_key(clone)))
         self._predicted = predicted
         self._made_at = sample
+        self._state_changed = False
         self.plans_made += 1
         self._own_key = _decision_key(ctrl)
         return TorquePlan.from_runs(sample, runs)
@@ -317,7 +331,7 @@ class Planner:
         if self.published is None:
             self.published = self.plan(ctrl, sample)
             return self.published
-        own = _decision_key(ctrl) != self._own_key
+        own = _decision_key(ctrl) != self._own_key or self._state_changed
         if not own and (not follow_prediction or not self.diverged(ctrl, sample)
                         or sample - self._made_at < min_interval):
             return None

@@ -247,6 +247,40 @@ def driver_clock(plant: dict, first: int = 0, count: int | None = None,
             'offset_ms': percentiles(1e3 * offset, (50, 99))}
 
 
+def packet_clock(plant: dict, first: int = 0, count: int | None = None,
+                 tolerance_s: float = TICK_TOLERANCE_S, gap_s: float = 2.5e-4) -> dict:
+    """How late the driver's packet timer woke, against the tick of its newest sample.
+
+    The driver publishes its samples in packets (``plant_sim`` ``packet_period_s``): one
+    timer wake-up publishes every sample due by then. A packet is a run of samples
+    published less than ``gap_s`` apart; its lateness is the publication of its first sample
+    minus the tick (t0 + k / rate) of its last one, i.e. how long after its newest sample
+    became due the driver got to it. (The publication delay of each sample, which also holds
+    the packet period, is :func:`driver_clock`.)
+
+    Returns
+    -------
+    dict
+        ``packets``, ``within`` (packets late by at most ``tolerance_s``), ``within_ratio``
+        and ``late_ms``: p50 / p99 / max [ms].
+    """
+    published = np.asarray(plant.get('sample_steady_ns') or [], dtype=np.int64)
+    t0 = plant.get('t0_steady_ns')
+    end = published.size if count is None else min(published.size, first + count)
+    first = max(0, first)
+    if t0 is None or end - first < 1:
+        return {'packets': 0, 'within': 0, 'within_ratio': None,
+                'late_ms': percentiles([], (50, 99))}
+    times = published[first:end]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(times) > gap_s * 1e9) + 1])
+    lasts = np.concatenate([starts[1:] - 1, [times.size - 1]])
+    tick = t0 + (first + lasts) * (1e9 / plant['sample_rate_hz'])
+    late = (times[starts] - tick) * 1e-9
+    within = int(np.sum(late <= tolerance_s))
+    return {'packets': int(starts.size), 'within': within, 'within_ratio': within / starts.size,
+            'late_ms': percentiles(1e3 * late, (50, 99))}
+
+
 def maneuver_samples(plant: dict, status: dict) -> tuple:
     """(first sample, count) of the maneuver on the driver's grid, from the plant's
     ``start_ns`` and the controller's last status (``maneuver_start_ns``, ``samples``);
@@ -458,6 +492,7 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
         first, count = maneuver_samples(plant, status)
         row['driver_clock'] = driver_clock(plant, first, count)
         row['driver_clock_all'] = driver_clock(plant)
+        row['packet_clock'] = packet_clock(plant, first, count)
     return row
 
 
@@ -526,11 +561,19 @@ def report(rows: list, floor: list, out=sys.stdout) -> None:
                   'stop)', file=out)
         elif clock and clock['samples']:
             off = clock['offset_ms']
-            print(f'      driver clock: {_pct(clock["within_ratio"])} of {clock["samples"]} '
-                  f'maneuver samples within {TICK_TOLERANCE_S * 1e3:g} ms of their tick '
-                  f'(goal >= {_pct(GOAL_CLOCK_RATIO)}; all samples '
-                  f'{_pct(r["driver_clock_all"]["within_ratio"])}); offset [ms] p50 '
-                  f'{_f(off["p50"])} p99 {_f(off["p99"])} max {_f(off["max"])}', file=out)
+            packets = r.get('packet_clock') or {'packets': 0}
+            if packets['packets']:
+                late = packets['late_ms']
+                print(f'      driver timer: {_pct(packets["within_ratio"])} of '
+                      f'{packets["packets"]} packets within {TICK_TOLERANCE_S * 1e3:g} ms of '
+                      f'their newest sample\'s tick (goal >= {_pct(GOAL_CLOCK_RATIO)}); late '
+                      f'[ms] p50 {_f(late["p50"])} p99 {_f(late["p99"])} max '
+                      f'{_f(late["max"])}', file=out)
+            print(f'      sample publication: {_pct(clock["within_ratio"])} of '
+                  f'{clock["samples"]} maneuver samples within {TICK_TOLERANCE_S * 1e3:g} ms of '
+                  f'their tick (all samples {_pct(r["driver_clock_all"]["within_ratio"])}; '
+                  f'the packet period is in it); delay [ms] p50 {_f(off["p50"])} p99 '
+                  f'{_f(off["p99"])} max {_f(off["max"])}', file=out)
     print('\n(d) lockstep speed (simulated / wall, ~/start to done) and start-up:', file=out)
     for r in rows:
         if r['mode'] == 'lockstep':

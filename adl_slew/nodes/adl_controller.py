@@ -176,7 +176,7 @@ class AdlControllerNode(TestbedNode):
         run = self.run
         if run is None or self.state not in ACTIVE:
             return
-        stamp, angle, rate, moment, _ = conversions.read_joint_state_values_cdr(data)
+        stamp, angle, rate, moment, applied = conversions.read_joint_state_values_cdr(data)
         missing = run.tracker.accept(stamp, self.get_clock().now().nanoseconds)
         if missing is None:
             self.log.warning(f'measurement at t = {stamp / 1e9:.6f} s ignored '
@@ -221,10 +221,13 @@ class AdlControllerNode(TestbedNode):
             # Samples lost: filled between the neighbours, so the session does not wait.
             for j, filled in zip(range(last_k + 1, k), interpolate(last, values, k - last_k - 1)):
                 if j >= run.k_observed and j not in run.pending:
-                    run.pending[j] = _measurement(filled)
+                    run.pending[j] = (_measurement(filled), None)
                     run.filled += 1
         run.last_received = (k, values)
-        run.pending[k] = _measurement(values)
+        # The torque the driver applied over this sample (NaN if it does not say): what the
+        # contingency plans are flown from, which differs from the command when a revision
+        # arrived late (real time).
+        run.pending[k] = (_measurement(values), applied)
         self._advance()
 
     def _on_estimate(self, msg: DiagnosticArray) -> None:
@@ -293,7 +296,8 @@ class AdlControllerNode(TestbedNode):
                 # Benchmark timing: when every 10th sample was observed (lag behind the driver).
                 self.timing.setdefault('observed', []).append(
                     [run.start_ns, run.k_observed, time.monotonic_ns()])
-            revision = run.step(run.pending.pop(run.k_observed), behind)
+            measurement, applied = run.pending.pop(run.k_observed)
+            revision = run.step(measurement, behind, applied)
             run.behind_samples += behind
             if revision is not None:
                 self._publish_plan(revision)

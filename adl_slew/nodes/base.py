@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import inspect
 import json
 import math
@@ -554,6 +555,11 @@ def run(node_class: type, args=None) -> int:
         rclpy.try_shutdown()
         return 2
     executor.add_node(node)
+    # Everything built so far (modules, the model, the node) lives as long as the process:
+    # keep it out of the cyclic collector's reach, so that a full collection on the 1 kHz
+    # path walks only what the callbacks allocate.
+    gc.collect()
+    gc.freeze()
     code = 0
     profile = _profiler()
     try:

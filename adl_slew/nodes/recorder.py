@@ -32,6 +32,7 @@ in flight from the publishers (transport lag; large only on an overloaded machin
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import rclpy
@@ -82,6 +83,12 @@ class Recorder(TestbedNode):
         # so the chunks, not the flushes, bound the loss during a maneuver.
         range_parameter('chunk_size_bytes', 32 * 1024, 'Largest MCAP chunk '
                         '(uncompressed); a flush also closes one [bytes]', 1024, 2 ** 30),
+        range_parameter('niceness', 10, 'Real time (no use_sim_time): added to the process '
+                        'niceness at start (os.nice); the recorder takes its queues in at '
+                        'its own pace and must not take CPU from the 1 kHz chain (driver, '
+                        'sensors, estimator, controller) when the machine is busy. Not in '
+                        'lockstep, where the plant runs as fast as the graph and the recorder '
+                        'must keep up; 0 leaves it [-]', 0, 19),
         NodeParameter('run_info', '', 'What produced the run: JSON of the string map of '
                       'adl_slew.recording.mcap_files.run_metadata, written as the adl_slew.run '
                       'metadata record; empty: the recorder describes the run from its own '
@@ -94,6 +101,8 @@ class Recorder(TestbedNode):
         # An unwritable path or a full disk is refused at start (exit status 2), by name.
         from adl_slew.recording.outputs import check_output_path
         check_output_path(self.own('output_path'))
+        if self.own('niceness') and not self.get_parameter('use_sim_time').value:
+            os.nice(self.own('niceness'))
         self.writer = McapRecordingWriter(self.own('output_path'),
                                           chunk_size_bytes=self.own('chunk_size_bytes'))
         self.writer.add_metadata(RUN_METADATA_NAME, self._run_info())
