@@ -13,8 +13,13 @@ QoS (REP 2003, sized for 1 kHz on a VM, see ``ROS_FROM_PYPI.md`` of the project'
   sample and the rate differentiator needs consecutive samples; a deep history because a
   reliable KEEP_LAST writer overwrites samples a slow reader has not acknowledged yet, and the
   VM stalls a process for up to ~70 ms now and then (depth 1 lost samples even when reliable).
-- ``latched``: latest estimate, controller status and node diagnostics: reliable,
-  TRANSIENT_LOCAL, KEEP_LAST 1, so a late subscriber gets the latest value.
+- ``latched``: controller status and node diagnostics: reliable, TRANSIENT_LOCAL,
+  KEEP_LAST 1, so a late subscriber gets the latest value.
+- ``estimates``: the estimates and their diagnostics: reliable, TRANSIENT_LOCAL, KEEP_LAST
+  10. Every one matters (the controller applies each window's): with depth 1 a reader that
+  had not taken the initial estimate when the refined one came lost it (a replay into a live
+  estimator on a loaded machine); a late subscriber gets the last ten, which the controller
+  sorts by maneuver.
 - ``clock``: ``/clock`` best effort, KEEP_LAST 1, what rclpy's time source subscribes with.
 - ``plan``: torque plans and the driver's plan events: reliable, volatile, KEEP_LAST 100 (a
   run has a handful of revisions; none may be lost).
@@ -113,6 +118,7 @@ STREAM_DEPTH = 1000
 #: several writers (``diagnostics``) or quick successive values (``estimate``) must all fit.
 LATCHED_READER_DEPTH = 100
 QOS = {'stream': Qos(True, False, STREAM_DEPTH), 'latched': Qos(True, True, 1),
+       'estimates': Qos(True, True, 10),
        'clock': Qos(False, False, 1), 'plan': Qos(True, False, 100)}
 
 
@@ -185,8 +191,8 @@ TORQUE_PLAN = Topic('torque_plan', JOINT_TRAJECTORY, 'plan', (CONTROLLER,), (PLA
 FINAL_UNTIL = Topic('torque_plan/final_until', TIME, 'stream', (CONTROLLER,), (PLANT,),
                     lockstep_only=True)
 PLAN_EVENTS = Topic('driver/plan_events', DIAGNOSTIC_ARRAY, 'plan', (PLANT,), ())
-ESTIMATE = Topic('estimate', DIAGNOSTIC_ARRAY, 'latched', (ESTIMATOR,), (CONTROLLER,))
-ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', DIAGNOSTIC_ARRAY, 'latched',
+ESTIMATE = Topic('estimate', DIAGNOSTIC_ARRAY, 'estimates', (ESTIMATOR,), (CONTROLLER,))
+ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', DIAGNOSTIC_ARRAY, 'estimates',
                              (ESTIMATOR,), ())
 STATUS = Topic('controller/status', DIAGNOSTIC_ARRAY, 'latched', (CONTROLLER,), (ESTIMATOR,))
 DIAGNOSTICS = Topic('diagnostics', DIAGNOSTIC_ARRAY, 'latched', NODES + (RECORDER,), ())

@@ -82,7 +82,7 @@ def test_the_file_is_a_native_rosbag2_mcap(lockstep):
             assert channel.message_encoding == 'cdr'
             assert channel.metadata['topic_type_hash'] == type_hash(entry.type_name)
             qos = channel.metadata['offered_qos_profiles']
-            latched = entry.qos == 'latched'
+            latched = entry.qos_profile.transient_local
             assert f'depth: {entry.qos_profile.depth}\n' in qos
             assert ('durability: transient_local' in qos) == latched
             assert stats.channel_message_counts[channel_id] > 0, channel.topic

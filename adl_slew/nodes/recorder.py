@@ -130,7 +130,7 @@ class Recorder(TestbedNode):
         return info
 
     def _record(self, entry: contract.Topic) -> tuple:
-        latched = entry.qos == 'latched'
+        latched = entry.qos_profile.transient_local
         qos = ros_qos.qos_profile(entry.qos_profile, reliable=True,
                                   depth=(contract.LATCHED_READER_DEPTH if latched
                                          else contract.STREAM_DEPTH))

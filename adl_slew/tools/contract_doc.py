@@ -87,10 +87,10 @@ FIELD_MAPPING = {
     contract.CLOCK_TOPIC.name: 'simulation time, lockstep mode only',
 }
 
-QOS_TEXT = {'stream': f'reliable, volatile, keep last {contract.STREAM_DEPTH}',
-            'latched': 'reliable, transient local, keep last 1',
-            'clock': 'best effort, volatile, keep last 1',
-            'plan': f'reliable, volatile, keep last {contract.QOS["plan"].depth}'}
+QOS_TEXT = {name: f'{"reliable" if q.reliable else "best effort"}, '
+                  f'{"transient local" if q.transient_local else "volatile"}, '
+                  f'keep last {q.depth}'
+            for name, q in contract.QOS.items()}
 
 
 def _row(*cells) -> str:
