@@ -9,17 +9,20 @@ work) except ``/clock``, which ROS time requires at the root.
 QoS (REP 2003, sized for 1 kHz on a VM, see ``ROS_FROM_PYPI.md`` of the project's notes):
 
 - ``stream``: every 1 kHz stream (DAQ, measurements, ground truth, torque command): reliable,
-  volatile, KEEP_LAST 1000 (one second). Reliable because the lockstep loop stalls on a lost
-  sample and the rate differentiator needs consecutive samples; a deep history because a
+  volatile, KEEP_LAST 4000 (four seconds). Reliable because the lockstep loop stalls on a
+  lost sample and the rate differentiator needs consecutive samples; a deep history because a
   reliable KEEP_LAST writer overwrites samples a slow reader has not acknowledged yet, and the
-  VM stalls a process for up to ~70 ms now and then (depth 1 lost samples even when reliable).
-- ``latched``: controller status and node diagnostics: reliable, TRANSIENT_LOCAL,
-  KEEP_LAST 1, so a late subscriber gets the latest value.
-- ``estimates``: the estimates and their diagnostics: reliable, TRANSIENT_LOCAL, KEEP_LAST
-  10. Every one matters (the controller applies each window's): with depth 1 a reader that
-  had not taken the initial estimate when the refined one came lost it (a replay into a live
-  estimator on a loaded machine); a late subscriber gets the last ten, which the controller
-  sorts by maneuver.
+  VM stalls a process for up to ~70 ms now and then (depth 1 lost samples even when reliable),
+  and a recorder starved by other work for up to seconds (depth 1000 lost 10-344 of 5 000
+  samples in lockstep, which runs 1.2-1.7x real time, with two test suites on two cores).
+- ``latched``: node diagnostics: reliable, TRANSIENT_LOCAL, KEEP_LAST 1, so a late
+  subscriber gets the latest value.
+- ``events``: the estimates, their diagnostics and the controller status: reliable,
+  TRANSIENT_LOCAL, KEEP_LAST 10. Every one matters (the controller applies each window's
+  estimate, the record holds every status change): with depth 1 a reader that had not taken
+  one when the next came lost it (the initial estimate in a replay into a live estimator, the
+  recorder's first ``idle`` status, both on a loaded machine); a late subscriber gets the
+  last ten, which its readers sort by maneuver.
 - ``clock``: ``/clock`` best effort, KEEP_LAST 1, what rclpy's time source subscribes with.
 - ``plan``: torque plans and the driver's plan events: reliable, volatile, KEEP_LAST 100 (a
   run has a handful of revisions; none may be lost).
@@ -113,12 +116,12 @@ class Qos:
     depth: int
 
 
-STREAM_DEPTH = 1000
+STREAM_DEPTH = 4000
 #: History of a reader of a latched topic: one sample per writer is kept by each writer, and
 #: several writers (``diagnostics``) or quick successive values (``estimate``) must all fit.
 LATCHED_READER_DEPTH = 100
 QOS = {'stream': Qos(True, False, STREAM_DEPTH), 'latched': Qos(True, True, 1),
-       'estimates': Qos(True, True, 10),
+       'events': Qos(True, True, 10),
        'clock': Qos(False, False, 1), 'plan': Qos(True, False, 100)}
 
 
@@ -191,10 +194,10 @@ TORQUE_PLAN = Topic('torque_plan', JOINT_TRAJECTORY, 'plan', (CONTROLLER,), (PLA
 FINAL_UNTIL = Topic('torque_plan/final_until', TIME, 'stream', (CONTROLLER,), (PLANT,),
                     lockstep_only=True)
 PLAN_EVENTS = Topic('driver/plan_events', DIAGNOSTIC_ARRAY, 'plan', (PLANT,), ())
-ESTIMATE = Topic('estimate', DIAGNOSTIC_ARRAY, 'estimates', (ESTIMATOR,), (CONTROLLER,))
-ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', DIAGNOSTIC_ARRAY, 'estimates',
+ESTIMATE = Topic('estimate', DIAGNOSTIC_ARRAY, 'events', (ESTIMATOR,), (CONTROLLER,))
+ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', DIAGNOSTIC_ARRAY, 'events',
                              (ESTIMATOR,), ())
-STATUS = Topic('controller/status', DIAGNOSTIC_ARRAY, 'latched', (CONTROLLER,), (ESTIMATOR,))
+STATUS = Topic('controller/status', DIAGNOSTIC_ARRAY, 'events', (CONTROLLER,), (ESTIMATOR,))
 DIAGNOSTICS = Topic('diagnostics', DIAGNOSTIC_ARRAY, 'latched', NODES + (RECORDER,), ())
 CLOCK_TOPIC = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'clock', (PLANT,), (),
                     recorded=False)
