@@ -83,12 +83,13 @@ class Recorder(TestbedNode):
         # so the chunks, not the flushes, bound the loss during a maneuver.
         range_parameter('chunk_size_bytes', 32 * 1024, 'Largest MCAP chunk '
                         '(uncompressed); a flush also closes one [bytes]', 1024, 2 ** 30),
-        range_parameter('niceness', 10, 'Real time (no use_sim_time): added to the process '
-                        'niceness at start (os.nice); the recorder takes its queues in at '
-                        'its own pace and must not take CPU from the 1 kHz chain (driver, '
-                        'sensors, estimator, controller) when the machine is busy. Not in '
-                        'lockstep, where the plant runs as fast as the graph and the recorder '
-                        'must keep up; 0 leaves it [-]', 0, 19),
+        range_parameter('niceness', 0, 'Real time (no use_sim_time): added to the process '
+                        'niceness at start (os.nice), so that the recorder does not take CPU '
+                        'from the 1 kHz chain (driver, sensors, estimator, controller) when '
+                        'the machine is busy; it then flushes later too (at 10, a SIGKILL '
+                        'lost 205 ms of received data with two test suites beside it, over '
+                        'the 200 ms goal), hence 0 by default. Not in lockstep, where the '
+                        'recorder must keep up with the plant [-]', 0, 19),
         NodeParameter('run_info', '', 'What produced the run: JSON of the string map of '
                       'adl_slew.recording.mcap_files.run_metadata, written as the adl_slew.run '
                       'metadata record; empty: the recorder describes the run from its own '
