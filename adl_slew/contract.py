@@ -44,7 +44,9 @@ Field mapping (also in ``docs/topic_contract.md``):
   fills interfaces that do not exist.
 - ``torque_plan`` (``trajectory_msgs/JointTrajectory``): a time-stamped torque plan
   (:mod:`adl_slew.core.plan`). ``header.stamp`` is the maneuver's sample 0 on the driver's
-  clock, ``header.frame_id`` ``hub``, ``joint_names`` ``[hub_joint]``; each point holds
+  clock, ``header.frame_id`` the arming id the driver issued (``driver/arm``; a joint-space
+  trajectory has no frame, and this is the message's one free text field),
+  ``joint_names`` ``[hub_joint]``; each point holds
   ``effort[0]`` [N m] from ``header.stamp + time_from_start`` (a sample time) until the next
   point; positions, velocities and accelerations are empty. A message is a revision: it
   replaces the plan from its first point on; the last point's effort is 0 (a complete plan).
@@ -55,6 +57,10 @@ Field mapping (also in ``docs/topic_contract.md``):
 - ``driver/plan_events`` (``diagnostic_msgs/DiagnosticArray``, one per revision the driver
   received): ``first_sample``, ``arrival_sample`` (the next sample to execute when it
   arrived), ``late_samples``, ``refused`` (the reason, or null).
+- ``driver/state`` (``diagnostic_msgs/DiagnosticArray``, on every change): ``state``
+  (``idle``, ``armed``, ``executing``), ``arming_id``, ``ended`` (why the last arming ended:
+  ``completed``, ``stopped``, ``expired``, ``hard_limit``), ``hard_limit`` (the last trip),
+  the arming and plan counters.
 - ``estimate``, ``estimate/diagnostics``, ``controller/status``, ``diagnostics``
   (``diagnostic_msgs/DiagnosticArray``): one ``DiagnosticStatus`` whose ``values`` hold
   JSON-encoded values (floats by ``repr``, so they round-trip exactly; ``null`` for None).
@@ -194,6 +200,7 @@ TORQUE_PLAN = Topic('torque_plan', JOINT_TRAJECTORY, 'plan', (CONTROLLER,), (PLA
 FINAL_UNTIL = Topic('torque_plan/final_until', TIME, 'stream', (CONTROLLER,), (PLANT,),
                     lockstep_only=True)
 PLAN_EVENTS = Topic('driver/plan_events', DIAGNOSTIC_ARRAY, 'plan', (PLANT,), ())
+DRIVER_STATE = Topic('driver/state', DIAGNOSTIC_ARRAY, 'events', (PLANT,), (CONTROLLER,))
 ESTIMATE = Topic('estimate', DIAGNOSTIC_ARRAY, 'events', (ESTIMATOR,), (CONTROLLER,))
 ESTIMATE_DIAGNOSTICS = Topic('estimate/diagnostics', DIAGNOSTIC_ARRAY, 'events',
                              (ESTIMATOR,), ())
@@ -202,14 +209,21 @@ DIAGNOSTICS = Topic('diagnostics', DIAGNOSTIC_ARRAY, 'latched', NODES + (RECORDE
 CLOCK_TOPIC = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'clock', (PLANT,), (),
                     recorded=False)
 
-TOPICS = (DAQ_RAW, GROUND_TRUTH, MEASUREMENT, TORQUE_PLAN, FINAL_UNTIL, PLAN_EVENTS, ESTIMATE,
+TOPICS = (DAQ_RAW, GROUND_TRUTH, MEASUREMENT, TORQUE_PLAN, FINAL_UNTIL, PLAN_EVENTS,
+          DRIVER_STATE, ESTIMATE,
           ESTIMATE_DIAGNOSTICS, STATUS, DIAGNOSTICS, CLOCK_TOPIC)
 RECORDED = tuple(t for t in TOPICS if t.recorded)
 
-#: The controller's service that starts one maneuver (std_srvs/srv/Trigger), node-private.
+#: The controller's services (std_srvs/srv/Trigger), node-private: start one maneuver (it
+#: arms the driver), abort the maneuver under way (it stops the driver).
 START_SERVICE = 'start'
-#: The driver's service that zeroes the torque at once and drops the plan (std_srvs/Trigger).
-STOP_SERVICE = 'stop'
+ABORT_SERVICE = 'abort'
+#: The driver's services (std_srvs/srv/Trigger), relative names (the controller does not need
+#: to know the driver's node name): arm for one maneuver (the reply's message is JSON with the
+#: arming id every plan must carry in ``header.frame_id``, the next sample and its stamp, the
+#: encoder reading and the hard limits); zero the torque at once and end the arming.
+ARM_SERVICE = 'driver/arm'
+STOP_SERVICE = 'driver/stop'
 
 #: Keys of the per-node readiness diagnostics (values: matched endpoint counts).
 PUBLISHER_KEY = 'publisher '
@@ -686,12 +700,13 @@ def read_time_cdr(r: _CdrReader) -> int:
     return r.time()
 
 
-def plan_cdr(origin_ns: int, plan, sample_rate_hz: float) -> bytes:
+def plan_cdr(origin_ns: int, plan, sample_rate_hz: float, arming_id: str = '') -> bytes:
     """A torque plan (``adl_slew.core.plan.TorquePlan``, samples from the maneuver start) as a
-    CDR ``trajectory_msgs/JointTrajectory`` stamped at ``origin_ns`` (sample 0)."""
+    CDR ``trajectory_msgs/JointTrajectory`` stamped at ``origin_ns`` (sample 0), carrying the
+    driver's ``arming_id`` in ``header.frame_id``."""
     w = _CdrWriter()
     w.time(int(origin_ns))
-    w.string(HUB_FRAME)
+    w.string(arming_id)
     w.strings([HUB_JOINT])
     w.put(struct.pack('<I', len(plan.samples)), 4)
     for k, torque in zip(plan.samples, plan.torque_n_m):

@@ -122,3 +122,77 @@ def test_the_fixed_layout_codec_is_the_general_one():
     assert contract.read_daq_raw_cdr(other)[:3] == (7, 3, 0.25)
     with pytest.raises(ValueError, match='not an integer count'):
         contract.read_daq_raw_cdr(contract.DAQ_LAYOUT.encode(7, (0.5, 0.1, 0.0)))
+
+
+# ----------------------------------------------------------------------------- arming
+def _gate(timeout_s=1.0):
+    from adl_slew.core.driver import ArmingGate
+    ids = iter(['aaaa', 'aaaa', 'bbbb', 'cccc'])
+    return ArmingGate(timeout_s, token=lambda: next(ids))
+
+
+def test_the_gate_takes_only_the_armed_controllers_plans_while_the_arming_lasts():
+    gate = _gate()
+    assert 'not armed' in gate.check('', 0, 0)
+    first = gate.arm(10, now_s=0.0)
+    assert first == 'aaaa' and gate.state == 'armed'
+    with pytest.raises(RuntimeError, match='armed'):
+        gate.arm(11, now_s=0.1)
+    assert 'not the armed one' in gate.check('zzzz', 0, 20)
+    assert 'before the arming' in gate.check(first, 0, 9)
+    assert gate.check(first, 5_000_000, 15) is None
+    gate.accepted(5_000_000)
+    assert gate.state == 'executing'
+    assert 'origin' in gate.check(first, 6_000_000, 15)
+    assert gate.check(first, 5_000_000, 3) is None   # a revision of the same maneuver
+    gate.end('completed')
+    assert gate.state == 'idle' and 'completed' in gate.check(first, 5_000_000, 15)
+    second = gate.arm(100, now_s=1.0)
+    assert second == 'bbbb'                # never an id issued before ('aaaa' drawn again)
+    assert 'not the armed one' in gate.check(first, 5_000_000, 120)
+    gate.end('hard_limit')
+    assert gate.counts == {'armings': 2, 'arm_refused': 1, 'completed': 1, 'stopped': 0,
+                           'expired': 0, 'limit_trips': 1, 'not_armed': 2, 'foreign': 4}
+
+
+def test_an_arming_without_a_plan_expires():
+    gate = _gate(timeout_s=1.0)
+    gate.arm(0, now_s=10.0)
+    assert not gate.expire(10.9) and gate.state == 'armed'
+    assert gate.expire(11.1) and gate.state == 'idle' and gate.ended == 'expired'
+    gate.arm(0, now_s=20.0)
+    gate.accepted(0)
+    assert not gate.expire(100.0)          # executing: the plan is complete, it runs out
+
+
+def test_driver_limits_name_what_a_state_breaks_and_refuse_bad_values():
+    from adl_slew.core.driver import DriverLimits
+    limits = DriverLimits(0.15, -1.0, 2.0, 1.5, 0.02)
+    assert limits.violation(0.5, 1.0) is None
+    assert 'envelope' in limits.violation(2.5, 0.0)
+    assert 'envelope' in limits.violation(float('nan'), 0.0)
+    assert 'hub rate' in limits.violation(0.0, -1.6)
+    assert 'hub rate' in limits.violation(0.0, float('nan'))
+    with pytest.raises(ValueError, match='hub_rate_max_rad_s'):
+        DriverLimits(0.15, -1.0, 2.0, 0.0, 0.02)
+    with pytest.raises(ValueError, match='hub_angle_min_rad'):
+        DriverLimits(0.15, 2.0, 1.0, 1.5, 0.02)
+
+
+def test_settling_puts_the_beam_at_rest_on_an_encoder_count():
+
+    plant = Plant(CFG.plant, CFG.maneuver.dt_s)
+    daq = Daq(CFG.sensors, 3)
+    plans = PlanExecutor(CFG.plant.max_torque_n_m)
+    plans.revise(TorquePlan((0, 300), (0.1, 0.0)), 0)
+    tape = PlanTape(plant, daq, plans)
+    for _ in range(400):
+        tape.next()
+    moving = tape.peek()
+    tape.settle(Daq(CFG.sensors, 3))
+    rest = [tape.next() for _ in range(50)]
+    assert {s.encoder_counts for s in rest} == {moving.encoder_counts}
+    assert all(s.hub_rate_rad_s == 0.0 and s.root_moment_n_m == 0.0 for s in rest)
+    # The noise restarts from the seed: the gauge reads what a fresh DAQ reads at rest.
+    fresh = Daq(CFG.sensors, 3).sample(np.zeros(50), np.zeros(50))
+    assert [s.gauge_v for s in rest] == fresh.gauge_v.tolist()

@@ -2,6 +2,7 @@
 sensor_publisher reproduce the core DAQ and calibration sample for sample; the controller
 runs the core generator in lockstep; the recorder writes an MCAP that rosbags and mcap read."""
 import dataclasses
+import json
 import time
 
 import numpy as np
@@ -82,7 +83,7 @@ def test_plant_executes_a_plan_and_sensors_reproduce_the_core_sample_for_sample(
     own sample clock, and the DAQ, the ground truth and the sensors are the core's."""
     from adl_slew.core.plan import TorquePlan
 
-    plant = graph.add(PlantSim, mode='lockstep', seed=SEED)
+    plant = graph.add(PlantSim, mode='lockstep', seed=SEED, settle_on_arm=False)
     graph.add(SensorPublisher)
     probe = graph.plain_node('probe')
     n = 300
@@ -104,7 +105,8 @@ def test_plant_executes_a_plan_and_sensors_reproduce_the_core_sample_for_sample(
     graph.spin_until(lambda: plans.get_subscription_count() >= 1
                      and final.get_subscription_count() >= 1
                      and plant._raw_pub.get_subscription_count() >= 2)
-    plans.publish(contract.plan_cdr(0, plan, 1000.0))
+    arming_id = _arm(graph, probe)['arming_id']
+    plans.publish(contract.plan_cdr(0, plan, 1000.0, arming_id))
     graph.spin_until(lambda: plant.plans.counts['revisions'] == 1)
     final.publish(conversions.to_time(n * 1_000_000))
     graph.spin_until(lambda: len(got['truth']) >= n and len(got['meas']) >= n)
@@ -133,35 +135,118 @@ def test_plant_executes_a_plan_and_sensors_reproduce_the_core_sample_for_sample(
         sim.advance(float(torque[k]), 1)
 
 
-def _run_loop(graph, controller, **extra):
-    """plant_sim, sensor_publisher, etfe_estimator and adl_controller in lockstep."""
+def _call(graph, client):
+    graph.spin_until(client.service_is_ready)
+    reply = client.call_async(Trigger.Request())
+    graph.spin_until(reply.done)
+    return reply.result()
+
+
+def _arm(graph, node, expect=True):
+    """Arm the driver from ``node``; the decoded reply (or the refusal's message)."""
+    client = getattr(node, '_arm_client', None) or node.create_client(
+        Trigger, contract.ARM_SERVICE)
+    node._arm_client = client
+    reply = _call(graph, client)
+    assert reply.success == expect, reply.message
+    return json.loads(reply.message) if reply.success else reply.message
+
+
+def test_the_driver_executes_only_the_armed_plans_and_holds_its_hard_limits(graph):
+    """Plans before an arming, with another id, replayed after their maneuver ended or beyond
+    the torque limit are refused and counted; a second arming while armed is refused; a hub
+    rate beyond the driver's limit turns the torque off and ends the arming."""
+    from adl_slew.core.plan import TorquePlan
+
+    plant = graph.add(PlantSim, mode='lockstep', seed=SEED, hub_rate_max_rad_s=0.05,
+                      settle_on_arm=False)
+    probe = graph.plain_node('probe')
+    plans = probe.create_publisher(ros_qos.msg_type(contract.TORQUE_PLAN),
+                                   contract.TORQUE_PLAN.name,
+                                   ros_qos.profile(contract.TORQUE_PLAN))
+    final = probe.create_publisher(ros_qos.msg_type(contract.FINAL_UNTIL),
+                                   contract.FINAL_UNTIL.name, ros_qos.STREAM)
+    graph.spin_until(lambda: plans.get_subscription_count() >= 1
+                     and final.get_subscription_count() >= 1)
+    plan = TorquePlan((0, 100, 200), (0.15, -0.15, 0.0))
+
+    def send(arming_id, p=plan, origin=0):
+        before = sum(plant.plans.counts[k] for k in ('revisions', 'refused'))
+        plans.publish(contract.plan_cdr(origin, p, 1000.0, arming_id))
+        graph.spin_until(lambda: sum(plant.plans.counts[k] for k in ('revisions', 'refused'))
+                         > before)
+
+    send('')                                   # nobody armed the driver
+    assert plant.gate.counts['not_armed'] == 1 and plant.plans.counts['revisions'] == 0
+    armed = _arm(graph, probe)
+    assert armed['next_sample'] == 0 and armed['limits']['hub_rate_max_rad_s'] == 0.05
+    assert 'armed' in _arm(graph, probe, expect=False)
+    send('0123456789abcdef')                   # another controller's id
+    assert plant.gate.counts['foreign'] == 1
+    send(armed['arming_id'], TorquePlan((0, 200), (0.2, 0.0)))  # above the torque limit
+    assert plant.plans.counts['refused'] == 3 and plant.gate.state == 'armed'
+    send(armed['arming_id'])
+    assert plant.plans.counts['revisions'] == 1 and plant.gate.state == 'executing'
+    final.publish(conversions.to_time(400 * 1_000_000))
+    # 0.15 N m speeds the hub past 0.05 rad/s within ~40 samples: torque off, arming over.
+    graph.spin_until(lambda: plant.gate.state == 'idle' and plant.k >= 400)
+    assert plant.gate.ended == 'hard_limit' and plant.gate.counts['limit_trips'] == 1
+    trip = plant.hard_limit['sample']
+    assert 0 < trip < 100 and 'hub rate' in plant.hard_limit['reason']
+    assert all(plant.plans.torque_at(k) == 0.0 for k in range(trip + 1, 400))
+    send(armed['arming_id'], TorquePlan((400, 500), (0.15, 0.0)))  # a replay of that id
+    assert plant.gate.counts['not_armed'] == 2
+    again = _arm(graph, probe)
+    assert again['arming_id'] != armed['arming_id'] and again['next_sample'] == 400
+    stop = _call(graph, probe.create_client(Trigger, contract.STOP_SERVICE))
+    assert stop.success and plant.gate.state == 'idle' and plant.gate.ended == 'stopped'
+    assert plant.plans.counts['revisions'] == 1
+
+
+def _lockstep_graph(graph, controller, **extra):
+    """plant_sim, sensor_publisher, etfe_estimator and adl_controller in lockstep, connected;
+    (controller node, ~/start client, ground-truth list of (stamp, torque))."""
     params = {'maneuver.residual_window_s': 0.05}
     graph.add(PlantSim, mode='lockstep', seed=SEED, **params)
     params['use_sim_time'] = True
     graph.add(SensorPublisher, **params)
     graph.add(EtfeEstimator, **params)
-    ctl = graph.add(AdlControllerNode, mode='lockstep', controller_name=controller,
-                    **params, **extra)
+    ctl = graph.add(AdlControllerNode, controller_name=controller, **params, **extra)
     probe = graph.plain_node('probe')
-    torques = []
+    truth = []
     probe.create_subscription(
         JointState, contract.GROUND_TRUTH.name,
-        lambda d: torques.append(conversions.read_joint_state_values_cdr(d)[::4]),
+        lambda d: truth.append(conversions.read_joint_state_values_cdr(d)[::4]),
         ros_qos.STREAM, raw=True)
     client = probe.create_client(Trigger, 'adl_controller/start')
     expected = contract.expected_matches(contract.NODES, recording=False)
     graph.spin_until(lambda: client.service_is_ready() and all(
         node._endpoints[key]() >= want for node in graph.nodes[:4]
         for key, want in expected[node.get_name()].items()))
+    return ctl, client, truth
+
+
+def _maneuver(graph, ctl, client, truth, refuse_second=False):
+    """Start one maneuver and wait for it: the torque the plant applied over it."""
     reply = client.call_async(Trigger.Request())
     graph.spin_until(reply.done)
     assert reply.result().success, reply.result().message
-    again = client.call_async(Trigger.Request())
-    graph.spin_until(again.done)
-    assert not again.result().success and 'already' in again.result().message
-    graph.spin_until(lambda: ctl.state == 'done')
-    graph.spin_until(lambda: len(torques) >= ctl.run.k_stop)
-    return ctl, np.array([t for _, t in sorted(torques)])
+    if refuse_second:
+        again = client.call_async(Trigger.Request())
+        graph.spin_until(again.done)
+        assert not again.result().success and 'already' in again.result().message
+    graph.spin_until(lambda: ctl.state in ('done', 'aborted', 'refused'))
+    assert ctl.state == 'done', ctl.run.reason
+    start, n = ctl.run.start_ns, ctl.run.k_stop
+    graph.spin_until(lambda: sum(1 for stamp, _ in truth if stamp >= start) >= n)
+    window = sorted((stamp, t) for stamp, t in truth if start <= stamp)[:n]
+    assert [stamp for stamp, _ in window] == [start + k * 1_000_000 for k in range(n)]
+    return np.array([t for _, t in window])
+
+
+def _run_loop(graph, controller, **extra):
+    ctl, client, truth = _lockstep_graph(graph, controller, **extra)
+    return ctl, _maneuver(graph, ctl, client, truth, refuse_second=True)
 
 
 def test_controller_commands_the_core_generator_in_lockstep(graph):
@@ -183,6 +268,30 @@ def test_adl_loop_in_one_process_equals_the_offline_simulation(graph):
     assert status.flags == offline.status.flags
     np.testing.assert_array_equal(torque, offline.torque_n_m)
     assert [e.omega_1_rad_s for e in ctl.run.applied][0] == offline.estimate.omega_1_rad_s
+
+
+def test_three_lockstep_maneuvers_in_a_row_each_equal_the_offline_simulation(graph):
+    """One running graph, three ADL maneuvers: each arms the driver anew (its own id), starts
+    where the last one left the hub (the simulator settles the beam and restarts the noise at
+    each arming) and equals the offline simulation; the hub ends 60 deg further each time."""
+    ctl, client, truth = _lockstep_graph(graph, 'adl')
+    cfg = dataclasses.replace(CFG, maneuver=dataclasses.replace(CFG.maneuver,
+                                                                residual_window_s=0.05))
+    offline = simulate(cfg, 'adl', seed=SEED)
+    ids, starts = [], []
+    for _ in range(3):
+        torque = _maneuver(graph, ctl, client, truth)
+        status = ctl.run.status()
+        assert status.switch_times_s == offline.status.switch_times_s
+        assert status.flags == offline.status.flags
+        np.testing.assert_array_equal(torque, offline.torque_n_m)
+        ids.append(ctl.run.arming_id)
+        starts.append(ctl.run.angle_start_rad)
+    assert len(set(ids)) == 3
+    np.testing.assert_allclose(np.diff(starts), CFG.maneuver.slew_angle_rad, atol=2e-3)
+    plant = graph.nodes[0]
+    assert plant.gate.counts['armings'] == 3 and plant.gate.counts['completed'] == 3
+    assert plant.plans.counts['refused'] == 0
 
 
 def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
@@ -243,3 +352,39 @@ def test_recorder_writes_a_rosbag2_readable_mcap(graph, tmp_path):
     truncated.write_bytes(path.read_bytes()[:-200])
     assert recover_file(truncated, tmp_path / 'repaired.mcap').messages > 0
     assert read_recording(tmp_path / 'repaired.mcap').ground_truth['stamp_ns'].size > 0
+
+
+def test_an_abort_in_every_adl_phase_stops_the_driver_and_the_next_maneuver_is_whole(graph):
+    """Lockstep: aborted in each phase of the slew, the controller stops the driver (torque
+    zero from the next sample, the arming over) and says why; a fresh start after the last
+    abort gives the offline simulation's maneuver."""
+    from adl_slew.core.controllers import ADL_PHASES
+
+    ctl, client, truth = _lockstep_graph(graph, 'adl')
+    plant = graph.nodes[0]
+    abort = graph.nodes[-1].create_client(Trigger, 'adl_controller/abort')
+    assert not _call(graph, abort).success                  # nothing to abort yet
+    seen = []
+    for phase in ADL_PHASES[:-1]:
+        reply = client.call_async(Trigger.Request())
+        graph.spin_until(reply.done)
+        assert reply.result().success, reply.result().message
+        graph.spin_until(lambda: ctl.state == 'done' or (
+            ctl.state == 'running' and ctl.run.ctrl.status().phase == phase))
+        assert ctl.state == 'running', f'{phase}: the maneuver ended before it'
+        seen.append(ctl.run.ctrl.status().phase)
+        assert _call(graph, abort).success
+        graph.spin_until(lambda: plant.gate.state == 'idle')
+        assert ctl.state == 'aborted' and 'abort' in ctl.run.reason
+        # In the last phases the lockstep plant may have run out the plan before the stop:
+        # once the generator has decided everything the plan is final to its end.
+        assert plant.gate.ended == 'stopped' or phase in ('coast_2', 'decel')
+        assert plant.gate.ended in ('stopped', 'completed')
+        stop = plant.k
+        assert all(plant.plans.torque_at(k) == 0.0 for k in range(stop, stop + 5000))
+    assert seen == list(ADL_PHASES[:-1])
+    torque = _maneuver(graph, ctl, client, truth)
+    cfg = dataclasses.replace(CFG, maneuver=dataclasses.replace(CFG.maneuver,
+                                                                residual_window_s=0.05))
+    np.testing.assert_array_equal(torque, simulate(cfg, 'adl', seed=SEED).torque_n_m)
+    assert plant.gate.counts['stopped'] + plant.gate.counts['completed'] == len(seen) + 1

@@ -11,6 +11,7 @@ arrays, and the result is the same physics (to rounding) as stepping sample by s
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,6 +93,28 @@ class PlanTape:
         self.k += 1
         return sample
 
+    def peek(self) -> DriverSample:
+        """The next sample, without reading it."""
+        i = self.k - self._start
+        if i >= len(self._rows):
+            self._compute(self.k)
+            i = 0
+        return DriverSample(self.k, *self._rows[i])
+
+    def settle(self, daq: Daq) -> None:
+        """Simulation: from the next sample on, the beam at rest, the hub at rest where it
+        stands (on the encoder count it reads there, so the reading is exact) and ``daq``'s
+        noise stream; what was computed ahead is dropped."""
+        self.revised(self.k)
+        self._rows, self._start, self._states = [], self.k, None
+        self.daq = daq
+        model = self.plant.model
+        angle = float(self.plant.state[0] @ model.angle_gain)
+        counts = round(angle * self.daq.counts_per_rad)
+        state = np.zeros_like(self.plant.state)
+        state[0, 0] = counts / self.daq.counts_per_rad / model.angle_gain[0]
+        self.plant.state = state
+
     def revised(self, first: int) -> None:
         """The plan changed from sample ``first`` on: forget what was computed from there.
 
@@ -124,3 +147,149 @@ class PlanTape:
         self._rows = list(zip(torques, out.hub_angle_rad.tolist(), out.hub_rate_rad_s.tolist(),
                               out.root_moment_n_m.tolist(), raw.encoder_counts.tolist(),
                               raw.gauge_v.tolist()))
+
+
+# ----------------------------------------------------------------------------- arming
+#: Driver states (:class:`ArmingGate`).
+IDLE, ARMED, EXECUTING = 'idle', 'armed', 'executing'
+
+
+@dataclass(frozen=True)
+class DriverLimits:
+    """The driver's own hard limits, enforced whatever it is sent.
+
+    Attributes
+    ----------
+    max_torque_n_m : float
+        A plan with a larger torque magnitude is refused whole [N m].
+    hub_angle_min_rad, hub_angle_max_rad : float
+        Hub angle envelope: a sample outside it turns the torque off [rad].
+    hub_rate_max_rad_s : float
+        A sample with a larger hub rate magnitude turns the torque off [rad/s].
+    root_moment_max_n_m : float
+        The structure's allowable root moment as the rig states it: a controller whose own
+        allowable level is above it is refused at arming (checked by the controller from the
+        arm reply) [N m].
+    """
+
+    max_torque_n_m: float
+    hub_angle_min_rad: float
+    hub_angle_max_rad: float
+    hub_rate_max_rad_s: float
+    root_moment_max_n_m: float
+
+    def __post_init__(self):
+        for name in ('max_torque_n_m', 'hub_rate_max_rad_s', 'root_moment_max_n_m'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'{name} = {value!r} is not allowed; allowed range (0, inf)')
+        if not (math.isfinite(self.hub_angle_min_rad) and math.isfinite(self.hub_angle_max_rad)
+                and self.hub_angle_min_rad < self.hub_angle_max_rad):
+            raise ValueError(f'hub_angle_min_rad = {self.hub_angle_min_rad!r}, '
+                             f'hub_angle_max_rad = {self.hub_angle_max_rad!r} are not allowed; '
+                             'both finite, min < max')
+
+    def violation(self, hub_angle_rad: float, hub_rate_rad_s: float) -> str | None:
+        """What a sample's state breaks (None: nothing)."""
+        if not self.hub_angle_min_rad <= hub_angle_rad <= self.hub_angle_max_rad:
+            return (f'hub angle {hub_angle_rad:.6g} rad outside the envelope '
+                    f'[{self.hub_angle_min_rad:g}, {self.hub_angle_max_rad:g}] rad')
+        if not abs(hub_rate_rad_s) <= self.hub_rate_max_rad_s:
+            return (f'hub rate {hub_rate_rad_s:.6g} rad/s beyond '
+                    f'+/- {self.hub_rate_max_rad_s:g} rad/s')
+        return None
+
+
+class ArmingGate:
+    """Which plans the driver executes: only those of the current arming, while it lasts.
+
+    ``idle`` -> :meth:`arm` (a new random arming id, the next sample) -> ``armed`` -> the
+    first accepted plan -> ``executing`` -> the plan's end executed, :meth:`end` (a stop, a
+    hard-limit trip) or, armed without a plan for ``arm_timeout_s``, expiry -> ``idle``. A
+    plan is accepted only while armed or executing, carrying the arming's id, with the origin
+    of the arming's first plan and no point before the arming's first sample; anything else
+    is refused with the reason and counted. An id is never issued twice, so plans of an
+    ended arming (a controller that goes on after a stop, a replayed bag) stay refused.
+
+    Parameters
+    ----------
+    arm_timeout_s : float
+        Armed without a plan for this long (on the caller's clock) ends the arming [s].
+    token : callable, optional
+        Makes a new arming id (default: 16 random hex digits from ``secrets``).
+    """
+
+    def __init__(self, arm_timeout_s: float, token=None):
+        import secrets
+        self.arm_timeout_s = float(arm_timeout_s)
+        self._token = token or (lambda: secrets.token_hex(8))
+        self.state = IDLE
+        self.arming_id: str | None = None
+        self.first_sample = 0
+        self.origin_ns: int | None = None
+        self.armed_at_s = 0.0
+        #: Why the last arming ended (``completed``, ``stopped``, ``expired``, a limit).
+        self.ended: str | None = None
+        self.issued: set = set()
+        self.counts = {'armings': 0, 'arm_refused': 0, 'completed': 0, 'stopped': 0,
+                       'expired': 0, 'limit_trips': 0, 'not_armed': 0, 'foreign': 0}
+
+    def arm(self, next_sample: int, now_s: float) -> str:
+        """A new arming from ``next_sample`` on; its id.
+
+        Raises
+        ------
+        RuntimeError
+            If an arming is in force (naming its state).
+        """
+        if self.state != IDLE:
+            self.counts['arm_refused'] += 1
+            raise RuntimeError(f'the driver is {self.state} (arming {self.arming_id}); stop '
+                               'it or let its maneuver end before arming again')
+        token = self._token()
+        while token in self.issued:
+            token = self._token()
+        self.issued.add(token)
+        self.state, self.arming_id, self.origin_ns = ARMED, token, None
+        self.first_sample, self.armed_at_s, self.ended = int(next_sample), float(now_s), None
+        self.counts['armings'] += 1
+        return token
+
+    def check(self, arming_id: str, origin_ns: int, first_sample: int) -> str | None:
+        """The reason a plan must be refused (None: it may be executed)."""
+        if self.state == IDLE:
+            self.counts['not_armed'] += 1
+            ended = f' (the last arming ended: {self.ended})' if self.ended else ''
+            return f'the driver is not armed{ended}; plans are executed only after driver/arm'
+        if arming_id != self.arming_id:
+            self.counts['foreign'] += 1
+            return (f'arming id {arming_id!r} is not the armed one: plans are taken only '
+                    'from the controller that armed the driver')
+        if self.origin_ns is not None and origin_ns != self.origin_ns:
+            self.counts['foreign'] += 1
+            return (f'plan origin {origin_ns} ns differs from this arming\'s '
+                    f'{self.origin_ns} ns')
+        if first_sample < self.first_sample and self.origin_ns is None:
+            self.counts['foreign'] += 1
+            return (f'plan starts at sample {first_sample}, before the arming\'s first '
+                    f'sample {self.first_sample}')
+        return None
+
+    def accepted(self, origin_ns: int) -> None:
+        """A plan of this arming was accepted."""
+        self.origin_ns = int(origin_ns)
+        self.state = EXECUTING
+
+    def end(self, why: str) -> None:
+        """End the arming (``completed``, ``stopped``, ``expired`` or a hard limit)."""
+        if self.state == IDLE:
+            return
+        self.counts[why if why in self.counts else 'limit_trips'] += 1  # else: a hard limit
+        self.state, self.ended = IDLE, why
+
+    def expire(self, now_s: float) -> bool:
+        """End an arming that has waited too long for its first plan; whether it did."""
+        if self.state == ARMED and now_s - self.armed_at_s > self.arm_timeout_s:
+            self.end('expired')
+            return True
+        return False

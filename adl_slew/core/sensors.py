@@ -298,6 +298,11 @@ class Daq:
         self._max_code = 2 ** params.adc_bits - 1
         self._counts_per_rad = params.encoder_counts_per_rev / (2.0 * math.pi)
 
+    @property
+    def counts_per_rad(self) -> float:
+        """Encoder counts per radian of hub angle [1/rad]."""
+        return self._counts_per_rad
+
     def noise_state(self) -> dict:
         """The position of the noise stream, for :meth:`rewind`."""
         return self._rng.bit_generator.state

@@ -501,6 +501,9 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
         raise BringupError(f'adl_controller refused to start: {future.result().message}')
     progress, last_change = None, time.monotonic()
     while monitor.status.get('state') != 'done':
+        if monitor.status.get('state') in ('aborted', 'refused'):
+            raise BringupError(f'adl_controller {monitor.status["state"]} the maneuver: '
+                               f'{monitor.status.get("reason")}')
         monitor.spin()
         hooks.on_spin(processes, monitor)
         _check_alive(processes, 'during the maneuver', hooks)

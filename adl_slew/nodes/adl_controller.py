@@ -54,6 +54,7 @@ Faults (defined behaviour; each flagged in the status and counted in ``inputs``)
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 
@@ -77,13 +78,16 @@ from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_paramete
 
 NAN_ARRAY = np.array([np.nan])
 #: Real-time mode: the plan starts after a measurement at most this old [s], waiting for one
-#: at most START_TIMEOUT_S [s].
+#: at most START_TIMEOUT_S [s] (then on the next one; none at all by then: aborted).
 START_MAX_LAG_S = 0.010
 START_TIMEOUT_S = 2.0
 #: While running, the status is checked for a change every this many samples (and at every
 #: revision): building its key costs more than the rest of a sample's work.
 STATUS_CHECK_SAMPLES = 10
-#: States in which a maneuver is under way.
+#: The driver must answer driver/arm within this long [s].
+ARM_TIMEOUT_S = 2.0
+#: States in which a maneuver is under way (``arming`` comes before them; ``done``,
+#: ``aborted`` and ``refused`` end one, ``idle`` is before the first).
 ACTIVE = ('starting', 'running', 'waiting_for_estimate')
 
 
@@ -96,11 +100,13 @@ class AdlControllerNode(TestbedNode):
     own_parameters = (
         choice_parameter('controller_name', 'adl', 'Command generator of the next '
                          'maneuver', CONTROLLERS, read_only=False),
-        choice_parameter('mode', 'realtime',
-                         'lockstep: the plan starts at once, the plant runs as far as it is '
-                         'final and the controller waits for estimates (simulation only, '
-                         'the run equals the offline one); realtime: the plan starts on the '
-                         'next fresh measurement, never wait (hardware)', MODES),
+        choice_parameter('mode', 'auto',
+                         'lockstep: the plan starts at the driver\'s next sample, the plant '
+                         'runs as far as it is final and the controller waits for estimates '
+                         '(simulation only, needs use_sim_time; the run equals the offline '
+                         'one); realtime: the plan starts on the next fresh measurement, never '
+                         'wait (hardware); auto: the mode the driver says in its arm reply',
+                         ('auto',) + MODES),
         range_parameter('estimate_timeout_s', 30.0,
                         'Lockstep mode: longest wait for an estimate, in wall-clock time; '
                         'then the controller goes on without it (flag estimator_failed) '
@@ -110,19 +116,26 @@ class AdlControllerNode(TestbedNode):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.lockstep = self.own('mode') == 'lockstep'
-        if self.lockstep and not self.get_parameter('use_sim_time').value:
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        if self.lockstep and not self._sim_time:
             # The plan is stamped with this node's clock, which must be the plant's.
             raise ValueError("mode = 'lockstep' needs use_sim_time = true (the simulation "
                              'time plant_sim publishes on /clock)')
         modal_model(self.cfg.plant)  # computed once now rather than in the first ~/start
         self._plan_pub = self.contract_publisher(contract.TORQUE_PLAN, JointTrajectory)
+        # Lockstep only; made in every mode but auto's lockstep needs it matched before it runs.
         self._final_pub = (self.contract_publisher(contract.FINAL_UNTIL, Time)
-                           if self.lockstep else None)
+                           if self.own('mode') != 'realtime' else None)
         self._status_pub = self.contract_publisher(contract.STATUS, DiagnosticArray)
         self.contract_subscription(contract.MEASUREMENT, JointState, self._on_measurement,
                                    raw=True)
         self.contract_subscription(contract.ESTIMATE, DiagnosticArray, self._on_estimate)
+        self.contract_subscription(contract.DRIVER_STATE, DiagnosticArray,
+                                   self._on_driver_state)
+        self._arm_client = self.create_client(Trigger, contract.ARM_SERVICE)
+        self._stop_client = self.create_client(Trigger, contract.STOP_SERVICE)
         self.create_service(Trigger, '~/' + contract.START_SERVICE, self._on_start)
+        self.create_service(Trigger, '~/' + contract.ABORT_SERVICE, self._on_abort)
         self.create_timer(0.1, self._check_wait, clock=STEADY)
         self.state = 'idle'
         self.run = None
@@ -141,26 +154,126 @@ class AdlControllerNode(TestbedNode):
 
     # ------------------------------------------------------------------ start
     def _on_start(self, request, response):
-        if self.state in ACTIVE:
+        if self.state in ACTIVE + ('arming',):
             response.success = False
             response.message = f'a maneuver is already {self.state.replace("_", " ")}'
             return response
+        if not self._arm_client.service_is_ready():
+            response.success = False
+            response.message = (f'no driver: {self._arm_client.srv_name} is not available '
+                                '(is plant_sim or the hardware driver running in this '
+                                'namespace and domain?)')
+            return response
+        # The values of this maneuver are fixed now: later parameter changes apply to the next.
         self.run = _Run(self.cfg, self.own('controller_name'))
         self.run.jumps, self.run.jumps_at_start = self.jumps, self.jumps['time_jumps_backward']
         self.run.tracker = StreamTracker(self.run.rate_hz, self.own('max_age_s'))
         self.run.guard = SampleGuard([None, None, self.own('spike_limit_n_m')],
                                      self.own('spike_max_rejects'))
-        if self.lockstep:
-            self._begin(self.get_clock().now().nanoseconds)
-        else:
-            self.state = 'starting'
-            self.run.wait_until = STEADY.now().nanoseconds + int(START_TIMEOUT_S * 1e9)
-            self._publish_status()
+        self.state = 'arming'
+        self.run.wait_until = STEADY.now().nanoseconds + int(ARM_TIMEOUT_S * 1e9)
+        run = self.run
+        future = self._arm_client.call_async(Trigger.Request())
+        future.add_done_callback(lambda f: self._on_armed(run, f))
+        self._publish_status()
         response.success = True
-        response.message = (f'{self.run.name} maneuver started ({self.own("mode")}, '
-                            f'{self.cfg.maneuver.slew_angle_deg:g} deg)')
+        response.message = (f'{run.name} maneuver ({run.cfg.maneuver.slew_angle_deg:g} deg): '
+                            'arming the driver; follow controller/status')
         self.log.info(response.message)
         return response
+
+    def _on_armed(self, run, future) -> None:
+        """The driver's arm reply: check it against this maneuver, then start the plan."""
+        if run is not self.run or self.state != 'arming':
+            if future.done() and future.result() is not None and future.result().success:
+                self._stop_driver('arm reply after this maneuver was given up')
+            return
+        reply = future.result()
+        if reply is None or not reply.success:
+            self._give_up('refused', 'driver/arm refused: '
+                          + (reply.message if reply is not None else 'no reply'), stop=False)
+            return
+        try:
+            armed = json.loads(reply.message)
+            run.arming_id = str(armed['arming_id'])
+            driver_mode = armed['mode']
+            limits = armed['limits']
+            counts = int(armed['encoder_counts'])
+        except (ValueError, KeyError, TypeError) as exc:
+            self._give_up('refused', f'driver/arm reply not understood ({exc!r}): '
+                          f'{reply.message[:200]!r}')
+            return
+        mode = self.own('mode')
+        if mode != 'auto' and mode != driver_mode:
+            self._give_up('refused', f'mode = {mode!r} but the driver runs {driver_mode!r}; '
+                          f'start {contract.CONTROLLER} with mode:={driver_mode} (or auto)')
+            return
+        if driver_mode == 'lockstep' and not self._sim_time:
+            self._give_up('refused', 'the driver runs lockstep (simulation time on /clock): '
+                          f'start {contract.CONTROLLER} with use_sim_time:=true')
+            return
+        if driver_mode == 'lockstep' and self._final_pub is None:
+            self._give_up('refused', "the driver runs lockstep but mode = 'realtime'")
+            return
+        self.lockstep = driver_mode == 'lockstep'
+        # The maneuver slews from where the hub stands: the session sees angles from there.
+        rad_per_count = 2.0 * math.pi / run.cfg.sensors.encoder_counts_per_rev
+        run.angle_start_rad = counts * rad_per_count
+        problem = _check_against_driver(run.cfg, run.angle_start_rad, limits)
+        if problem is not None:
+            self._give_up('refused', problem)
+            return
+        self.log.info(f'driver armed ({run.arming_id}, {driver_mode})')
+        if self.lockstep:
+            # The plant waits at its next sample: the plan starts there.
+            self._begin(int(armed['next_sample_stamp_ns']))
+        else:
+            self.state = 'starting'
+            run.min_stamp = int(armed.get('next_sample_stamp_ns') or 0)
+            run.wait_until = STEADY.now().nanoseconds + int(START_TIMEOUT_S * 1e9)
+            self._publish_status()
+
+    def _give_up(self, state: str, reason: str, stop: bool = True) -> None:
+        """End the maneuver under way as ``refused`` or ``aborted``; the driver is stopped."""
+        run = self.run
+        run.reason = reason
+        self.state = state
+        if stop:
+            self._stop_driver(reason)
+        self.log.error(f'maneuver {state}: {reason}')
+        self._publish_status()
+
+    def _stop_driver(self, why: str) -> None:
+        if self._stop_client.service_is_ready():
+            self._stop_client.call_async(Trigger.Request())
+        else:
+            self.log.error(f'cannot stop the driver ({why}): {self._stop_client.srv_name} '
+                           'is not available')
+
+    def _on_abort(self, request, response):
+        if self.state not in ACTIVE + ('arming',):
+            response.success = False
+            response.message = f'no maneuver under way (state {self.state})'
+            return response
+        self._give_up('aborted', 'abort requested (~/abort)')
+        response.success = True
+        response.message = 'maneuver aborted; driver stop requested'
+        return response
+
+    def _on_driver_state(self, msg: DiagnosticArray) -> None:
+        """The driver ended this maneuver's arming (a stop, a hard limit, expiry): abort."""
+        run = self.run
+        if run is None or self.state not in ACTIVE or not msg.status:
+            return
+        values = conversions.diagnostic_values(msg)
+        if values.get('arming_id') != run.arming_id or values.get('state') != 'idle':
+            return
+        ended = values.get('ended')
+        if ended in (None, 'completed'):
+            return  # the plan has run out: the controller observes the residual window
+        detail = values.get('hard_limit') if ended == 'hard_limit' else None
+        self._give_up('aborted', f'the driver ended the arming: {ended}'
+                      + (f' ({detail["reason"]})' if detail else ''), stop=False)
 
     def _begin(self, origin_ns: int, first_plan=None) -> None:
         """Start the plan at ``origin_ns`` (sample 0): publish the complete first plan."""
@@ -177,6 +290,9 @@ class AdlControllerNode(TestbedNode):
         if run is None or self.state not in ACTIVE:
             return
         stamp, angle, rate, moment, applied = conversions.read_joint_state_values_cdr(data)
+        if self.state == 'starting' and stamp < run.min_stamp:
+            return  # sampled before the arming
+        angle -= run.angle_start_rad
         missing = run.tracker.accept(stamp, self.get_clock().now().nanoseconds)
         if missing is None:
             self.log.warning(f'measurement at t = {stamp / 1e9:.6f} s ignored '
@@ -193,6 +309,7 @@ class AdlControllerNode(TestbedNode):
         if self.state == 'starting':
             # Start on a fresh sample: a backlog (this node late after start-up, say) would
             # put the plan's start a long way into the past.
+            run.seen_after_arm += 1
             lag_ns = self.get_clock().now().nanoseconds - stamp
             if lag_ns > START_MAX_LAG_S * 1e9 and STEADY.now().nanoseconds < run.wait_until:
                 return
@@ -260,7 +377,18 @@ class AdlControllerNode(TestbedNode):
 
     def _check_wait(self) -> None:
         run = self.run
-        if self.state != 'waiting_for_estimate' or STEADY.now().nanoseconds < run.wait_until:
+        if run is None or STEADY.now().nanoseconds < run.wait_until:
+            return
+        if self.state == 'arming':
+            self._give_up('refused', f'the driver did not answer driver/arm within '
+                          f'{ARM_TIMEOUT_S:g} s')
+            return
+        if self.state == 'starting' and not run.seen_after_arm:
+            self._give_up('aborted', f'no measurement within {START_TIMEOUT_S:g} s of the '
+                          'arming: the maneuver is not started (is the sensor chain '
+                          'running?); it would start late, whenever one came')
+            return
+        if self.state != 'waiting_for_estimate':
             return
         self.log.error(f'no estimate after {self.own("estimate_timeout_s")} s; '
                        'going on without it')
@@ -322,7 +450,8 @@ class AdlControllerNode(TestbedNode):
             run.plan_invalid += 1
             self.log.error(f'plan not published: {exc}')
             return
-        self._plan_pub.publish(contract.plan_cdr(run.start_ns, plan, run.rate_hz))
+        self._plan_pub.publish(contract.plan_cdr(run.start_ns, plan, run.rate_hz,
+                                                 run.arming_id))
         run.revisions += 1
         if self.timing is not None:
             self.timing.setdefault('revisions', []).append({
@@ -357,7 +486,10 @@ class AdlControllerNode(TestbedNode):
             return values
         values.update({'controller': run.name,
                        'estimator': run.cfg.estimator.name if run.is_adl else None,
-                       'maneuver_start_ns': run.start_ns, 'samples': run.k_stop})
+                       'maneuver_start_ns': run.start_ns, 'samples': run.k_stop,
+                       'arming_id': run.arming_id, 'reason': run.reason,
+                       'hub_angle_start_rad': run.angle_start_rad,
+                       'run_config': _run_config(run.cfg)})
         values.update(dataclasses.asdict(status))
         values['estimates_applied_omega_1_rad_s'] = [e.omega_1_rad_s for e in run.applied]
         values['inputs'] = run.inputs()
@@ -373,7 +505,8 @@ class AdlControllerNode(TestbedNode):
         # status and the run's counters and flags), and build the status only on a change.
         core = run.ctrl.status() if run is not None else None
         key = (self.state,
-               None if run is None else (run.start_ns, run.k_stop, len(run.applied),
+               None if run is None else (run.start_ns, run.arming_id, run.k_stop,
+                                         len(run.applied),
                                          tuple(run.inputs().values()), run.timed_out,
                                          run.failed, run.limit.exceeded,
                                          tuple(run.plan_counts().values())),
@@ -423,6 +556,11 @@ class _Run(PlanningSession):
         # Lockstep: final_until goes out every half lead while the generator decides (at
         # least every sample), else every quarter of the look-ahead.
         self.final_step = max(1, self.lead // 2)
+        self.arming_id = ''
+        self.reason = None
+        self.angle_start_rad = 0.0
+        self.min_stamp = 0
+        self.seen_after_arm = 0
 
     def inputs(self) -> dict:
         """Counters of the bad input seen in this maneuver (and clock jumps back)."""
@@ -452,6 +590,30 @@ _INPUT_FLAGS = (('measurements_missing', ('missing',)),
                 ('rate_mismatch', ('rate_mismatch',)),
                 ('time_jump_backward', ('time_jumps_backward',)),
                 ('plan_invalid', ('plan_invalid',)))
+
+
+def _check_against_driver(cfg, angle_start_rad: float, limits: dict) -> str | None:
+    """Why this maneuver must not run on a driver with these hard limits (None: it may)."""
+    allowable = cfg.controller.allowable_root_moment_n_m
+    if allowable > limits['root_moment_max_n_m']:
+        return (f'controller.allowable_root_moment_n_m = {allowable!r} is above the rig\'s '
+                f'root_moment_max_n_m = {limits["root_moment_max_n_m"]!r}; allowed range '
+                f'(0, {limits["root_moment_max_n_m"]!r}]')
+    target = angle_start_rad + cfg.maneuver.slew_angle_rad
+    low, high = limits['hub_angle_min_rad'], limits['hub_angle_max_rad']
+    if not low <= target <= high:
+        return (f'maneuver.slew_angle_deg = {cfg.maneuver.slew_angle_deg!r} from the hub at '
+                f'{angle_start_rad:.4f} rad ends at {target:.4f} rad, outside the driver\'s '
+                f'hub angle envelope [{low:g}, {high:g}] rad')
+    return None
+
+
+def _run_config(cfg) -> dict:
+    """The values a maneuver ran with (fixed at its start), for the record."""
+    return {'slew_angle_deg': cfg.maneuver.slew_angle_deg,
+            'residual_window_s': cfg.maneuver.residual_window_s,
+            'controller': dataclasses.asdict(cfg.controller),
+            'estimator': dataclasses.asdict(cfg.estimator)}
 
 
 def _measurement(values: tuple) -> Measurement:

@@ -172,6 +172,12 @@ def choice_parameter(name: str, default: str, description: str, choices: Iterabl
     return _ruled(name, default, description, Rule.choice(choices), read_only)
 
 
+def bool_parameter(name: str, default: bool, description: str,
+                   read_only: bool = True) -> NodeParameter:
+    """A boolean :class:`NodeParameter`."""
+    return _ruled(name, default, description, Rule.boolean(), read_only)
+
+
 def _ruled(name: str, default, description: str, rule: Rule, read_only: bool) -> NodeParameter:
     return NodeParameter(name, default, description, functools.partial(rule.check, name),
                          rule.text(), read_only)

@@ -2,7 +2,9 @@
 
 Buffers the applied torque (as the driver reports it, ``effort[0]`` of
 ``sensors/joint_states``) and the measured root moment from the maneuver start (the first
-sample with a non-zero torque), finds t* with the core ``TStarDetector``, and runs the selected
+sample with a non-zero torque, at or after the sample 0 the controller announces in
+``controller/status``: a maneuver started on the samples of an aborted one still in flight
+is started again from there), finds t* with the core ``TStarDetector``, and runs the selected
 core estimator (``estimator.name``) on the window up to and including t*, and again on the
 grown windows ``estimator.refine_delay_s`` (and ``refine_late_delay_s``) later, the windows
 of ``adl_slew.core.params.estimation_window_ends`` that the offline simulation uses. Each
@@ -26,6 +28,7 @@ for that long (wall clock) before publishing it: fault injection, for the late-e
 """
 from __future__ import annotations
 
+import collections
 import math
 import time
 
@@ -41,6 +44,10 @@ from adl_slew.core.plant import modal_model
 from . import conversions
 from .base import (INPUT_PARAMETERS, STEADY, TestbedNode, main_for, range_parameter,
                    watch_time_jumps)
+
+
+#: Samples kept to restart a maneuver from its announced start [samples].
+RECENT_SAMPLES = 2000
 
 
 class EtfeEstimator(TestbedNode):
@@ -66,6 +73,11 @@ class EtfeEstimator(TestbedNode):
         self.contract_subscription(contract.STATUS, DiagnosticArray, self._on_status)
         self._streams: list = []
         self._disarm_due = False
+        # The maneuver's sample 0 as the controller announces it (None: not known yet), and
+        # the last samples taken in, from which a start on the wrong samples is mended.
+        self._announced = None
+        self._await_announcement = False
+        self._recent = collections.deque(maxlen=RECENT_SAMPLES)
         self._reset()
         self._arm()
         self.create_timer(0.05, self._disarm_if_due, clock=STEADY)
@@ -80,7 +92,11 @@ class EtfeEstimator(TestbedNode):
                     contract.MEASUREMENT, JointState, self._on_measurement, raw=True))]
 
     def _disarm_if_due(self) -> None:
-        # Not from the subscriptions' own callbacks: destroy them from this timer.
+        # Not from the subscriptions' own callbacks: destroy them from this timer. Real time
+        # only: a lockstep plant does not wait for a new subscription to match before its
+        # next maneuver's first sample, so the estimator would miss the start.
+        if self._disarm_due and self.get_parameter('use_sim_time').value:
+            self._disarm_due = False
         if self._disarm_due:
             self._disarm_due = False
             for entry, sub in self._streams:
@@ -89,10 +105,28 @@ class EtfeEstimator(TestbedNode):
             self.log.info('windows done; not listening until the maneuver is over')
 
     def _on_status(self, msg: DiagnosticArray) -> None:
-        state = conversions.diagnostic_values(msg).get('state')
-        if state in ('done', 'idle') and not self._streams:
+        values = conversions.diagnostic_values(msg)
+        state = values.get('state')
+        if state in ('done', 'idle', 'aborted', 'refused'):
+            # The maneuver is over (an aborted one too, whose torque may not have been zero
+            # for a residual window before the next starts).
             self._reset()
+            self._announced = None
+            # A controller is there: the next maneuver starts where its status says.
+            self._await_announcement = True
             self._arm()
+            return
+        start = values.get('maneuver_start_ns')
+        if state in ('running', 'waiting_for_estimate') and start is not None \
+                and start != self._announced:
+            self._announced = start
+            if self.start_ns != start:
+                # Not started yet, or on samples of another maneuver (an aborted one's, still
+                # in flight when it ended): start from the announced sample 0.
+                if self.start_ns is not None:
+                    self._reset()
+                for sample in [r for r in self._recent if r[0] >= start]:
+                    self._take(*sample)
 
     def _reset(self) -> None:
         self.start_ns = None
@@ -120,8 +154,15 @@ class EtfeEstimator(TestbedNode):
             # The driver did not report the applied torque: hold the last one.
             self.node_status['input torque_non_finite'] += 1
             torque = self.torque[-1] if self.torque else 0.0
+        self._recent.append((stamp, moment, torque))
+        self._take(stamp, moment, torque)
+
+    def _take(self, stamp: int, moment: float, torque: float) -> None:
+        """Add one checked sample to the maneuver (starting one on a non-zero torque at or
+        after the announced start)."""
         if self.start_ns is None:
-            if torque == 0.0:
+            if torque == 0.0 or (self._await_announcement and self._announced is None) or (
+                    self._announced is not None and stamp < self._announced):
                 return
             self._reset()
             self.start_ns = stamp

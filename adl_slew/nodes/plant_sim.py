@@ -39,6 +39,8 @@ voltage replaced by NaN, given a spike or extra noise, or frozen for a while; th
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 
 from builtin_interfaces.msg import Time
@@ -49,15 +51,15 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from adl_slew import contract
-from adl_slew.core.driver import PlanTape
+from adl_slew.core.driver import EXECUTING, IDLE, ArmingGate, DriverLimits, PlanTape
 from adl_slew.core.injection import DROP, FaultInjector
 from adl_slew.core.plan import PlanExecutor
 from adl_slew.core.plant import Plant
 from adl_slew.core.sensors import Daq
 
 from . import conversions, ros_qos
-from .base import (FAULT_PARAMETERS, MODES, STEADY, TestbedNode, choice_parameter, fault_params,
-                   main_for, range_parameter)
+from .base import (FAULT_PARAMETERS, MODES, STEADY, TestbedNode, bool_parameter, choice_parameter,
+                   fault_params, main_for, range_parameter)
 
 
 class PlantSim(TestbedNode):
@@ -79,6 +81,27 @@ class PlantSim(TestbedNode):
                         'Lockstep mode: /clock is published every this long of '
                         'simulation time, rounded to whole samples (at least one) [s]',
                         0.0, 1.0),
+        range_parameter('arm_timeout_s', 5.0,
+                        'An arming that has had no plan for this long (steady clock) ends '
+                        '(expired) [s]', 0.0, 60.0, low_open=True),
+        bool_parameter('settle_on_arm', True,
+                       'Simulation: at each arming the beam is put at rest where the hub '
+                       'stands (on the encoder count it reads) and the gauge noise restarts '
+                       'from the seed, so that every maneuver starts as the first one (a real '
+                       'rig waits for the beam to settle) [-]'),
+        range_parameter('hub_angle_min_rad', -6.283185307179586,
+                        'Hard limit: the hub angle envelope\'s lower end; beyond it the torque '
+                        'goes off, flagged [rad]', -1e4, 1e4),
+        range_parameter('hub_angle_max_rad', 6.283185307179586,
+                        'Hard limit: the hub angle envelope\'s upper end [rad]', -1e4, 1e4),
+        range_parameter('hub_rate_max_rad_s', 2.0,
+                        'Hard limit: a hub rate above this in magnitude turns the torque off, '
+                        'flagged (the 60 deg bang-bang slew peaks at 1.0 rad/s) [rad/s]',
+                        0.0, 1e3, low_open=True),
+        range_parameter('root_moment_max_n_m', 0.01769,
+                        "The structure's allowable root moment as the rig states it: a "
+                        'controller whose allowable level is above it is refused at arming '
+                        '[N m]', 0.0, 1e3, low_open=True),
     ) + FAULT_PARAMETERS
 
     def __init__(self, **kwargs):
@@ -90,6 +113,12 @@ class PlantSim(TestbedNode):
         self.plant = Plant(cfg.plant, cfg.maneuver.dt_s)
         self.daq = Daq(cfg.sensors, self.own('seed'))
         self.plans = PlanExecutor(cfg.plant.max_torque_n_m)
+        self.limits = DriverLimits(cfg.plant.max_torque_n_m, self.own('hub_angle_min_rad'),
+                                   self.own('hub_angle_max_rad'), self.own('hub_rate_max_rad_s'),
+                                   self.own('root_moment_max_n_m'))
+        self.gate = ArmingGate(self.own('arm_timeout_s'))
+        self._plan_end = None     # sample from which the armed plan's torque is zero for good
+        self.hard_limit = None    # the last hard-limit trip
         # The samples ahead are computed in blocks under the plan in force
         # (core.driver.PlanTape); a revision cuts the tape where it changes the plan.
         self.tape = PlanTape(self.plant, self.daq, self.plans)
@@ -113,11 +142,14 @@ class PlantSim(TestbedNode):
         self._raw_pub = self.contract_publisher(contract.DAQ_RAW, JointState)
         self._truth_pub = self.contract_publisher(contract.GROUND_TRUTH, JointState)
         self._events_pub = self.contract_publisher(contract.PLAN_EVENTS, DiagnosticArray)
+        self._state_pub = self.contract_publisher(contract.DRIVER_STATE, DiagnosticArray)
         self.contract_subscription(contract.TORQUE_PLAN, JointTrajectory, self._on_plan,
                                    raw=True)
-        self.create_service(Trigger, '~/' + contract.STOP_SERVICE, self._on_stop)
+        self.create_service(Trigger, contract.ARM_SERVICE, self._on_arm)
+        self.create_service(Trigger, contract.STOP_SERVICE, self._on_stop)
+        self.create_timer(0.1, self._check_expiry, clock=STEADY)
         self.node_status = {'mode': self.own('mode'), 'sample_rate_hz': self.rate_hz,
-                            'plan': dict(self.plans.counts)}
+                            'plan': dict(self.plans.counts), 'driver': dict(self.gate.counts)}
         if self.lockstep:
             self.contract_subscription(contract.FINAL_UNTIL, Time, self._on_final_until,
                                        raw=True)
@@ -134,6 +166,7 @@ class PlantSim(TestbedNode):
             self.create_timer(packet / self.rate_hz, self._tick, clock=STEADY)
         if self._injector is not None:
             self.node_status['injected'] = dict(self._injector.counts)
+        self._publish_state()
         self.get_logger().info(
             f'{self.own("mode")} plant at {self.rate_hz:g} Hz, EI = '
             f'{cfg.plant.flexural_rigidity_n_m2!r} N m^2, seed {self.own("seed")}')
@@ -167,6 +200,27 @@ class PlantSim(TestbedNode):
             applied))
         self.k = self.tape.k
         self._stepped = True
+        if self.gate.state == EXECUTING:
+            self._check_execution(sample)
+
+    def _check_execution(self, sample) -> None:
+        """The hard limits on the sample just executed, and the end of the armed plan."""
+        broken = self.limits.violation(sample.hub_angle_rad, sample.hub_rate_rad_s)
+        if broken is not None:
+            # Torque off from the next sample, whatever the plan says.
+            self.plans.stop(self.k)
+            self.tape.revised(self.k)
+            self.hard_limit = {'sample': sample.k, 'reason': broken}
+            self.node_status['hard_limit'] = self.hard_limit
+            self.gate.end('hard_limit')
+            self.log.error(f'hard limit at sample {sample.k}: {broken}; torque off')
+            self._publish_state()
+        elif self._plan_end is not None and self.k >= self._plan_end:
+            # The plan's torque is zero from here on for good: the maneuver is over for the
+            # driver, and nothing more is taken under this arming.
+            self.plans.plan = None
+            self.gate.end('completed')
+            self._publish_state()
 
     # ------------------------------------------------------------------ plans
     def _next_sample(self) -> int:
@@ -180,16 +234,23 @@ class PlantSim(TestbedNode):
 
     def _on_plan(self, data: bytes) -> None:
         next_sample = self._next_sample()
+        late = 0
         try:
-            plan = contract.plan_from_message(conversions.read_plan_cdr(data),
-                                              self.start_ns or 0, self.rate_hz)
+            message = conversions.read_plan_cdr(data)
+            plan = contract.plan_from_message(message, self.start_ns or 0, self.rate_hz)
         except ValueError as exc:
-            first, late, reason = None, 0, str(exc)
+            first, reason = None, str(exc)
             self.plans.counts['refused'] += 1
         else:
             first = plan.first
-            late, reason = self.plans.revise(plan, next_sample)
+            reason = self.gate.check(message[1], message[0], first)
+            if reason is not None:
+                self.plans.counts['refused'] += 1
+            else:
+                late, reason = self.plans.revise(plan, next_sample)
             if reason is None:
+                self.gate.accepted(message[0])
+                self._plan_end = self.plans.plan.end()
                 self.tape.revised(max(first, next_sample))
         if reason is not None:
             self.log.error(f'torque plan refused: {reason}')
@@ -198,6 +259,7 @@ class PlantSim(TestbedNode):
                              f'from sample {next_sample} instead of {first}',
                              throttle_duration_sec=1.0)
         self.node_status['plan'] = dict(self.plans.counts)
+        self.node_status['driver'] = dict(self.gate.counts)
         level = b'\x02' if reason else (b'\x01' if late else b'\x00')
         self._events_pub.publish(conversions.diagnostic_array(
             self._stamp(next_sample), 'driver/plan_events',
@@ -205,15 +267,91 @@ class PlantSim(TestbedNode):
              'refused': reason}, level, reason or ('late' if late else 'accepted')))
         self._run_lockstep()
 
+    def _on_arm(self, request, response):
+        """Arm for one maneuver: the reply's message is JSON with the arming id (which every
+        plan of the maneuver must carry in ``header.frame_id``), the next sample and its
+        stamp, the encoder reading there and the driver's hard limits."""
+        if self.gate.state != IDLE:
+            response.success = False
+            response.message = (f'the driver is {self.gate.state} (arming '
+                                f'{self.gate.arming_id}); stop it or let its maneuver end '
+                                'before arming again')
+            self.gate.counts['arm_refused'] += 1
+            self.node_status['driver'] = dict(self.gate.counts)
+            self.log.warning(f'driver/arm refused: {response.message}')
+            return response
+        if self.lockstep:
+            # Wait here for the new maneuver's plan (the last one may have said final further).
+            self.final_k = self.k
+        next_sample = self._next_sample()
+        if self.own('settle_on_arm'):
+            next_sample = self._settle(next_sample)
+        arming_id = self.gate.arm(next_sample, STEADY.now().nanoseconds / contract.NS_PER_S)
+        counts = self.tape.peek().encoder_counts
+        reply = {'arming_id': arming_id, 'mode': self.own('mode'),
+                 'sample_rate_hz': self.rate_hz, 'next_sample': next_sample,
+                 'next_sample_stamp_ns': (self._stamp(next_sample) if self.start_ns is not None
+                                          else None),
+                 'encoder_counts': counts, 'arm_timeout_s': self.own('arm_timeout_s'),
+                 'limits': dataclasses.asdict(self.limits)}
+        response.success, response.message = True, json.dumps(reply)
+        self.node_status['driver'] = dict(self.gate.counts)
+        self._publish_state()
+        self.log.info(f'armed ({arming_id}) from sample {next_sample}')
+        return response
+
+    #: Simulation, ``settle_on_arm``: samples at rest before an arming's first sample, so
+    #: that the sensor chain (spike guard, rate differentiator) has seen the settled beam.
+    SETTLE_SAMPLES = 100
+
+    def _settle(self, next_sample: int) -> int:
+        """Simulation: the beam at rest from the next sample to compute on, the hub where it
+        stands (on the count its encoder reads), :data:`SETTLE_SAMPLES` of rest and the
+        gauge noise from the seed again (lockstep: exactly at the arming's first sample, as
+        offline); the arming's first sample."""
+        self.daq = Daq(self.cfg.sensors, self.own('seed'))
+        self.tape.settle(self.daq)
+        if not self.lockstep:
+            return next_sample + self.SETTLE_SAMPLES
+        self.final_k = self.k + self.SETTLE_SAMPLES
+        while self.k < self.final_k:
+            self._run_lockstep()
+        self.daq = Daq(self.cfg.sensors, self.own('seed'))
+        self.tape.settle(self.daq)
+        return self.k
+
     def _on_stop(self, request, response):
         next_sample = self._next_sample()
+        was = self.gate.state
         self.plans.stop(next_sample)
         self.tape.revised(next_sample)
+        self.gate.end('stopped')
         self.node_status['plan'] = dict(self.plans.counts)
+        self.node_status['driver'] = dict(self.gate.counts)
+        self._publish_state()
         response.success = True
-        response.message = f'torque zeroed from sample {next_sample} on; plan dropped'
+        response.message = (f'torque zeroed from sample {next_sample} on; plan dropped; '
+                            f'driver {was} -> idle')
         self.log.warning(response.message)
         return response
+
+    def _check_expiry(self) -> None:
+        if self.gate.expire(STEADY.now().nanoseconds / contract.NS_PER_S):
+            self.node_status['driver'] = dict(self.gate.counts)
+            self.log.warning('arming expired: no plan within '
+                             f'{self.own("arm_timeout_s"):g} s')
+            self._publish_state()
+
+    def _publish_state(self) -> None:
+        """``driver/state``: the arming state, why the last arming ended, the counters."""
+        gate = self.gate
+        values = {'state': gate.state, 'arming_id': gate.arming_id, 'ended': gate.ended,
+                  'hard_limit': self.hard_limit, 'driver': dict(gate.counts),
+                  'plan': dict(self.plans.counts)}
+        level = b'\x02' if gate.ended == 'hard_limit' else b'\x00'
+        self._state_pub.publish(conversions.diagnostic_array(
+            self._stamp(self.k) if self.start_ns is not None else 0, 'driver/state', values,
+            level, gate.state + (f' (last arming: {gate.ended})' if gate.ended else '')))
 
     # ------------------------------------------------------------------ lockstep
     #: Lockstep: samples stepped per callback at most (the executor stays responsive).

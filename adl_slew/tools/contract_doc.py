@@ -44,7 +44,8 @@ FIELD_MAPPING = {
         'is `daq/raw` position[1]'),
     contract.TORQUE_PLAN.name: (
         'a time-stamped torque plan (revision): `header.stamp` = sample 0 of the maneuver '
-        'on the driver\'s clock, frame `hub`, `joint_names = [hub_joint]`; each point holds '
+        'on the driver\'s clock, `header.frame_id` = the arming id from `driver/arm`, '
+        '`joint_names = [hub_joint]`; each point holds '
         '`effort[0]` [N m] from `header.stamp + time_from_start` (a sample time) until the '
         'next point; positions, velocities, accelerations empty; it replaces the plan from '
         'its first point on; the last point is 0 N m (complete plan)'),
@@ -55,6 +56,12 @@ FIELD_MAPPING = {
         'one status `driver/plan_events` per revision received: `first_sample`, '
         '`arrival_sample` (the next sample to execute), `late_samples`, `refused` (the '
         'reason or null); level OK, WARN (late) or ERROR (refused)'),
+    contract.DRIVER_STATE.name: (
+        'one status `driver/state` per change: `state` (`idle`, `armed`, `executing`), '
+        '`arming_id`, `ended` (why the last arming ended: `completed`, `stopped`, `expired`, '
+        '`hard_limit`), `hard_limit` (sample and reason of the last trip), `driver` '
+        '(arming counters: armings, refusals, not-armed and foreign plans, trips), `plan` '
+        '(plan counters); level ERROR after a hard-limit trip'),
     contract.ESTIMATE.name: (
         'one status `estimate`, level OK (or ERROR with the core\'s message, so that the '
         'controller need not wait); values (JSON): `estimator`, `omega_1_rad_s`, '
@@ -67,7 +74,10 @@ FIELD_MAPPING = {
         '`maneuver_start_ns`, `window`, `n_samples`'),
     contract.STATUS.name: (
         'one status `controller/status`, level OK (WARN when flags are set); values (JSON): '
-        '`state` (`idle`, `starting`, `running`, `waiting_for_estimate`, `done`), '
+        '`state` (`idle`, `arming`, `starting`, `running`, `waiting_for_estimate`, `done`, '
+        '`aborted`, `refused`), `reason` (why aborted or refused), `arming_id`, '
+        '`hub_angle_start_rad` (the maneuver slews from there), `run_config` (the values the '
+        'maneuver runs with, fixed at its start), '
         '`controller`, `estimator`, `maneuver_start_ns`, `samples` (length of the run '
         'incl. the residual window, once known), and the core `ControllerStatus` fields '
         '`phase`, `sample`, `switch_times_s`, `dl_ratio`, `a3_ratio`, `omega_1_rad_s` (in '
@@ -128,7 +138,10 @@ def markdown() -> str:
         'sample k is the plan\'s value at k; a revision arriving after its first sample '
         'applies from the next one, counted; a plan with a non-finite torque, one above the '
         'driver\'s limit or one not ending at 0 refused whole), report each revision on '
-        '`driver/plan_events`, and offer `~/stop` (torque zero at once).',
+        '`driver/plan_events`, offer `driver/arm` and `driver/stop` (below) and execute only '
+        'the plans of the current arming (`header.frame_id` = its id), hold its own hard '
+        'limits (torque, hub angle envelope, hub rate: beyond them torque off, flagged) and '
+        'publish `driver/state`.',
         '- Parameters: `--ros-args --params-file config/table1.yaml --params-file '
         'config/testbed.yaml`; the core groups map onto `adl_slew.core.params` and are '
         'validated there (a bad value is refused with the core\'s message; a node started '
@@ -156,7 +169,19 @@ def markdown() -> str:
         _row('service', 'type', 'node', 'meaning'),
         _row('---', '---', '---', '---'),
         _row(f'`~/{contract.START_SERVICE}`', '`std_srvs/srv/Trigger`', contract.CONTROLLER,
-             'start one maneuver (refused while one runs); the response says which'),
+             'start one maneuver (refused while one runs, or with no driver): the controller '
+             'arms the driver and follows `controller/status` (`arming`, `starting`, '
+             '`running`, `waiting_for_estimate`, then `done`, `aborted` or `refused` with '
+             'the reason)'),
+        _row(f'`~/{contract.ABORT_SERVICE}`', '`std_srvs/srv/Trigger`', contract.CONTROLLER,
+             'abort the maneuver under way: the driver is stopped (torque zero at once)'),
+        _row(f'`{contract.ARM_SERVICE}`', '`std_srvs/srv/Trigger`', contract.PLANT,
+             'arm for one maneuver (refused while armed); the reply\'s message is JSON: '
+             '`arming_id` (every plan of the maneuver carries it in `header.frame_id`), '
+             '`mode`, `next_sample`, `next_sample_stamp_ns`, `encoder_counts`, `limits`, '
+             '`arm_timeout_s`'),
+        _row(f'`{contract.STOP_SERVICE}`', '`std_srvs/srv/Trigger`', contract.PLANT,
+             'torque zero from the next sample, plan dropped, arming ended'),
         '',
     ]
     for cls in NODE_CLASSES:
