@@ -72,6 +72,31 @@ def test_controller_refuses_infeasible_trigger_for_adl(context):
         node.destroy_node()
 
 
+class FakeDriver:
+    """A driver/arm client whose reply comes at once (a controller tested without a driver)."""
+
+    srv_name = 'driver/arm'
+
+    def __init__(self, mode, max_torque_n_m):
+        self.reply = {'arming_id': 'feedfacefeedface', 'mode': mode, 'next_sample': 0,
+                      'next_sample_stamp_ns': 0, 'encoder_counts': 0, 'arm_timeout_s': 5.0,
+                      'limits': {'max_torque_n_m': max_torque_n_m, 'hub_angle_min_rad': -7.0,
+                                 'hub_angle_max_rad': 7.0, 'hub_rate_max_rad_s': 2.0,
+                                 'root_moment_max_n_m': 1.0}}
+
+    def service_is_ready(self):
+        return True
+
+    def call_async(self, request):
+        import json
+
+        from rclpy.task import Future
+        from std_srvs.srv import Trigger
+        future = Future()
+        future.set_result(Trigger.Response(success=True, message=json.dumps(self.reply)))
+        return future
+
+
 def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(context):
     """Real-time controller fed by hand: a lost sample is filled, NaN held, stale ignored;
     a /clock jump back (use_sim_time) is counted and flagged."""
@@ -105,7 +130,9 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
         spin_until(lambda: clock_pub.get_subscription_count() > 0, 'clock matched')
         clock(base)
         spin_until(lambda: node.get_clock().now().nanoseconds == base, 'sim time')
+        node._arm_client = FakeDriver('realtime', node.cfg.plant.max_torque_n_m)
         node._on_start(None, type('R', (), {})())
+        assert node.state == 'starting'  # armed; waiting for a fresh measurement
         node._on_measurement(contract.joint_state_values_cdr(base, 0.0, 0.0, 0.001, 0.0))
         assert node.state == 'running'  # the plan starts lead + 2 samples after this one
         origin = base + (node.run.lead + 2) * ms

@@ -140,6 +140,7 @@ def test_recording_reads_with_rosbags(runs, name):
             '/torque_plan': 'trajectory_msgs/msg/JointTrajectory',
             '/torque_plan/final_until': 'builtin_interfaces/msg/Time',
             '/driver/plan_events': 'diagnostic_msgs/msg/DiagnosticArray',
+            '/driver/state': 'diagnostic_msgs/msg/DiagnosticArray',
             '/estimate': 'diagnostic_msgs/msg/DiagnosticArray',
             '/estimate/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
             '/controller/status': 'diagnostic_msgs/msg/DiagnosticArray',
@@ -169,7 +170,7 @@ def _start_and_wait_for_maneuver(tmp_path) -> subprocess.Popen:
                             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     log = logs / 'adl_controller.log'
-    wait_for(lambda: log.is_file() and 'maneuver started' in log.read_text()
+    wait_for(lambda: log.is_file() and 'driver armed' in log.read_text()
              or proc.poll() is not None, RUN_TIMEOUT_S, 'the maneuver to start')
     assert proc.poll() is None, proc.communicate()
     return proc

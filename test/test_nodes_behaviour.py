@@ -388,3 +388,39 @@ def test_an_abort_in_every_adl_phase_stops_the_driver_and_the_next_maneuver_is_w
                                                                 residual_window_s=0.05))
     np.testing.assert_array_equal(torque, simulate(cfg, 'adl', seed=SEED).torque_n_m)
     assert plant.gate.counts['stopped'] + plant.gate.counts['completed'] == len(seen) + 1
+
+
+def test_three_realtime_maneuvers_in_a_row_on_one_graph(graph):
+    """Real time, one running graph: three ADL maneuvers, each arming the driver anew, each
+    done with the hub 60 deg further on; what is asserted does not depend on the load (the
+    states, the counts, the final angles within the slew tolerance)."""
+    params = {'maneuver.residual_window_s': 0.05}
+    plant = graph.add(PlantSim, mode='realtime', seed=SEED, **params)
+    graph.add(SensorPublisher, **params)
+    estimator = graph.add(EtfeEstimator, **params)
+    ctl = graph.add(AdlControllerNode, controller_name='adl', **params)
+    probe = graph.plain_node('probe')
+    client = probe.create_client(Trigger, 'adl_controller/start')
+    expected = contract.expected_matches(contract.NODES, recording=False, lockstep=False)
+    graph.spin_until(lambda: client.service_is_ready() and all(
+        node._endpoints[key]() >= want for node in graph.nodes[:4]
+        for key, want in expected[node.get_name()].items()))
+    ids, starts, ends = [], [], []
+    for _ in range(3):
+        # The estimator listens again once the last maneuver is done (real time).
+        graph.spin_until(lambda: estimator._streams and all(
+            sub.get_publisher_count() >= 1 for _, sub in estimator._streams))
+        reply = _call(graph, client)
+        assert reply.success, reply.message
+        graph.spin_until(lambda: ctl.state in ('done', 'aborted', 'refused'), 120.0)
+        assert ctl.state == 'done', ctl.run.reason
+        ids.append(ctl.run.arming_id)
+        starts.append(ctl.run.angle_start_rad)
+        graph.spin_until(lambda: plant.gate.state == 'idle')
+        ends.append(plant.tape.peek().hub_angle_rad)
+    assert len(set(ids)) == 3
+    slew = CFG.maneuver.slew_angle_rad
+    np.testing.assert_allclose(np.array(ends) - np.array(starts), slew, atol=0.05)
+    np.testing.assert_allclose(np.diff(starts), slew, atol=0.05)
+    assert plant.gate.counts['armings'] == 3 and plant.gate.counts['completed'] == 3
+    assert plant.plans.counts['refused'] == 0

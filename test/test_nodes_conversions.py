@@ -53,10 +53,10 @@ def test_plan_cdr_both_ways_against_rclpy():
 
     plan = TorquePlan((0, 116, 223, 1452), (0.15, 0.075, 0.0, -0.0375))
     origin = 2 ** 40 + 7_000_000
-    data = contract.plan_cdr(origin, plan, 1000.0)
+    data = contract.plan_cdr(origin, plan, 1000.0, '0123456789abcdef')
     msg = JointTrajectory(joint_names=[contract.HUB_JOINT])
     msg.header.stamp = conversions.to_time(origin)
-    msg.header.frame_id = contract.HUB_FRAME
+    msg.header.frame_id = '0123456789abcdef'
     for k, torque in zip(plan.samples, plan.torque_n_m):
         point = JointTrajectoryPoint(effort=[torque])
         point.time_from_start.sec, point.time_from_start.nanosec = divmod(k * 1_000_000,

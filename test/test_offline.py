@@ -103,7 +103,7 @@ def test_rosbags_reads_every_topic_with_its_type(runs):
     for topic in ('/daq/raw', '/ground_truth/joint_states', '/sensors/joint_states'):
         assert len(decoded[topic]) == n, topic
     plan, = decoded['/torque_plan']
-    assert plan.header.frame_id == 'hub' and list(plan.joint_names) == ['hub_joint']
+    assert plan.header.frame_id == 'offline' and list(plan.joint_names) == ['hub_joint']
     times = [p.time_from_start.sec * 10 ** 9 + p.time_from_start.nanosec for p in plan.points]
     held = np.array([plan.points[np.searchsorted(times, k * 1_000_000, side='right') - 1]
                      .effort[0] for k in range(n)])

@@ -144,7 +144,7 @@ def test_a_recorder_killed_in_a_realtime_run_loses_at_most_200_ms(tmp_path):
     try:
         log = logs / 'adl_controller.log'
         deadline = time.monotonic() + TIMEOUT_S
-        while not (log.is_file() and 'maneuver started' in log.read_text()):
+        while not (log.is_file() and 'driver armed' in log.read_text()):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, 'the maneuver did not start'
             time.sleep(0.05)

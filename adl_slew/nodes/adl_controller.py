@@ -84,6 +84,9 @@ START_TIMEOUT_S = 2.0
 #: While running, the status is checked for a change every this many samples (and at every
 #: revision): building its key costs more than the rest of a sample's work.
 STATUS_CHECK_SAMPLES = 10
+#: Lost measurements are filled by interpolation up to this many in a row; a longer gap
+#: aborts the maneuver [samples].
+MAX_FILL_SAMPLES = 100
 #: The driver must answer driver/arm within this long [s].
 ARM_TIMEOUT_S = 2.0
 #: States in which a maneuver is under way (``arming`` comes before them; ``done``,
@@ -334,6 +337,13 @@ class AdlControllerNode(TestbedNode):
             return  # before the start, or repeated
         last_k, last = run.last_received
         first = max(run.k_observed, last_k + 1)
+        if k - max(last_k, run.k_observed - 1) - 1 > MAX_FILL_SAMPLES:
+            # Not interpolated across: a stamp this far ahead is not a few lost samples (a
+            # stalled chain or a forged stamp), and the maneuver cannot go on blind.
+            self._give_up('aborted', f'measurement at t = {stamp / 1e9:.6f} s is '
+                          f'{k - last_k - 1} samples after the last one; at most '
+                          f'{MAX_FILL_SAMPLES} lost samples are filled')
+            return
         if k > first and last is not None:
             # Samples lost: filled between the neighbours, so the session does not wait.
             for j, filled in zip(range(last_k + 1, k), interpolate(last, values, k - last_k - 1)):

@@ -130,6 +130,9 @@ class PlantSim(TestbedNode):
         faults = fault_params(self, self.lockstep)
         self._injector = FaultInjector(faults, cfg.maneuver.dt_s) if faults.active else None
         self._moved = False
+        # Whether a torque has been applied since the plant was last at rest from the start
+        # or settled (settle_on_arm settles only then: a fresh plant is at rest already).
+        self._disturbed = False
         # Benchmark timing (TestbedNode.timing, on with ADL_SLEW_TIMING_DIR): the steady time
         # [ns] each DAQ sample k was published (index k), against the sample clock's ticks.
         self._sample_steady_ns = None
@@ -181,6 +184,7 @@ class PlantSim(TestbedNode):
         sample = self.tape.next()
         applied = sample.torque_n_m
         self._moved = self._moved or applied != 0.0
+        self._disturbed = self._disturbed or applied != 0.0
         stamp = self._stamp(sample.k)
         if self._sample_steady_ns is not None:
             self._sample_steady_ns.append(time.monotonic_ns())
@@ -284,7 +288,7 @@ class PlantSim(TestbedNode):
             # Wait here for the new maneuver's plan (the last one may have said final further).
             self.final_k = self.k
         next_sample = self._next_sample()
-        if self.own('settle_on_arm'):
+        if self.own('settle_on_arm') and self._disturbed:
             next_sample = self._settle(next_sample)
         arming_id = self.gate.arm(next_sample, STEADY.now().nanoseconds / contract.NS_PER_S)
         counts = self.tape.peek().encoder_counts
@@ -312,12 +316,14 @@ class PlantSim(TestbedNode):
         self.daq = Daq(self.cfg.sensors, self.own('seed'))
         self.tape.settle(self.daq)
         if not self.lockstep:
+            self._disturbed = False
             return next_sample + self.SETTLE_SAMPLES
         self.final_k = self.k + self.SETTLE_SAMPLES
         while self.k < self.final_k:
             self._run_lockstep()
         self.daq = Daq(self.cfg.sensors, self.own('seed'))
         self.tape.settle(self.daq)
+        self._disturbed = False
         return self.k
 
     def _on_stop(self, request, response):

@@ -713,10 +713,14 @@ def maneuver_result(rec: Recording, cfg, plant, controller: str, seed: int):
 
     truth = window(rec.ground_truth, ('hub_angle_rad', 'root_moment_n_m', 'torque_n_m'),
                    'ground_truth/joint_states')
+    # A maneuver slews from where the hub stood at its start (not 0 after an earlier one).
+    angle_start = float(last.get('hub_angle_start_rad') or 0.0)
+    truth['hub_angle_rad'] = truth['hub_angle_rad'] - angle_start
     # Measurements lost on the way (sensor loss in real time) are NaN: the metrics come from
     # the ground truth, which the plant publishes for every sample.
     meas = window(rec.measurement, ('hub_angle_rad', 'hub_rate_rad_s', 'root_moment_n_m'),
                   'sensors/joint_states', gaps=True)
+    meas['hub_angle_rad'] = meas['hub_angle_rad'] - angle_start
     t = np.arange(n) * cfg.maneuver.dt_s  # as offline
     status = ControllerStatus(**{
         f.name: tuple(last[f.name]) if isinstance(last[f.name], list) else last[f.name]

@@ -63,6 +63,10 @@ def _true_rate(result: SimulationResult, dt_s: float) -> np.ndarray:
     return rate
 
 
+#: The arming id of an offline recording's plan (no driver issued one).
+OFFLINE_ARMING = 'offline'
+
+
 def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
                       label: str | None = None,
                       source: str = 'adl_slew.recording.offline') -> Path:
@@ -126,7 +130,20 @@ def write_offline_bag(path, result: SimulationResult, cfg: TestbedConfig,
             float(meas.root_moment_n_m[k]), float(applied[k])), 3)
     # The run's whole torque as one complete plan (offline, nothing revised it late).
     plan = TorquePlan.from_runs(0, [(float(t), 1) for t in result.torque_n_m])
-    put(contract.TORQUE_PLAN, start, contract.plan_cdr(start, plan, rate_hz), 0)
+    put(contract.TORQUE_PLAN, start, contract.plan_cdr(start, plan, rate_hz, OFFLINE_ARMING),
+        0)
+    # The driver's arming as the graph's driver reports it: executing from the start, the
+    # plan run out at its end.
+    counts = {'armings': 1, 'arm_refused': 0, 'completed': 0, 'stopped': 0, 'expired': 0,
+              'limit_trips': 0, 'not_armed': 0, 'foreign': 0}
+    diagnostics(contract.DRIVER_STATE, start, 'driver/state',
+                {'state': 'executing', 'arming_id': OFFLINE_ARMING, 'ended': None,
+                 'hard_limit': None, 'driver': counts}, message='executing', order=0)
+    diagnostics(contract.DRIVER_STATE, contract.sample_time_ns(start, plan.end(), rate_hz),
+                'driver/state', {'state': 'idle', 'arming_id': OFFLINE_ARMING,
+                                 'ended': 'completed', 'hard_limit': None,
+                                 'driver': dict(counts, completed=1)},
+                message='idle (last arming: completed)', order=0)
     applied_estimates = []
     if is_adl:
         k_star, windows = run_estimates(cfg_run, est_name, result.torque_n_m,
