@@ -203,11 +203,11 @@ def test_the_driver_executes_only_the_armed_plans_and_holds_its_hard_limits(grap
     assert plant.plans.counts['revisions'] == 1
 
 
-def _lockstep_graph(graph, controller, **extra):
+def _lockstep_graph(graph, controller, plant_params=None, **extra):
     """plant_sim, sensor_publisher, etfe_estimator and adl_controller in lockstep, connected;
     (controller node, ~/start client, ground-truth list of (stamp, torque))."""
     params = {'maneuver.residual_window_s': 0.05}
-    graph.add(PlantSim, mode='lockstep', seed=SEED, **params)
+    graph.add(PlantSim, mode='lockstep', seed=SEED, **params, **(plant_params or {}))
     params['use_sim_time'] = True
     graph.add(SensorPublisher, **params)
     graph.add(EtfeEstimator, **params)
@@ -424,3 +424,36 @@ def test_three_realtime_maneuvers_in_a_row_on_one_graph(graph):
     np.testing.assert_allclose(np.diff(starts), slew, atol=0.05)
     assert plant.gate.counts['armings'] == 3 and plant.gate.counts['completed'] == 3
     assert plant.plans.counts['refused'] == 0
+
+
+def test_values_the_rig_cannot_hold_are_refused_at_arming_and_the_record_holds_the_used(graph):
+    """Live parameter changes apply to the next maneuver and are checked against the
+    driver's limits when it arms: an allowable level above the rig's and a slew beyond the
+    hub angle envelope are refused by name (the driver disarmed again); a maneuver started
+    before a change keeps the values it started with, which its status records."""
+    from rclpy.parameter import Parameter as P
+
+    ctl, client, truth = _lockstep_graph(graph, 'bang_bang', {'hub_angle_max_rad': 3.0})
+    plant = graph.nodes[0]
+
+    def start_refused(name, value, words):
+        assert ctl.set_parameters([P(name, value=value)])[0].successful
+        assert _call(graph, client).success
+        graph.spin_until(lambda: ctl.state in ('refused', 'done', 'aborted'))
+        assert ctl.state == 'refused' and words in ctl.run.reason, ctl.run.reason
+        graph.spin_until(lambda: plant.gate.state == 'idle')
+        assert plant.gate.ended == 'stopped'
+
+    start_refused('controller.allowable_root_moment_n_m', 1e9, 'root_moment_max_n_m')
+    assert ctl.set_parameters([P('controller.allowable_root_moment_n_m',
+                                 value=CFG.controller.allowable_root_moment_n_m)])[0].successful
+    start_refused('maneuver.slew_angle_deg', 200.0, 'envelope')
+    assert ctl.set_parameters([P('maneuver.slew_angle_deg', value=60.0)])[0].successful
+    assert _call(graph, client).success
+    graph.spin_until(lambda: ctl.state == 'running')
+    # Set while it runs: the run keeps 60 deg, its record says so.
+    assert ctl.set_parameters([P('maneuver.slew_angle_deg', value=30.0)])[0].successful
+    graph.spin_until(lambda: ctl.state == 'done')
+    values = ctl._status_values(ctl.run.status())
+    assert values['run_config']['slew_angle_deg'] == 60.0
+    assert plant.gate.counts['completed'] == 1 and plant.plans.counts['refused'] == 0

@@ -314,7 +314,8 @@ def evaluate(fault: Fault, record: Path, killed_ns: int | None) -> dict:
     keep = (index >= 0) & (index < end)
     allowable = cfg.controller.allowable_root_moment_n_m
     moment = truth['root_moment_n_m'][keep]
-    row = {'flags': flags, 'state': last.get('state'), 'samples': int(end),
+    row = {'flags': flags, 'state': last.get('state'), 'reason': last.get('reason'),
+           'samples': int(end),
            'max_root_moment_ratio': (round(float(np.abs(moment).max()) / allowable, 4)
                                      if moment.size else None),
            'inputs': last.get('inputs')}

@@ -697,6 +697,15 @@ def maneuver_result(rec: Recording, cfg, plant, controller: str, seed: int):
     if not done:
         raise ValueError('the recording holds no finished maneuver (no "done" status)')
     last = done[-1]
+    used = last.get('run_config')
+    if used:
+        # The values the maneuver ran with (fixed at its start; a parameter set while the
+        # graph ran may differ from the run's description).
+        cfg = dataclasses.replace(
+            cfg, maneuver=dataclasses.replace(cfg.maneuver,
+                                              slew_angle_deg=used['slew_angle_deg'],
+                                              residual_window_s=used['residual_window_s']),
+            controller=dataclasses.replace(cfg.controller, **used['controller']))
     start, n = int(last['maneuver_start_ns']), int(last['samples'])
     rate = cfg.maneuver.sample_rate_hz
 
