@@ -43,6 +43,8 @@ DELEGATED = {
     'bag': ('adl_slew.recording.bag', 'recording tools: bag recover IN OUT, bag info FILE'),
     'faults': ('adl_slew.graph.fault_matrix', 'run the fault matrix through the node graph'),
     'demo': ('adl_slew.tools.demo', 'every controller through the graph, recorded, compared'),
+    'driver-check': ('adl_slew.graph.driver_check',
+                     'exercise a running driver against the topic contract'),
 }
 
 
