@@ -143,3 +143,49 @@ def test_runs_over_the_limit_are_flagged_offline():
     cfg = load_config()
     assert 'limit_exceeded' in simulate(cfg, 'bang_bang').status.flags
     assert 'limit_exceeded' not in simulate(cfg, 'adl').status.flags
+
+
+def test_tracker_refuses_the_future_and_jumps_and_restarts_after_long_gaps():
+    ms = 1_000_000
+    now = 1_800_000_000 * 1000 * ms  # a wall clock, ~2027
+    tr = StreamTracker(1000.0, max_future_s=0.5, max_gap_s=0.1)
+    assert tr.max_gap_samples == 100
+    assert tr.accept(now, now) == 0
+    assert tr.accept(now + 1000 * ms, now) is None     # 1 s ahead: refused, not a new last
+    assert tr.accept(now + ms, now + ms) == 0          # so the real stream goes on
+    assert tr.accept(now + 101 * ms, now + 101 * ms) == 99   # 99 lost: may be filled
+    assert not tr.long_gap(99) and not tr.long_gap(100) and tr.long_gap(101)
+    # One sample far from the stream (within the future limit): held back, moves nothing.
+    assert tr.accept(now + 400 * ms, now + 102 * ms) is None
+    assert tr.accept(now + 102 * ms, now + 102 * ms) == 0
+    # An outage of 101 samples: the first one after it is held, the next one restarts.
+    assert tr.accept(now + 204 * ms, now + 204 * ms) is None
+    missing = tr.accept(now + 206 * ms, now + 206 * ms)
+    assert missing == 103 and tr.long_gap(missing)
+    assert tr.accept(now + 207 * ms, now + 207 * ms) == 0
+    # A stream restarted far back (a restarted simulator): the same, backwards.
+    assert tr.accept(now, now + 208 * ms) is None
+    assert tr.long_gap(tr.accept(now + ms, now + 208 * ms))
+    assert tr.accept(now + 2 * ms, now + 208 * ms) == 0
+    assert tr.counts == {'older': 0, 'gaps': 1, 'missing': 99, 'stale': 0,
+                         'rate_mismatch': 0, 'future': 1, 'jumps': 3, 'long_gaps': 2}
+    assert tr.max_lead_ns == 298 * ms and tr.clock_offset_ns is None
+
+
+@pytest.mark.parametrize('first_ns', [0, -2 ** 31 * 10 ** 9, 2 ** 31 * 10 ** 9 - 1])
+def test_tracker_a_stamp_decades_away_costs_nothing_and_is_told(first_ns):
+    """A first stamp 0, negative or at the end of the stamp range: the real stream restarts
+    after it with a long gap (which no caller fills); the offset from the receiver's clock
+    is noted."""
+    ms = 1_000_000
+    now = 1_800_000_000 * 1000 * ms
+    tr = StreamTracker(1000.0, max_gap_s=0.1)
+    assert tr.accept(first_ns, now) == 0
+    assert tr.clock_offset_ns == first_ns - now
+    assert tr.accept(now, now) is None
+    missing = tr.accept(now + ms, now + ms)
+    assert tr.long_gap(missing) and tr.counts['long_gaps'] == 1
+    assert tr.counts['missing'] == 0 and tr.counts['jumps'] == 1
+    assert tr.accept(now + 2 * ms, now + 2 * ms) == 0
+    with pytest.raises(ValueError, match='max_gap_s'):
+        StreamTracker(1000.0, max_gap_s=-1.0)

@@ -6,9 +6,10 @@
   ``max_rejects`` rejections in a row the new level is accepted (the signal did move).
 - :class:`StreamTracker`: sample bookkeeping of a stamped stream: repeated or older samples
   (also after a time jump backwards) are ignored, gaps are counted, stale samples (older
-  than a maximum age against the receiver's clock) are ignored, and stamp spacings that are
-  not a whole number of the receiver's own sample periods reveal a sample-rate mismatch
-  between nodes.
+  than a maximum age against the receiver's clock) and samples from the future (ahead of it
+  by more than a maximum lead) are ignored, gaps longer than a maximum are told apart from
+  the short ones a caller may fill, and stamp spacings that are not a whole number of the
+  receiver's own sample periods reveal a sample-rate mismatch between nodes.
 - :class:`LimitMonitor` watches the measured root moment against the allowable level, so that
   a run that exceeds it (for whatever reason) never does so silently.
 """
@@ -152,7 +153,13 @@ class SampleGuard:
 
 
 class StreamTracker:
-    """Order, gaps, staleness and rate of a stream stamped with its sample times.
+    """Order, gaps, staleness, leads and rate of a stream stamped with its sample times.
+
+    Nothing here grows with the stamps: a stamp of 0, a negative one or one decades away
+    costs what any other does, and :meth:`accept` tells the caller how many samples are
+    missing, so that a caller that fills gaps checks :meth:`long_gap` first and never fills
+    one longer than ``max_gap_s`` (a stream that restarted, or one sample with a stamp far
+    from the others: the missing count is then anything up to ~1e19).
 
     Parameters
     ----------
@@ -160,25 +167,83 @@ class StreamTracker:
         The receiver's own sample rate [Hz].
     max_age_s : float
         A sample older than this against the receiver's clock is stale [s]; 0 disables it.
+    max_future_s : float
+        A sample stamped more than this ahead of the receiver's clock is refused (counted
+        ``future``) [s]; 0 disables it. Without it, one sample stamped ahead of the stream
+        would make every real sample until then look older, and be ignored.
+    max_gap_s : float
+        A stamp further than this from the last accepted one (either way) is held back
+        (counted ``jumps``) until the next sample continues from it; the stream then restarts
+        there after a long gap (counted ``long_gaps``, not in ``gaps`` and ``missing``),
+        which no caller fills [s]; 0 disables it (a stamp far back is then older, one far
+        ahead a gap).
+
+    Attributes
+    ----------
+    counts : dict
+        ``older``, ``gaps``, ``missing``, ``stale``, ``rate_mismatch``; ``future``, and
+        ``jumps`` and ``long_gaps``, too when their checks are on.
+    max_gap_samples : int or None
+        The longest gap a caller may fill [samples] (None: no limit).
+    max_lead_ns : int or None
+        The largest lead over the receiver's clock of a stamp not refused as stale or from
+        the future so far [ns] (what a ``max_future_s`` must stay above).
+    clock_offset_ns : int or None
+        The first offset of a stamp from the receiver's clock larger than
+        :data:`FOREIGN_CLOCK_S` [ns]: the stream and the receiver are on different clocks
+        (simulation time against the wall clock); None until seen.
     """
 
     RATE_TOLERANCE = 0.05
+    #: A stamp this far from the receiver's clock [s] is on another clock altogether.
+    FOREIGN_CLOCK_S = 86400.0
 
-    def __init__(self, sample_rate_hz: float, max_age_s: float = 0.0):
+    def __init__(self, sample_rate_hz: float, max_age_s: float = 0.0,
+                 max_future_s: float = 0.0, max_gap_s: float = 0.0):
+        check_range('sample_rate_hz', sample_rate_hz, 0.0, None, low_open=True)
+        for name, value in (('max_age_s', max_age_s), ('max_future_s', max_future_s),
+                            ('max_gap_s', max_gap_s)):
+            check_range(name, value, 0.0)
         self.dt_ns = 1e9 / sample_rate_hz
         self.max_age_ns = max_age_s * 1e9
+        self.max_future_ns = max_future_s * 1e9
+        self.max_gap_samples = (max(1, int(round(max_gap_s * sample_rate_hz)))
+                                if max_gap_s > 0.0 else None)
         self.last_ns = None
+        self._jumped_ns = None
+        self.max_lead_ns = None
+        self.clock_offset_ns = None
+        self._foreign_ns = self.FOREIGN_CLOCK_S * 1e9
         self.counts = {'older': 0, 'gaps': 0, 'missing': 0, 'stale': 0, 'rate_mismatch': 0}
+        if self.max_future_ns > 0.0:
+            self.counts['future'] = 0
+        if self.max_gap_samples is not None:
+            self.counts.update(jumps=0, long_gaps=0)
+
+    def long_gap(self, missing: int) -> bool:
+        """Whether ``missing`` samples are more than a caller may fill."""
+        return self.max_gap_samples is not None and missing > self.max_gap_samples
 
     def accept(self, stamp_ns: int, now_ns: int | None = None) -> int | None:
         """Number of samples missing before this one (0 if none), or None to ignore it."""
-        if self.max_age_ns > 0.0 and now_ns is not None and now_ns - stamp_ns > self.max_age_ns:
-            self.counts['stale'] += 1
-            return None
+        if now_ns is not None:
+            lead = stamp_ns - now_ns
+            if self.clock_offset_ns is None and abs(lead) > self._foreign_ns:
+                self.clock_offset_ns = lead
+            if self.max_age_ns > 0.0 and -lead > self.max_age_ns:
+                self.counts['stale'] += 1
+                return None
+            if self.max_future_ns > 0.0 and lead > self.max_future_ns:
+                self.counts['future'] += 1
+                return None
+            if self.max_lead_ns is None or lead > self.max_lead_ns:
+                self.max_lead_ns = lead
         if self.last_ns is None:
             self.last_ns = stamp_ns
             return 0
         steps = (stamp_ns - self.last_ns) / self.dt_ns
+        if self.max_gap_samples is not None and abs(steps) > self.max_gap_samples + 1:
+            return self._jump(stamp_ns, steps)
         if steps <= 0.0:
             self.counts['older'] += 1
             return None
@@ -189,11 +254,31 @@ class StreamTracker:
             if whole < 1:
                 return None
         self.last_ns = stamp_ns
+        self._jumped_ns = None
         missing = int(whole) - 1
         if missing > 0:
             self.counts['gaps'] += 1
             self.counts['missing'] += missing
         return missing
+
+    def _jump(self, stamp_ns: int, steps: float) -> int | None:
+        """A stamp more than ``max_gap_s`` away from the last one, either way.
+
+        Held back (counted ``jumps``) until the next sample continues from it (a restarted
+        stream, a long outage): the stream then restarts there (``long_gaps``), and the
+        missing count returned is a long gap (backwards: the distance). So one sample stamped
+        far from its stream (another publisher's, say) is refused and moves nothing.
+        """
+        held, self._jumped_ns = self._jumped_ns, stamp_ns
+        if held is not None:
+            after = (stamp_ns - held) / self.dt_ns
+            if 0.5 < after and not self.long_gap(round(after) - 1):
+                self.last_ns = stamp_ns
+                self._jumped_ns = None
+                self.counts['long_gaps'] += 1
+                return abs(int(round(steps))) - 1
+        self.counts['jumps'] += 1
+        return None
 
 
 def interpolate(last: tuple, new: tuple, missing: int) -> list[tuple]:

@@ -175,6 +175,14 @@ class EstimationSchedule:
             result, error = None, str(exc)
         return WindowResult(name, n, result, error, time.perf_counter() - t0)
 
+    def fail_remaining(self, reason: str) -> list[WindowResult]:
+        """Give up the windows not yet run (the data cannot cover them): their failures."""
+        out = []
+        while self.due:
+            out.append(WindowResult(window_name(self.runs), self.due.pop(0), None, reason, 0.0))
+            self.runs += 1
+        return out
+
 
 def run_estimates(cfg: TestbedConfig, estimator: str, torque_n_m, moment_n_m) -> tuple:
     """t* and the estimator runs on every window a recorded maneuver covers.

@@ -328,12 +328,19 @@ class _Monitor:
             Trigger, f'{contract.CONTROLLER}/{contract.START_SERVICE}')
 
     def _on_diagnostics(self, msg) -> None:
-        for status in msg.status:
-            self.diagnostics[status.name.rsplit('/', 1)[-1]] = {
-                kv.key: json.loads(kv.value) for kv in status.values}
+        # Another publisher's values need not be JSON: those are left out.
+        for index, status in enumerate(msg.status):
+            try:
+                values = self.conversions.diagnostic_values(msg, index)
+            except ValueError:
+                continue
+            self.diagnostics[status.name.rsplit('/', 1)[-1]] = values
 
     def _on_status(self, msg) -> None:
-        self.status = self.conversions.diagnostic_values(msg)
+        try:
+            self.status = self.conversions.diagnostic_values(msg)
+        except ValueError:
+            pass
 
     def spin(self, seconds: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=seconds)

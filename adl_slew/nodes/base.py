@@ -284,7 +284,29 @@ INPUT_PARAMETERS = (
                     "node's clock is stale and ignored; 0 disables the check (the clock must "
                     'be the one the stamps come from: use_sim_time in lockstep) [s]', 0.0,
                     3600.0),
+    range_parameter('max_future_s', 1.0, 'A sample stamped more than this ahead of the '
+                    "node's clock is refused (counted future), so that one sample stamped "
+                    'ahead cannot make the real ones look older; 0 disables the check. In '
+                    'lockstep the clock is /clock, which plant_sim publishes every '
+                    'clock_period_s (10 samples) after the samples before it, so a sample '
+                    "may lead a node's clock by that period plus the /clock messages a busy "
+                    'node has not taken yet (up to 0.21 s measured in the recorder of a '
+                    'lockstep run, 1.2-1.7x real time); in real time only by the clock '
+                    'offset between the driver and this host [s]', 0.0, 3600.0),
+    range_parameter('max_gap_s', 0.1, 'A gap in the stamps longer than this is never filled '
+                    'by interpolation (counted long_gaps): sensor_publisher restarts its rate '
+                    'differentiator after it, etfe_estimator does not estimate a window '
+                    'across it; 0 disables the limit [s]', 0.0, 3600.0),
 )
+
+
+def input_tracker(node, sample_rate_hz: float):
+    """The :class:`~adl_slew.core.guards.StreamTracker` of a node's input stream, with the
+    node's ``max_age_s``, ``max_future_s`` and ``max_gap_s`` (:data:`INPUT_PARAMETERS`)."""
+    from adl_slew.core.guards import StreamTracker
+
+    return StreamTracker(sample_rate_hz, node.own('max_age_s'), node.own('max_future_s'),
+                         node.own('max_gap_s'))
 
 
 class QueuedLog:
@@ -404,6 +426,10 @@ class TestbedNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._post_set_parameters)
         self._endpoints: dict = {}
+        # Single-source topics this node reads: {topic: (matched publisher count, allowed)}.
+        self._sources: dict = {}
+        self._second_publisher: list = []
+        self._foreign_clocks: list = []
         self._reported: dict | None = None
         self.node_status: dict = {}
         #: Log lines from callbacks (:class:`QueuedLog`); flushed with the diagnostics.
@@ -488,8 +514,14 @@ class TestbedNode(Node):
         """Subscription to a contract topic with the contract's QoS, tracked for readiness."""
         sub = self.create_subscription(msg_type, entry.name, callback,
                                        self._profile(entry, writer=False), **kwargs)
-        self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
+        self.track_subscription(entry, sub)
         return sub
+
+    def track_subscription(self, entry: contract.Topic, sub) -> None:
+        """Report ``sub``'s matched publishers for readiness and watch for a second one."""
+        self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
+        if entry is not contract.DIAGNOSTICS:
+            self._sources[entry.name] = (sub.get_publisher_count, len(entry.publishers))
 
     def _profile(self, entry: contract.Topic, writer: bool) -> QoSProfile:
         """The contract's QoS, or for a stream the :data:`STREAM_QOS_ENV` override."""
@@ -514,12 +546,55 @@ class TestbedNode(Node):
     def drop_contract_subscription(self, entry: contract.Topic, sub) -> None:
         """Destroy a subscription made by :meth:`contract_subscription`."""
         self._endpoints.pop(contract.SUBSCRIPTION_KEY + entry.name, None)
+        self._sources.pop(entry.name, None)
         self.destroy_subscription(sub)
 
+    def note_stream_clock(self, tracker, what: str) -> None:
+        """Warn once (and report ``foreign_clock``) when the stamps of the stream ``what``
+        are on another clock than this node's (``tracker.clock_offset_ns`` set)."""
+        offset_ns = tracker.clock_offset_ns
+        if offset_ns is None or what in self._foreign_clocks:
+            return
+        self._foreign_clocks.append(what)
+        years = abs(offset_ns) / (365.25 * 86400 * contract.NS_PER_S)
+        if offset_ns < 0:
+            cause = ('the stream runs on simulation time and this node on the wall clock: '
+                     'start it with use_sim_time:=true, as the other nodes of a lockstep graph')
+        else:
+            cause = ('this node runs on simulation time (use_sim_time) and the stream on the '
+                     'wall clock, or no /clock has arrived: start it with use_sim_time:=false '
+                     'in a real-time graph')
+        self.log.warning(f'{what}: stamps {years:.1f} years '
+                         f'{"behind" if offset_ns < 0 else "ahead of"} this node\'s clock; '
+                         f'{cause}')
+
+    def _check_sources(self) -> None:
+        """Flag (sticky) and warn about a single-source topic with more publishers matched
+        than the contract names: a rogue node, a replay or a second rig on this domain."""
+        extra = {name: count() for name, (count, allowed) in self._sources.items()
+                 if count() > allowed}
+        if self.get_parameter('use_sim_time').value:
+            clocks = self.count_publishers(contract.CLOCK_TOPIC.name)
+            if clocks > len(contract.CLOCK_TOPIC.publishers):
+                extra[contract.CLOCK_TOPIC.name] = clocks
+        for name, count in extra.items():
+            if name not in self._second_publisher:
+                self._second_publisher.append(name)
+                self._second_publisher.sort()
+                self.log.warning(f'{name}: {count} publishers matched where the topic '
+                                 'contract has one source; another node publishes on it '
+                                 '(a rogue publisher, a replay or a second rig on this '
+                                 'domain?)')
+
     def _report_connections(self) -> None:
+        self._check_sources()
         self.log.flush()
         report = {key: count() for key, count in self._endpoints.items()}
         report.update(self.node_status)
+        if self._second_publisher:
+            report['second_publisher'] = list(self._second_publisher)
+        if self._foreign_clocks:
+            report['foreign_clock'] = list(self._foreign_clocks)
         if report != self._reported:
             self._reported = report
             self._diagnostics.publish(conversions.diagnostic_array(

@@ -31,12 +31,22 @@ def to_ns(stamp: Time) -> int:
 
 
 # ----------------------------------------------------------------------------- raw bytes
+def deserialize(data: bytes, msg_type):
+    """``rclpy.serialization.deserialize_message``, raising ``ValueError`` (as the contract's
+    readers do) on bytes it cannot read: rclpy raises its ``RMWError``, which the nodes'
+    handlers of bad input would not catch."""
+    try:
+        return deserialize_message(bytes(data), msg_type)
+    except RuntimeError as exc:
+        raise ValueError(f'{msg_type.__name__}: cannot be read ({exc})') from None
+
+
 def read_joint_state_cdr(data: bytes) -> tuple:
     """(stamp [ns], names, position, velocity, effort) of a ``sensor_msgs/JointState``."""
     try:
         return contract.read_joint_state_cdr(data)
     except ValueError:
-        msg = deserialize_message(bytes(data), JointState)
+        msg = deserialize(data, JointState)
         return (to_ns(msg.header.stamp), list(msg.name), tuple(msg.position),
                 tuple(msg.velocity), tuple(msg.effort))
 
@@ -47,7 +57,7 @@ def read_plan_cdr(data: bytes) -> tuple:
     try:
         return contract.read_plan_cdr(data)
     except ValueError:
-        msg = deserialize_message(bytes(data), JointTrajectory)
+        msg = deserialize(data, JointTrajectory)
         return (to_ns(msg.header.stamp), msg.header.frame_id, list(msg.joint_names),
                 [(to_ns(p.time_from_start), tuple(p.effort)) for p in msg.points])
 
@@ -57,7 +67,7 @@ def read_time_cdr(data: bytes) -> int:
     try:
         return contract.read_time_cdr(data)
     except ValueError:
-        return to_ns(deserialize_message(bytes(data), Time))
+        return to_ns(deserialize(data, Time))
 
 
 def read_daq_raw_cdr(data: bytes) -> tuple:
@@ -93,5 +103,16 @@ def diagnostic_array(stamp_ns: int, name: str, values: Mapping[str, Any],
 
 
 def diagnostic_values(msg: DiagnosticArray, index: int = 0) -> dict:
-    """The decoded ``values`` of status ``index`` of a :func:`diagnostic_array` message."""
-    return contract.decode_values((kv.key, kv.value) for kv in msg.status[index].values)
+    """The decoded ``values`` of status ``index`` of a :func:`diagnostic_array` message.
+
+    Raises
+    ------
+    ValueError
+        If the message has no such status or a value is not JSON (any other publisher's).
+    """
+    if len(msg.status) <= index:
+        raise ValueError(f'diagnostic array: no status {index} (it has {len(msg.status)})')
+    try:
+        return contract.decode_values((kv.key, kv.value) for kv in msg.status[index].values)
+    except RecursionError:
+        raise ValueError('diagnostic value: JSON nested too deeply') from None

@@ -17,12 +17,19 @@ two cores for the whole graph), and subscribes again when the controller reports
 maneuver done (``controller/status``). A maneuver also ends when the torque has been zero for
 ``maneuver.residual_window_s``; the next non-zero torque starts the next one.
 
-Bad input (counted in ``diagnostics``): measurements are checked as by ``sensor_publisher``
-(stale, older or repeated, rate mismatch, gaps; non-finite moments and spikes are replaced
-by the last accepted value); a gap in the moment or torque buffer is filled, by linear
-interpolation between its neighbours (moment) or by holding the last torque, so
-that the windows stay on the sample grid. ``fault_publish_delay_s`` holds every result back
-for that long (wall clock) before publishing it: fault injection, for the late-estimate case.
+Bad input (counted in ``diagnostics``): a message that cannot be read (or a controller
+status that is not one) is ignored; measurements are checked as by ``sensor_publisher``
+(stale, from the future, older or repeated, rate mismatch, gaps, stamps on another clock;
+non-finite moments and spikes are replaced by the last accepted value); a gap in the moment
+or torque buffer is filled, by linear interpolation between its neighbours (moment) or by
+holding the last torque, so that the windows stay on the sample grid. A gap longer than
+``max_gap_s`` is not filled: the maneuver under way is given up (``maneuvers_given_up``),
+each of its windows not yet estimated goes out as a failure (so the controller need not
+wait for it), and the samples until the torque has been zero for
+``maneuver.residual_window_s`` are ignored. So is a maneuver longer than
+``MAX_MANEUVER_S``: the buffers never hold more than that. ``fault_publish_delay_s`` holds
+every result back for that long (wall clock) before publishing it: fault injection, for the
+late-estimate case.
 """
 from __future__ import annotations
 
@@ -34,13 +41,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 
 from adl_slew import contract
-from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
-from adl_slew.core.maneuver import EstimationSchedule
+from adl_slew.core.guards import SampleGuard, interpolate
+from adl_slew.core.maneuver import MAX_MANEUVER_S, EstimationSchedule
 from adl_slew.core.plant import modal_model
 
 from . import conversions
-from .base import (INPUT_PARAMETERS, STEADY, TestbedNode, main_for, range_parameter,
-                   watch_time_jumps)
+from .base import (INPUT_PARAMETERS, STEADY, TestbedNode, input_tracker, main_for,
+                   range_parameter, watch_time_jumps)
 
 
 class EtfeEstimator(TestbedNode):
@@ -58,7 +65,8 @@ class EtfeEstimator(TestbedNode):
         super().__init__(**kwargs)
         modal_model(self.cfg.plant)  # computed once now rather than at the first t*
         self.node_status = {'sample_rate_hz': self.cfg.maneuver.sample_rate_hz,
-                            'input torque_non_finite': 0}
+                            'input torque_non_finite': 0, 'bad_messages': 0,
+                            'maneuvers_given_up': 0}
         self._jumps = watch_time_jumps(self, self.node_status)
         self._estimate_pub = self.contract_publisher(contract.ESTIMATE, DiagnosticArray)
         self._diagnostics_pub = self.contract_publisher(contract.ESTIMATE_DIAGNOSTICS,
@@ -73,7 +81,7 @@ class EtfeEstimator(TestbedNode):
     # ------------------------------------------------------------------ subscriptions
     def _arm(self) -> None:
         if not self._streams:
-            self.tracker = StreamTracker(self.cfg.maneuver.sample_rate_hz, self.own('max_age_s'))
+            self.tracker = input_tracker(self, self.cfg.maneuver.sample_rate_hz)
             self.guard = SampleGuard([self.own('spike_limit_n_m')], self.own('spike_max_rejects'))
             self._streams = [
                 (contract.MEASUREMENT, self.contract_subscription(
@@ -89,7 +97,11 @@ class EtfeEstimator(TestbedNode):
             self.log.info('windows done; not listening until the maneuver is over')
 
     def _on_status(self, msg: DiagnosticArray) -> None:
-        state = conversions.diagnostic_values(msg).get('state')
+        try:
+            state = conversions.diagnostic_values(msg).get('state')
+        except ValueError as exc:
+            self._bad_message(f'bad controller status ignored: {exc}')
+            return
         if state in ('done', 'idle') and not self._streams:
             self._reset()
             self._arm()
@@ -101,18 +113,34 @@ class EtfeEstimator(TestbedNode):
         self.moment: list = []
         self.schedule = None
         self.zero_samples = 0
+        #: A maneuver given up (long gap, too long): ignored until its torque is over.
+        self._given_up = False
 
     # ------------------------------------------------------------------ buffers
     def _index(self, stamp_ns: int) -> int:
         return contract.sample_index(stamp_ns, self.start_ns,
                                      self.cfg_run.maneuver.sample_rate_hz)
 
+    def _bad_message(self, text: str) -> None:
+        self.node_status['bad_messages'] += 1
+        self.log.error(text, throttle_duration_sec=1.0)
+
     def _on_measurement(self, data: bytes) -> None:
-        stamp, _, _, moment, torque = conversions.read_joint_state_values_cdr(data)
+        try:
+            stamp, _, _, moment, torque = conversions.read_joint_state_values_cdr(data)
+        except ValueError as exc:
+            self._bad_message(f'bad measurement ignored: {exc}')
+            return
         missing = self.tracker.accept(stamp, self.get_clock().now().nanoseconds)
+        if self.tracker.clock_offset_ns is not None:
+            self.note_stream_clock(self.tracker, contract.MEASUREMENT.name)
         if missing is None:
             self._note()
             return
+        if self.tracker.long_gap(missing):
+            if self.start_ns is not None:
+                self._give_up(f'{missing} samples missing before t = {stamp / 1e9:.6f} s '
+                              f'(more than max_gap_s = {self.own("max_gap_s")} s)')
         (moment,), reason = self.guard.check((moment,), missing)
         if reason is not None:
             self._note()
@@ -120,6 +148,12 @@ class EtfeEstimator(TestbedNode):
             # The driver did not report the applied torque: hold the last one.
             self.node_status['input torque_non_finite'] += 1
             torque = self.torque[-1] if self.torque else 0.0
+        if self._given_up:
+            self.zero_samples = self.zero_samples + 1 if torque == 0.0 else 0
+            if self.zero_samples >= self._residual_samples():
+                self._given_up = False
+                self.zero_samples = 0
+            return
         if self.start_ns is None:
             if torque == 0.0:
                 return
@@ -131,6 +165,11 @@ class EtfeEstimator(TestbedNode):
         k = self._index(stamp)
         if k < len(self.moment):
             return  # repeated
+        if self.tracker.long_gap(k - len(self.moment)) or k >= self._max_samples():
+            self._give_up(f'sample {k} of the maneuver: a gap of {k - len(self.moment)} '
+                          'samples or a maneuver longer than '
+                          f'{MAX_MANEUVER_S:g} s')
+            return
         if k > len(self.moment):
             # Samples lost: the moment filled between the neighbours, the torque held.
             gap = k - len(self.moment)
@@ -149,10 +188,28 @@ class EtfeEstimator(TestbedNode):
                                                            time.monotonic_ns()])
         self.zero_samples = self.zero_samples + 1 if torque == 0.0 else 0
         self._run_due()
-        residual = self.cfg_run.maneuver.residual_window_s * self.cfg_run.maneuver.sample_rate_hz
-        if self.zero_samples >= residual:
+        if self.zero_samples >= self._residual_samples():
             self.log.info('maneuver over; waiting for the next one')
             self._reset()
+
+    def _residual_samples(self) -> float:
+        return self.cfg_run.maneuver.residual_window_s * self.cfg_run.maneuver.sample_rate_hz
+
+    def _max_samples(self) -> int:
+        return int(MAX_MANEUVER_S * self.cfg_run.maneuver.sample_rate_hz)
+
+    def _give_up(self, reason: str) -> None:
+        """Give up the maneuver under way: its windows not yet estimated go out as failures;
+        the rest of it is ignored."""
+        self.node_status['maneuvers_given_up'] += 1
+        self.log.error(f'maneuver given up: {reason}')
+        if self.schedule is not None:
+            for done in self.schedule.fail_remaining(f'not estimated: {reason}'):
+                self._publish_window(done)
+            if self.schedule.k_star is not None:
+                self._disarm_due = True
+        self._reset()
+        self._given_up = True
 
     def _note(self) -> None:
         self.node_status.update({'input ' + k: v for k, v in self.tracker.counts.items()})
@@ -175,8 +232,12 @@ class EtfeEstimator(TestbedNode):
                 self._disarm_due = True
 
     def _run(self) -> None:
+        self._publish_window(self.schedule.run(self.cfg_run.estimator.name, self.torque,
+                                               self.moment))
+
+    def _publish_window(self, done) -> None:
+        """Publish one window's estimate, or its failure (an ERROR status)."""
         cfg = self.cfg_run
-        done = self.schedule.run(cfg.estimator.name, self.torque, self.moment)
         stamp = contract.sample_time_ns(self.start_ns, done.n_samples - 1,
                                         cfg.maneuver.sample_rate_hz)
         values, details = contract.estimate_message(self.start_ns, done, self.schedule.k_star,

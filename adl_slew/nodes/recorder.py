@@ -36,8 +36,6 @@ import os
 import sys
 
 import rclpy
-from rclpy.serialization import deserialize_message
-
 from adl_slew import contract
 from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, McapRecordingWriter,
                                            qos_metadata, run_metadata)
@@ -141,7 +139,7 @@ class Recorder(TestbedNode):
             True, offered.transient_local, offered.depth))
         sub = self._intake.create_subscription(ros_qos.msg_type(entry), entry.name,
                                                lambda _: None, qos, raw=True)
-        self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
+        self.track_subscription(entry, sub)
         return entry, topic, sub
 
     def _drain(self) -> None:
@@ -171,8 +169,14 @@ class Recorder(TestbedNode):
                 self.node_status['count ' + entry.name] = self.writer.counts[topic]
 
     def _note_status(self, data: bytes) -> None:
-        values = conversions.diagnostic_values(
-            deserialize_message(data, ros_qos.msg_type(contract.STATUS)))
+        try:
+            values = conversions.diagnostic_values(
+                conversions.deserialize(data, ros_qos.msg_type(contract.STATUS)))
+        except ValueError as exc:  # not a status: recorded all the same
+            self.node_status['bad_status'] = self.node_status.get('bad_status', 0) + 1
+            self.log.warning(f'controller/status that is not a status recorded: {exc}',
+                             throttle_duration_sec=1.0)
+            return
         self.node_status['last_status_state'] = values.get('state')
         self.node_status['last_status_samples'] = values.get('samples')
 

@@ -7,12 +7,16 @@ torque the driver reports it applied (``effort[0]``).
 Bad input (counted in ``diagnostics``, warned about, throttled):
 
 - a message that cannot be read, a repeated or older stamp (also after a time jump back),
-  or a stamp older than ``max_age_s`` against this node's clock is ignored;
+  a stamp older than ``max_age_s`` or more than ``max_future_s`` ahead against this node's
+  clock is ignored; stamps on another clock altogether (decades away: a node without
+  ``use_sim_time`` in a lockstep graph, or the reverse) are warned about once, naming it;
 - a stamp spacing that is not a whole number of this node's sample periods is a sample-rate
   mismatch with the DAQ (``rate_mismatch``);
 - missing samples (a gap in the stamps) are counted; the processor gets them interpolated
   between the neighbours, so that the rate differentiator keeps its window, but only real
-  samples are published (the consumers see the gap and count it too);
+  samples are published (the consumers see the gap and count it too); a gap longer than
+  ``max_gap_s`` is not filled: the differentiator and the spike guard start afresh after
+  it (``long_gaps``), as at the start of a stream;
 - a non-finite gauge reading, or one that jumps from the last accepted one by more than
   ``spike_limit_n_m`` (of moment), is replaced by the last accepted reading (sample and hold)
   and counted, so neither reaches a command; after ``spike_max_rejects`` jumps in a row the
@@ -31,12 +35,12 @@ from sensor_msgs.msg import JointState
 
 from adl_slew import contract
 from adl_slew.core.injection import DROP, FaultInjector
-from adl_slew.core.guards import SampleGuard, StreamTracker, interpolate
+from adl_slew.core.guards import SampleGuard, interpolate
 from adl_slew.core.sensors import SensorProcessor, adc_code
 
 from . import conversions
-from .base import (FAULT_PARAMETERS, INPUT_PARAMETERS, TestbedNode, fault_params, main_for,
-                   watch_time_jumps)
+from .base import (FAULT_PARAMETERS, INPUT_PARAMETERS, TestbedNode, fault_params,
+                   input_tracker, main_for, watch_time_jumps)
 
 
 class SensorPublisher(TestbedNode):
@@ -51,9 +55,9 @@ class SensorPublisher(TestbedNode):
         sensors = self.cfg.sensors
         self.processor = SensorProcessor(sensors, self.cfg.maneuver.dt_s)
         rate = self.cfg.maneuver.sample_rate_hz
-        self.tracker = StreamTracker(rate, self.own('max_age_s'))
-        spike_v = self.own('spike_limit_n_m') * sensors.gauge_gain_v_per_n_m
-        self.guard = SampleGuard([spike_v], self.own('spike_max_rejects'))
+        self.tracker = input_tracker(self, rate)
+        self._spike_v = self.own('spike_limit_n_m') * sensors.gauge_gain_v_per_n_m
+        self.guard = SampleGuard([self._spike_v], self.own('spike_max_rejects'))
         faults = fault_params(self, self.get_parameter('use_sim_time').value)
         self.injector = (FaultInjector(faults, self.cfg.maneuver.dt_s) if faults.active
                          else None)
@@ -92,11 +96,22 @@ class SensorPublisher(TestbedNode):
             return
         before = dict(self.tracker.counts)
         missing = self.tracker.accept(stamp, self.get_clock().now().nanoseconds)
+        if self.tracker.clock_offset_ns is not None:
+            self.note_stream_clock(self.tracker, contract.DAQ_RAW.name)
         if missing is None or missing > 0 or self.tracker.counts != before:
             self._warn(stamp, missing, before)
         if missing is None:
             self._note()
             return
+        if self.tracker.long_gap(missing):
+            # Too long to fill: the stream starts afresh here, as at its first sample.
+            self.processor.reset()
+            guard = SampleGuard([self._spike_v], self.guard.max_rejects)
+            guard.counts = self.guard.counts
+            self.guard = guard
+            self._last_raw = None
+            self._repeats = 0
+            missing = 0
         (volts,), reason = self.guard.check((volts,), missing)
         if reason is not None:
             log.warning(f'DAQ gauge reading at t = {stamp / 1e9:.6f} s rejected ({reason}); '

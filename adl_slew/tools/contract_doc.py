@@ -82,8 +82,12 @@ FIELD_MAPPING = {
         'by the bringup), plus node values (plant: `mode`, `plan` (revisions, late, '
         'late_samples, refused, stops), `injected`; sensor_publisher and '
         'etfe_estimator: `input <counter>`, `rejected <reason>`, `frozen`, `published`, '
-        '`injected`, `time_jumps_backward`; recorder: `count <topic>`, '
-        '`last_status_state`); published when they change, at most at 20 Hz'),
+        '`injected`, `time_jumps_backward`, `bad_messages`, etfe_estimator also '
+        '`maneuvers_given_up`; recorder: `count <topic>`, `last_status_state`); any node: '
+        '`second_publisher` (the topics it reads that had more publishers matched than this '
+        'contract names, once seen) and `foreign_clock` (the streams stamped on another '
+        'clock than the node\'s, decades away: use_sim_time set in one and not the other); '
+        'published when they change, at most at 20 Hz'),
     contract.CLOCK_TOPIC.name: 'simulation time, lockstep mode only',
 }
 
