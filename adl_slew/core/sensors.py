@@ -96,8 +96,13 @@ def adc_code(gauge_v: float, params: SensorParams) -> int:
     The DAQ publishes ``adc_min_v + code * lsb``; rounding recovers the code exactly as long
     as the float error is below half an LSB, i.e. for any practical ADC.
     """
-    code = int(round((gauge_v - params.adc_min_v) / _adc_lsb_v(params)))
-    return min(max(code, 0), 2 ** params.adc_bits - 1)
+    top = 2 ** params.adc_bits - 1
+    code = (gauge_v - params.adc_min_v) / _adc_lsb_v(params)
+    # Saturated as the ADC is, before the conversion to int (which refuses inf): a reading
+    # far outside the range (another DAQ's, a corrupted one) gives the end code.
+    if not code < top:
+        return top
+    return int(round(code)) if code > 0 else 0
 
 
 def _float_vectors(**arrays) -> list[np.ndarray]:

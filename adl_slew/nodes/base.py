@@ -15,7 +15,10 @@ Readiness
     Each node publishes on ``diagnostics`` (latched) the number of matched endpoints of every
     publisher and subscription it owns, whenever it changes, so that a bringup can wait for the
     whole graph to be connected before starting a maneuver (DDS matching is per endpoint pair;
-    seeing a node in the graph does not mean its peers have matched it).
+    seeing a node in the graph does not mean its peers have matched it). A subscription with
+    more publishers matched than the topic contract names (every topic but ``diagnostics``
+    has one source; ``/clock`` too, under ``use_sim_time``) is flagged there, once seen, in
+    ``second_publisher``, and warned about.
 """
 from __future__ import annotations
 
@@ -288,11 +291,12 @@ INPUT_PARAMETERS = (
                     "node's clock is refused (counted future), so that one sample stamped "
                     'ahead cannot make the real ones look older; 0 disables the check. In '
                     'lockstep the clock is /clock, which plant_sim publishes every '
-                    'clock_period_s (10 samples) after the samples before it, so a sample '
-                    "may lead a node's clock by that period plus the /clock messages a busy "
-                    'node has not taken yet (up to 0.21 s measured in the recorder of a '
-                    'lockstep run, 1.2-1.7x real time); in real time only by the clock '
-                    'offset between the driver and this host [s]', 0.0, 3600.0),
+                    'clock_period_s (10 samples) after the samples before it: a sample '
+                    "leads a node's clock by up to that period (9 ms measured in "
+                    'sensor_publisher, diagnostics input max_lead_s); a replay\'s /clock is '
+                    "the recorder's log time, which lagged the stamps by up to 0.21 s in a "
+                    'lockstep recording; in real time the lead is the clock offset between '
+                    'the driver and this host [s]', 0.0, 3600.0),
     range_parameter('max_gap_s', 0.1, 'A gap in the stamps longer than this is never filled '
                     'by interpolation (counted long_gaps): sensor_publisher restarts its rate '
                     'differentiator after it, etfe_estimator does not estimate a window '

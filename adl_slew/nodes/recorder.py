@@ -161,7 +161,11 @@ class Recorder(TestbedNode):
                 continue
             now = self.get_clock().now().nanoseconds
             for data in taken:
-                self.writer.write(topic, data, now, contract.header_stamp_ns(data))
+                # MCAP times are unsigned: a stamp before 1970 (another publisher's) is
+                # recorded with the log time as its publish time.
+                stamp = contract.header_stamp_ns(data)
+                self.writer.write(topic, data, now, stamp if stamp is None or stamp >= 0
+                                  else None)
             if entry is contract.STATUS:
                 for data in taken:
                     self._note_status(data)

@@ -78,6 +78,9 @@ class SensorPublisher(TestbedNode):
         """Counters into the diagnostics (published when they change, at most at 20 Hz)."""
         status = self.node_status
         status.update({'input ' + k: v for k, v in self.tracker.counts.items()})
+        if self.tracker.max_lead_ns is not None:
+            # What max_future_s must stay above (the largest lead over this node's clock).
+            status['input max_lead_s'] = round(self.tracker.max_lead_ns / 1e9, 3)
         status.update({'rejected ' + k: v for k, v in self.guard.counts.items()})
         status['bad_messages'] = self.bad_messages
         status['frozen'] = dict(self.frozen)
