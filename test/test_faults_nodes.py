@@ -140,3 +140,56 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
         executor.remove_node(clock_node)
         node.destroy_node()
         clock_node.destroy_node()
+
+
+def test_a_long_gap_restarts_the_sensors_and_gives_the_estimate_up(context):
+    """A gap longer than max_gap_s is never filled: sensor_publisher restarts its rate
+    differentiator after it; etfe_estimator publishes each window it can no longer estimate
+    as a failure (ERROR, so the controller need not wait) and fills nothing."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from adl_slew.nodes.etfe_estimator import EtfeEstimator
+    from adl_slew.nodes.sensor_publisher import SensorPublisher
+
+    ms = 1_000_000
+    base = time.time_ns() // ms * ms
+    sensors = make(SensorPublisher, context)
+    sent = []
+    sensors._pub.publish = sent.append
+    try:
+        for k in range(30):  # the hub turning at 100 counts per sample
+            sensors._on_raw(contract.daq_raw_cdr(base + k * ms, 100 * k, 0.0, 0.0))
+        sensors._on_raw(contract.daq_raw_cdr(base + 200 * ms, 20000, 0.0, 0.0))  # held
+        sensors._on_raw(contract.daq_raw_cdr(base + 201 * ms, 20100, 0.0, 0.0))  # restart
+        rates = [conversions.read_joint_state_values_cdr(m)[2] for m in sent]
+        assert len(rates) == 31 and rates[29] > 1.0
+        assert rates[30] == 0.0  # a new history: padded with its first sample
+        st = sensors.node_status
+        assert (st['input jumps'], st['input long_gaps'], st['input gaps']) == (1, 1, 0)
+    finally:
+        sensors.destroy_node()
+
+    node = make(EtfeEstimator, context)
+    out = []
+    node._estimate_pub.publish = out.append
+    try:
+        trigger = CFG.controller.trigger_fraction * CFG.controller.allowable_root_moment_n_m
+        k = 0
+        while node.schedule is None or node.schedule.k_star is None:
+            node._on_measurement(contract.joint_state_values_cdr(
+                base + k * ms, 0.0, 0.0, trigger * k / 40, 0.15))
+            k += 1
+        windows = len(node.schedule.due) + node.schedule.runs
+        assert windows >= 2
+        for gap in (300, 301):
+            node._on_measurement(contract.joint_state_values_cdr(
+                base + (k + gap) * ms, 0.0, 0.0, 0.0, 0.15))
+        levels = [(m.status[0].level, conversions.diagnostic_values(m)['window']) for m in out]
+        assert len(levels) == windows
+        assert all(level == DiagnosticStatus.ERROR for level, _ in levels[1:]), levels
+        assert 'not estimated' in out[-1].status[0].message
+        st = node.node_status
+        assert st['maneuvers_given_up'] == 1 and 'filled' not in st
+        assert node.start_ns is None and node.moment == []
+    finally:
+        node.destroy_node()
