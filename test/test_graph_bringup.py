@@ -2,6 +2,7 @@
 equal the offline simulation of the same scenario and seed; the MCAP they record reads with
 rosbags and mcap; a failing node is named; Ctrl-C, SIGTERM or a killed bringup leave no
 process behind. Each test session runs on its own DDS domain."""
+import functools
 import json
 import os
 import signal
@@ -21,6 +22,7 @@ from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
 from adl_slew.recording.mcap_files import read_recording  # noqa: E402
+from adl_slew.graph.outcome import LIMIT_EXCEEDED  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 ENV = ros_environment(domain_id=DOMAIN_ID)
@@ -73,10 +75,36 @@ def same(value, ref) -> bool:
     return value == ref
 
 
+@functools.lru_cache(maxsize=None)
+def offline_summary(name: str) -> dict:
+    return simulate(CFG, name, seed=SEED).summary()
+
+
+def expected_status(ref: dict) -> int:
+    """The exit status a lockstep run must end with: the offline run's limit decides (the
+    graph's equals it), and nothing disturbs a lockstep run on an idle graph."""
+    exceeded = ref['max_root_moment_ratio'] > 1.0 or 'limit_exceeded' in ref['flags']
+    return LIMIT_EXCEEDED if exceeded else 0
+
+
 def summary_of(runs, name) -> dict:
     done, _ = runs[name]
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == expected_status(offline_summary(name)), done.stderr
     return json.loads(done.stdout)
+
+
+def test_exit_status_tells_an_exceeded_limit(runs, offline):
+    # Both statuses occur in this set, so the check can fail either way.
+    statuses = {name: expected_status(offline[name].summary()) for name in CONTROLLERS}
+    assert statuses['bang_bang'] == LIMIT_EXCEEDED and statuses['adl'] == 0
+    for name in CONTROLLERS:
+        done, _ = runs[name]
+        assert done.returncode == statuses[name], done.stderr
+        if statuses[name]:
+            assert 'limit exceeded (exit status 3)' in done.stderr
+            assert 'x the allowable level' in done.stderr
+        else:
+            assert 'exit status' not in done.stderr
 
 
 @pytest.mark.parametrize('name', CONTROLLERS)
@@ -228,7 +256,8 @@ def test_realtime_mode_runs_a_maneuver_at_the_wall_clock_rate(tmp_path):
                                       '--config', str(config), '--json', '--record',
                                       str(path)),
                           env=ENV, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    assert done.returncode == 0, done.stderr
+    # Bang-bang exceeds the allowable moment (asserted below): exit status 3.
+    assert done.returncode == LIMIT_EXCEEDED, done.stderr
     summary = json.loads(done.stdout)
     duration = summary['maneuver_time_s'] + CFG.maneuver.residual_window_s
     rec = read_recording(path)

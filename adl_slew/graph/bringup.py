@@ -57,6 +57,27 @@ class BringupError(RuntimeError):
     """A failure of the graph; the message names the node."""
 
 
+class OtherRigError(BringupError):
+    """The graph already has testbed nodes this bringup did not start; the message names them.
+
+    Exit status :data:`OTHER_RIG_STATUS`: the other rig is never touched.
+    """
+
+
+#: Exit status of a bringup refused because another rig is on its graph.
+OTHER_RIG_STATUS = 5
+#: Before starting: how long the bringup listens for other testbed nodes on its domain [s].
+#: Measured here: the five nodes of a running lockstep rig were discovered 0.5-2 s after a
+#: new node joined; a rig that comes up later is caught by the check before ``~/start``.
+DISCOVERY_WAIT_S = 2.5
+#: Once another rig is seen: listen on until no new node of it appeared for this long, so
+#: that the refusal names all of them [s], at most DISCOVERY_MAX_S in all.
+DISCOVERY_SETTLE_S = 2.0
+DISCOVERY_MAX_S = 10.0
+#: Name prefix of a bringup's own monitoring node (``bringup_<pid>``).
+MONITOR_PREFIX = 'bringup_'
+
+
 class BringupHooks:
     """Callbacks into a bringup run, for benchmarks and fault injection; all optional.
 
@@ -312,8 +333,8 @@ class _Monitor:
         self.Trigger = Trigger
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(f'bringup_{os.getpid()}', namespace=namespace or '/',
-                                      context=self.context)
+        self.node = rclpy.create_node(f'{MONITOR_PREFIX}{os.getpid()}',
+                                      namespace=namespace or '/', context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         latched = ros_qos.qos_profile(contract.QOS['latched'],
@@ -344,6 +365,80 @@ class _Monitor:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
+
+
+def _monitor_name(fqn: str) -> bool:
+    return fqn.rsplit('/', 1)[-1].startswith(MONITOR_PREFIX)
+
+
+def _testbed_name(name: str) -> bool:
+    return name in TESTBED_NODES or _monitor_name(name)
+
+
+#: Node names of a rig (as started by a bringup or the launch file).
+TESTBED_NODES = ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controller',
+                 'recorder')
+
+
+def other_rig_nodes(monitor: _Monitor, lockstep: bool, started: bool = False) -> list:
+    """Fully qualified names of testbed nodes on the graph that are not this bringup's.
+
+    In the monitor's namespace: every testbed node or bringup monitor but this one (after the
+    start, ``started``: a second node of a name this bringup started once). Anywhere on the
+    domain, in lockstep: every other publisher of the absolute ``/clock``, which this rig's
+    plant simulator owns. A rig's diagnostics (latched) name its nodes even before their
+    discovery is complete.
+    """
+    node = monitor.node
+    ours = node.get_fully_qualified_name()
+    space = node.get_namespace()
+    seen: dict = {}
+    for name, namespace in node.get_node_names_and_namespaces():
+        fqn = namespace.rstrip('/') + '/' + name
+        if namespace == space and _testbed_name(name) and fqn != ours:
+            seen[fqn] = seen.get(fqn, 0) + 1
+    # Before the start, another bringup's monitor is a rig coming up; after it, a monitor
+    # alone starts nothing here (its own check sees the doubled names and refuses).
+    found = [fqn for fqn, count in seen.items()
+             if (started and count > 1 and not _monitor_name(fqn))
+             or (not started and count > 0)]
+    if not started:
+        prefix = space.rstrip('/') + '/'
+        found += [prefix + name for name in monitor.diagnostics
+                  if _testbed_name(name) and prefix + name not in found]
+    if lockstep:
+        for info in node.get_publishers_info_by_topic('/clock'):
+            fqn = info.node_namespace.rstrip('/') + '/' + info.node_name
+            if fqn not in found and not (started and fqn == space.rstrip('/') + '/plant_sim'
+                                         and seen.get(fqn) == 1):
+                found.append(fqn + ' (publishes /clock)')
+    return sorted(found)
+
+
+def _listen_for_other_rigs(monitor: _Monitor, lockstep: bool) -> None:
+    """Spin for DISCOVERY_WAIT_S; if another rig shows, until its node list settles."""
+    t0 = time.monotonic()
+    found, changed = [], t0
+    while True:
+        monitor.spin()
+        now = time.monotonic()
+        current = other_rig_nodes(monitor, lockstep)
+        if current != found:
+            found, changed = current, now
+        if now - t0 >= DISCOVERY_MAX_S or (now - t0 >= DISCOVERY_WAIT_S and (
+                not found or now - changed >= DISCOVERY_SETTLE_S)):
+            return
+
+
+def refuse_other_rig(monitor: _Monitor, lockstep: bool, started: bool = False) -> None:
+    """Raise :class:`OtherRigError` naming the other rig's nodes, if there are any."""
+    found = other_rig_nodes(monitor, lockstep, started)
+    if found:
+        where = monitor.node.get_namespace()
+        raise OtherRigError(
+            f'another rig is on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} (namespace '
+            f'{where}{", /clock" if lockstep else ""}): {", ".join(found)}; one rig per graph: '
+            'stop it, or use another ROS_DOMAIN_ID or --namespace (realtime)')
 
 
 def _check_alive(processes: list, what: str, hooks: BringupHooks | None = None) -> None:
@@ -392,10 +487,12 @@ def _stall_suspect(monitor: _Monitor) -> str:
     return 'plant_sim or adl_controller (torque_plan/final_until)'
 
 
-def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
+def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=None) -> int:
     """Run one maneuver as described by ``args`` (see :func:`build_parser`).
 
-    ``hooks`` (a :class:`BringupHooks`) is called at the stages of the run.
+    ``hooks`` (a :class:`BringupHooks`) is called at the stages of the run. Returns the
+    maneuver's exit status (:mod:`adl_slew.graph.outcome`: 0, limit exceeded or disturbed),
+    with its reasons in one line on ``err`` if given.
     """
     hooks = hooks or BringupHooks()
     cfg = load_config(args.config, *args.params_file)
@@ -442,9 +539,12 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
     previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     monitor = None
     try:
+        monitor = _Monitor(args.namespace)
+        # One rig per graph: listen first, and start nothing if another rig is there.
+        _listen_for_other_rigs(monitor, args.mode == 'lockstep')
+        refuse_other_rig(monitor, args.mode == 'lockstep')
         for proc in processes:
             proc.start(env)
-        monitor = _Monitor(args.namespace)
         wall = _run_maneuver(monitor, processes, args, hooks)
         hooks.on_maneuver_done(processes, monitor)
         codes = stop_all(processes)
@@ -456,13 +556,18 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None) -> int:
                                          f'shutdown:\n{p.log_tail()}' for p in bad))
         from adl_slew.recording.mcap_files import maneuver_result, read_recording
 
-        result = maneuver_result(read_recording(record, args.namespace or '/'), cfg, plant,
-                                 args.controller, args.seed)
+        from adl_slew.graph.outcome import outcome
+
+        recording = read_recording(record, args.namespace or '/')
+        result = maneuver_result(recording, cfg, plant, args.controller, args.seed)
         summary = result.summary()
         summary['wall_time_s'] = wall
         hooks.on_summary(summary)
         _print(summary, args.json, out)
-        return 0
+        told = outcome(summary, recording.plan_events)
+        if told.status and err is not None:
+            print(f'adl-slew bringup: {told.message()}', file=err)
+        return told.status
     finally:
         stop_all(processes)
         if monitor is not None:
@@ -489,6 +594,13 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
             raise BringupError('the graph did not connect within '
                                f'{READY_TIMEOUT_S:g} s: ' + '; '.join(missing or ['~/start']))
     _check_sample_rates(monitor)
+    # A rig that came up beside this one since the first check: its controller must never
+    # get this bringup's ~/start (nor this one's nodes its plans).
+    refuse_other_rig(monitor, args.mode == 'lockstep', started=True)
+    servers = monitor.node.count_services(monitor.start_client.srv_name)
+    if servers != 1:
+        raise OtherRigError(f'{servers} servers of {monitor.start_client.srv_name} on the '
+                            'graph; one rig per graph')
     hooks.on_ready(processes, monitor)
     t0 = time.monotonic()
     future = monitor.start_client.call_async(monitor.Trigger.Request())
@@ -544,13 +656,19 @@ def _print(summary: dict, as_json: bool, out) -> None:
 
 
 def cmd_bringup(args) -> int:
-    """Run :func:`run_bringup`; exit status 2 for bad input, 1 if a node fails, 130 if
-    interrupted (every node is stopped in all cases)."""
+    """Run :func:`run_bringup`; exit status 0 for a maneuver within its limit and undisturbed,
+    3 if it exceeded its limit, 4 if it was disturbed (:mod:`adl_slew.graph.outcome`), 5 if
+    another rig is on the graph (nothing started, or this rig's nodes stopped before
+    ``~/start``), 2 for bad input, 1 if a node fails, 130 if interrupted (every node is
+    stopped in all cases)."""
     try:
-        return run_bringup(args)
+        return run_bringup(args, err=sys.stderr)
     except (ValueError, FileNotFoundError) as exc:
         print(f'adl-slew bringup: error: {exc}', file=sys.stderr)
         return 2
+    except OtherRigError as exc:
+        print(f'adl-slew bringup: refused: {exc}', file=sys.stderr)
+        return OTHER_RIG_STATUS
     except BringupError as exc:
         print(f'adl-slew bringup: {exc}', file=sys.stderr)
         return 1

@@ -4,11 +4,13 @@ See :mod:`adl_slew.recording.mcap_files`.
 
 Raw subscriptions (the CDR bytes as received, no deserialization), reliable with a deep
 history on the streams and transient-local on the latched topics (so their value from before
-the recorder joined is recorded too). The subscriptions belong to a second node,
-``<name>_intake``, that no executor spins: a timer drains them every ``poll_period_s``, so
-the recorder wakes up 100 times a second instead of 4000 (at 1 kHz each wake-up costs more
-CPU than the recording). Small chunks are flushed every ``flush_period_s``; the file is
-finished (summary, footer) when the node shuts down. The node reports on ``diagnostics`` how
+the recorder joined is recorded too). No executor waits on the subscriptions: a timer
+drains them every ``poll_period_s``, so the recorder wakes up 100 times a second instead of
+4000 (at 1 kHz each wake-up costs more CPU than the recording). They belong to the recorder
+node itself, taken out of the list its executor spins, so the graph has no node that does
+not answer parameter requests and a ``__node`` remap names one node only. Small chunks are
+flushed every ``flush_period_s``; the file is finished (summary, footer) when the node shuts
+down. The node reports on ``diagnostics`` how
 many messages it recorded per topic and the state of the last controller status it saw, so
 that a bringup knows when everything is on disk.
 
@@ -35,7 +37,6 @@ import json
 import os
 import sys
 
-import rclpy
 from rclpy.serialization import deserialize_message
 
 from adl_slew import contract
@@ -109,8 +110,6 @@ class Recorder(TestbedNode):
         self.writer.add_metadata(RUN_METADATA_NAME, self._run_info())
         self.node_status = {'output_path': self.own('output_path'), 'last_status_state': None,
                             'last_status_samples': None}
-        self._intake = rclpy.create_node(self.get_name() + '_intake',
-                                         namespace=self.get_namespace(), context=self.context)
         self._inputs = [self._record(entry) for entry in contract.RECORDED]
         self.create_timer(self.own('poll_period_s'), self._drain, clock=STEADY)
         self.create_timer(self.own('flush_period_s'), self.writer.flush, clock=STEADY)
@@ -135,12 +134,16 @@ class Recorder(TestbedNode):
         qos = ros_qos.qos_profile(entry.qos_profile, reliable=True,
                                   depth=(contract.LATCHED_READER_DEPTH if latched
                                          else contract.STREAM_DEPTH))
-        topic = self._intake.resolve_topic_name(entry.name)
+        topic = self.resolve_topic_name(entry.name)
         offered = entry.qos_profile
         self.writer.add_channel(topic, entry.type_name, qos_metadata(
             True, offered.transient_local, offered.depth))
-        sub = self._intake.create_subscription(ros_qos.msg_type(entry), entry.name,
-                                               lambda _: None, qos, raw=True)
+        sub = self.create_subscription(ros_qos.msg_type(entry), entry.name, lambda _: None,
+                                       qos, raw=True)
+        # Executors wait only on the node's listed subscriptions (rclpy's and the events
+        # executor alike): unlisted before the node is spun, this one is only drained. It
+        # goes back on the list in destroy_node, which destroys it.
+        self._subscriptions.remove(sub)
         self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
         return entry, topic, sub
 
@@ -177,7 +180,7 @@ class Recorder(TestbedNode):
         self.node_status['last_status_samples'] = values.get('samples')
 
     def destroy_node(self):
-        """Write what is left, finish the MCAP file (summary, footer), destroy the nodes."""
+        """Write what is left, finish the MCAP file (summary, footer), destroy the node."""
         try:
             self._drain()
         except Exception as exc:  # noqa: BLE001 - the context may already be shut down
@@ -185,7 +188,7 @@ class Recorder(TestbedNode):
         self.writer.close()
         print(f'recorder: wrote {sum(self.writer.counts.values())} messages to '
               f'{self.writer.path}', file=sys.stderr)
-        self._intake.destroy_node()
+        self._subscriptions.extend(sub for _, _, sub in self._inputs)
         return super().destroy_node()
 
 
