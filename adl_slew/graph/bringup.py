@@ -32,6 +32,7 @@ from adl_slew import command
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.controllers import CONTROLLERS
 from adl_slew.core.params import check_estimator_used, default_config_path, load_config
+from adl_slew.graph.launch_args import check_namespace, clock_topic
 from adl_slew.graph.workdir import make_work_dir, remove_work_dir
 
 MODES = ('lockstep', 'realtime')
@@ -296,7 +297,10 @@ def _node_commands(args, config_path: Path, testbed_yaml: Path, overrides: Path,
     for extra in args.params_file:
         base += ['--params-file', str(Path(extra).resolve())]
     if args.namespace:
-        base += ['-r', f'__ns:={args.namespace}']
+        # The rig's own clock: /clock is absolute, so without the remap two namespaced
+        # lockstep rigs would share one (see adl_slew.graph.launch_args).
+        base += ['-r', f'__ns:={args.namespace}', '-r',
+                 f'/clock:={clock_topic(args.namespace)}']
     return [NodeProcess(name, [sys.executable, '-m', f'adl_slew.nodes.{name}'] + base,
                         log_dir / f'{name}.log')
             for name in ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controller',
@@ -406,12 +410,13 @@ def other_rig_nodes(monitor: _Monitor, lockstep: bool, started: bool = False) ->
         prefix = space.rstrip('/') + '/'
         found += [prefix + name for name in monitor.diagnostics
                   if _testbed_name(name) and prefix + name not in found]
+    clock = clock_topic(space)
     if lockstep:
-        for info in node.get_publishers_info_by_topic('/clock'):
+        for info in node.get_publishers_info_by_topic(clock):
             fqn = info.node_namespace.rstrip('/') + '/' + info.node_name
             if fqn not in found and not (started and fqn == space.rstrip('/') + '/plant_sim'
                                          and seen.get(fqn) == 1):
-                found.append(fqn + ' (publishes /clock)')
+                found.append(f'{fqn} (publishes {clock})')
     return sorted(found)
 
 
@@ -437,8 +442,8 @@ def refuse_other_rig(monitor: _Monitor, lockstep: bool, started: bool = False) -
         where = monitor.node.get_namespace()
         raise OtherRigError(
             f'another rig is on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} (namespace '
-            f'{where}{", /clock" if lockstep else ""}): {", ".join(found)}; one rig per graph: '
-            'stop it, or use another ROS_DOMAIN_ID or --namespace (realtime)')
+            f'{where}{", " + clock_topic(where) if lockstep else ""}): {", ".join(found)}; '
+            'one rig per graph: stop it, or use another ROS_DOMAIN_ID or --namespace')
 
 
 def _check_alive(processes: list, what: str, hooks: BringupHooks | None = None) -> None:
@@ -502,6 +507,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
     if not args.min_free_mb >= 0.0:
         raise ValueError(f'--min-free-mb = {args.min_free_mb!r} is not allowed; allowed range '
                          '[0, inf)')
+    args.namespace = check_namespace(args.namespace, '--namespace')
     if args.seed < 0:
         raise ValueError(f'seed = {args.seed!r} is not allowed; use an integer in [0, inf)')
     check_estimator_used(args.controller, args.estimator)
