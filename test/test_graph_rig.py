@@ -164,3 +164,34 @@ def test_a_node_remap_of_the_recorder_names_one_node(tmp_path, context):
             os.killpg(proc.pid, signal.SIGINT)
         output = proc.communicate(timeout=30)[0]
     assert proc.returncode == 0, output
+
+
+class _ClockProbe(bringup.BringupHooks):
+    """At readiness: the publishers of the absolute and of the rig's clock topic."""
+
+    def on_ready(self, processes, monitor):
+        node = monitor.node
+        self.clock = {topic: sorted(f'{i.node_namespace}/{i.node_name}'
+                                    for i in node.get_publishers_info_by_topic(topic))
+                      for topic in ('/clock', '/rig_a/clock')}
+        self.clock_subscribers = node.count_subscribers('/rig_a/clock')
+
+
+def test_a_namespaced_lockstep_rig_runs_on_its_own_clock(monkeypatch):
+    from adl_slew.core.params import load_config
+    from adl_slew.core.simulate import simulate
+
+    for key, value in ENV.items():
+        monkeypatch.setenv(key, value)
+    probe = _ClockProbe()
+    out = io.StringIO()
+    args = bringup.build_parser().parse_args(['--controller', 'adl', '--namespace', 'rig_a',
+                                              '--json'])
+    assert bringup.run_bringup(args, out=out, hooks=probe) == 0
+    assert probe.clock == {'/clock': [], '/rig_a/clock': ['/rig_a/plant_sim']}
+    # Every node on simulation time follows it (the four but plant_sim, which owns it).
+    assert probe.clock_subscribers >= 4
+    summary = json.loads(out.getvalue())
+    ref = simulate(load_config(), 'adl', seed=0).summary()
+    assert summary['switch_times_s'] == pytest.approx(ref['switch_times_s'], abs=1e-12)
+    assert node_pids(DOMAIN_ID) == []

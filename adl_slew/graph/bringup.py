@@ -12,6 +12,11 @@ exits early or stalls the graph is named in the error, with the tail of its log.
 
 Lockstep runs are deterministic for a seed and equal the offline simulation of the same
 scenario; real-time runs go at the wall-clock rate.
+
+One rig per graph: before starting anything the bringup listens on its domain and refuses
+(:class:`OtherRigError`, exit status 5) when testbed nodes it did not start are there, naming
+them, and checks again before ``~/start`` (:func:`other_rig_nodes`). The exit status tells
+the maneuver's outcome too (:mod:`adl_slew.graph.outcome`: 3 limit exceeded, 4 disturbed).
 """
 from __future__ import annotations
 
