@@ -63,6 +63,11 @@ class BringupError(RuntimeError):
     """A failure of the graph; the message names the node."""
 
 
+class ManeuverEndedError(BringupError):
+    """The controller aborted or refused the maneuver (the reason in the message): a
+    disturbed run, exit status 4 (``outcome.DISTURBED``)."""
+
+
 class OtherRigError(BringupError):
     """The graph already has testbed nodes this bringup did not start; the message names them.
 
@@ -632,8 +637,8 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
     progress, last_change = None, time.monotonic()
     while monitor.status.get('state') != 'done':
         if monitor.status.get('state') in ('aborted', 'refused'):
-            raise BringupError(f'adl_controller {monitor.status["state"]} the maneuver: '
-                               f'{monitor.status.get("reason")}')
+            raise ManeuverEndedError(f'adl_controller {monitor.status["state"]} the maneuver: '
+                                     f'{monitor.status.get("reason")}')
         monitor.spin()
         hooks.on_spin(processes, monitor)
         _check_alive(processes, 'during the maneuver', hooks)
@@ -690,6 +695,10 @@ def cmd_bringup(args) -> int:
     except OtherRigError as exc:
         print(f'adl-slew bringup: refused: {exc}', file=sys.stderr)
         return OTHER_RIG_STATUS
+    except ManeuverEndedError as exc:
+        from adl_slew.graph.outcome import DISTURBED
+        print(f'adl-slew bringup: {exc}', file=sys.stderr)
+        return DISTURBED
     except BringupError as exc:
         print(f'adl-slew bringup: {exc}', file=sys.stderr)
         return 1

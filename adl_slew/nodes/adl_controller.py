@@ -73,8 +73,8 @@ from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
 
 from . import conversions
-from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_parameter, main_for,
-                   range_parameter, watch_time_jumps)
+from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_parameter,
+                   input_tracker, main_for, range_parameter, watch_time_jumps)
 
 NAN_ARRAY = np.array([np.nan])
 #: Real-time mode: the plan starts after a measurement at most this old [s], waiting for one
@@ -170,7 +170,7 @@ class AdlControllerNode(TestbedNode):
         # The values of this maneuver are fixed now: later parameter changes apply to the next.
         self.run = _Run(self.cfg, self.own('controller_name'))
         self.run.jumps, self.run.jumps_at_start = self.jumps, self.jumps['time_jumps_backward']
-        self.run.tracker = StreamTracker(self.run.rate_hz, self.own('max_age_s'))
+        self.run.tracker = input_tracker(self, self.run.rate_hz)
         self.run.guard = SampleGuard([None, None, self.own('spike_limit_n_m')],
                                      self.own('spike_max_rejects'))
         self.state = 'arming'
@@ -268,7 +268,11 @@ class AdlControllerNode(TestbedNode):
         run = self.run
         if run is None or self.state not in ACTIVE or not msg.status:
             return
-        values = conversions.diagnostic_values(msg)
+        try:
+            values = conversions.diagnostic_values(msg)
+        except ValueError:
+            run.bad_messages += 1
+            return
         if values.get('arming_id') != run.arming_id or values.get('state') != 'idle':
             return
         ended = values.get('ended')
@@ -292,11 +296,18 @@ class AdlControllerNode(TestbedNode):
         run = self.run
         if run is None or self.state not in ACTIVE:
             return
-        stamp, angle, rate, moment, applied = conversions.read_joint_state_values_cdr(data)
+        try:
+            stamp, angle, rate, moment, applied = conversions.read_joint_state_values_cdr(data)
+        except ValueError as exc:
+            run.bad_messages += 1
+            self.log.error(f'bad measurement ignored: {exc}', throttle_duration_sec=1.0)
+            return
         if self.state == 'starting' and stamp < run.min_stamp:
             return  # sampled before the arming
         angle -= run.angle_start_rad
         missing = run.tracker.accept(stamp, self.get_clock().now().nanoseconds)
+        if run.tracker.clock_offset_ns is not None:
+            self.note_stream_clock(run.tracker, contract.MEASUREMENT.name)
         if missing is None:
             self.log.warning(f'measurement at t = {stamp / 1e9:.6f} s ignored '
                              f'(stale, older or repeated: {run.tracker.counts})',
@@ -337,7 +348,8 @@ class AdlControllerNode(TestbedNode):
             return  # before the start, or repeated
         last_k, last = run.last_received
         first = max(run.k_observed, last_k + 1)
-        if k - max(last_k, run.k_observed - 1) - 1 > MAX_FILL_SAMPLES:
+        if (k - max(last_k, run.k_observed - 1) - 1 > MAX_FILL_SAMPLES
+                or run.tracker.long_gap(missing)):
             # Not interpolated across: a stamp this far ahead is not a few lost samples (a
             # stalled chain or a forged stamp), and the maneuver cannot go on blind.
             self._give_up('aborted', f'measurement at t = {stamp / 1e9:.6f} s is '
@@ -361,7 +373,12 @@ class AdlControllerNode(TestbedNode):
         run = self.run
         if run is None or not run.is_adl or not msg.status:
             return
-        values = conversions.diagnostic_values(msg)
+        try:
+            values = conversions.diagnostic_values(msg)
+        except ValueError as exc:
+            run.bad_messages += 1
+            self.log.error(f'bad estimate ignored: {exc}', throttle_duration_sec=1.0)
+            return
         if values.get('maneuver_start_ns') != run.start_ns:
             return  # latched from an earlier maneuver, or before this one started
         n = values.get('n_samples')
@@ -571,12 +588,14 @@ class _Run(PlanningSession):
         self.angle_start_rad = 0.0
         self.min_stamp = 0
         self.seen_after_arm = 0
+        self.bad_messages = 0
 
     def inputs(self) -> dict:
         """Counters of the bad input seen in this maneuver (and clock jumps back)."""
         counts = dict(self.tracker.counts)
         counts.update({'rejected_' + k: v for k, v in self.guard.counts.items()})
         counts['filled'] = self.filled
+        counts['bad_messages'] = self.bad_messages
         counts['estimates_late'] = self.estimates_late
         counts['time_jumps_backward'] = (self.jumps.get('time_jumps_backward', 0)
                                          - self.jumps_at_start)
@@ -590,13 +609,14 @@ class _Run(PlanningSession):
     def status(self):
         counts = dict(self.inputs(), plan_invalid=self.plan_invalid)
         return super().status(tuple(flag for flag, keys in _INPUT_FLAGS
-                                    if any(counts[key] for key in keys)))
+                                    if any(counts.get(key) for key in keys)))
 
 
 #: Status flags raised by the input counters of :meth:`_Run.inputs`.
 _INPUT_FLAGS = (('measurements_missing', ('missing',)),
                 ('measurements_rejected', ('rejected_non_finite', 'rejected_spike')),
                 ('measurements_stale', ('stale',)),
+                ('measurements_refused', ('future', 'jumps', 'bad_messages')),
                 ('rate_mismatch', ('rate_mismatch',)),
                 ('time_jump_backward', ('time_jumps_backward',)),
                 ('plan_invalid', ('plan_invalid',)))

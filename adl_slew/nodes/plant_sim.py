@@ -364,7 +364,12 @@ class PlantSim(TestbedNode):
     SLICE = 100
 
     def _on_final_until(self, data: bytes) -> None:
-        stamp = conversions.read_time_cdr(data)
+        try:
+            stamp = conversions.read_time_cdr(data)
+        except ValueError as exc:
+            self.log.error(f'bad torque_plan/final_until ignored: {exc}',
+                           throttle_duration_sec=1.0)
+            return
         k = contract.sample_index(stamp, self.start_ns, self.rate_hz)
         if k > self.final_k:
             self.final_k = k
