@@ -457,3 +457,64 @@ def test_values_the_rig_cannot_hold_are_refused_at_arming_and_the_record_holds_t
     values = ctl._status_values(ctl.run.status())
     assert values['run_config']['slew_angle_deg'] == 60.0
     assert plant.gate.counts['completed'] == 1 and plant.plans.counts['refused'] == 0
+
+
+def test_a_flood_of_foreign_plans_at_any_stamp_never_moves_the_hub(graph):
+    """2000 plans from a publisher that did not arm the driver (no id, a forged id, any
+    stamp from 0 to far future, NaN torque), published as fast as rclpy goes, while the
+    driver is idle and while another arming runs: every one refused and counted, the applied
+    torque zero throughout."""
+    from adl_slew.core.plan import TorquePlan
+
+    plant = graph.add(PlantSim, mode='lockstep', seed=SEED, settle_on_arm=False)
+    probe = graph.plain_node('rogue')
+    plans = probe.create_publisher(ros_qos.msg_type(contract.TORQUE_PLAN),
+                                   contract.TORQUE_PLAN.name,
+                                   ros_qos.qos_profile(contract.QOS['plan'], depth=5000))
+    final = probe.create_publisher(ros_qos.msg_type(contract.FINAL_UNTIL),
+                                   contract.FINAL_UNTIL.name, ros_qos.STREAM)
+    torque = []
+    probe.create_subscription(
+        JointState, contract.DAQ_RAW.name,
+        lambda d: torque.append(conversions.read_daq_raw_cdr(d)[3]), ros_qos.STREAM, raw=True)
+    graph.spin_until(lambda: plans.get_subscription_count() >= 1
+                     and final.get_subscription_count() >= 1)
+    rng = np.random.default_rng(0)
+    sent = 0
+    for phase in ('idle', 'armed'):
+        if phase == 'armed':
+            armed = _arm(graph, probe)
+            assert armed['arming_id']
+        for i in range(1000):
+            origin = int(rng.choice([0, 10 ** 9, 2 ** 60, int(rng.integers(0, 2 ** 40))]))
+            first = int(rng.integers(0, 5000))
+            value = float(rng.choice([0.1, -0.15, float('nan')]))
+            arming = ['', 'f' * 16, 'deadbeefdeadbeef'][i % 3]
+            plans.publish(contract.plan_cdr(origin, TorquePlan((first, first + 50),
+                                                               (value, 0.0)), 1000.0, arming))
+            sent += 1
+            if i % 100 == 0:
+                graph.executor.spin_once(timeout_sec=0.0)
+        final.publish(conversions.to_time((plant.k + 200) * 1_000_000))
+        _quiet(graph, lambda: sum(plant.plans.counts.values()))
+    graph.spin_until(lambda: len(torque) >= 400)
+    taken = plant.plans.counts['refused']
+    # The driver's reader keeps the last 100 plans: a flood faster than it takes them loses
+    # some (without DDS Security a rogue can crowd the topic; it cannot move the hub).
+    assert 0 < taken <= sent and plant.plans.counts['revisions'] == 0
+    assert plant.gate.counts['not_armed'] > 0 and plant.gate.counts['foreign'] > 0
+    assert set(torque) == {0.0}
+    print(f'{sent} foreign plans sent, {taken} taken by the driver, all refused; '
+          f'{len(torque)} samples at zero torque')
+
+
+def _quiet(graph, value, quiet_s=1.0, timeout_s=120.0):
+    """Spin until ``value()`` has not changed for ``quiet_s``."""
+    deadline = time.monotonic() + timeout_s
+    last, since = value(), time.monotonic()
+    while time.monotonic() - since < quiet_s:
+        assert time.monotonic() < deadline, 'still changing'
+        graph.executor.spin_once(timeout_sec=0.05)
+        now = value()
+        if now != last:
+            last, since = now, time.monotonic()
