@@ -167,6 +167,7 @@ def test_controller_fills_gaps_rejects_nan_ignores_stale_and_counts_clock_jumps(
         executor.remove_node(clock_node)
         node.destroy_node()
         clock_node.destroy_node()
+        executor.shutdown()
 
 
 def test_a_long_gap_restarts_the_sensors_and_gives_the_estimate_up(context):

@@ -69,6 +69,9 @@ class Graph:
         for node in self.nodes:
             self.executor.remove_node(node)
             node.destroy_node()
+        # Without this the events executor keeps the nodes alive in DDS (another rig on the
+        # domain for a later bringup's one-rig check).
+        self.executor.shutdown()
 
 
 @pytest.fixture
