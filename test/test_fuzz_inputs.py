@@ -1,5 +1,5 @@
 """Fuzz of every subscribed topic of the node processes: sensor_publisher, etfe_estimator,
-the recorder and adl_controller (real-time mode, each in a namespace of its own so that
+the recorder, adl_controller and plant_sim (real-time mode, each in a namespace of its own so that
 none feeds another), sent stamps 0, negative, at the end of the stamp range, far past and
 future, NaN and inf values, wrong names and frame ids, unreadable bytes, bursts at 10 kHz
 and a second publisher on every topic.
@@ -49,6 +49,7 @@ NODES = {
     contract.ESTIMATOR: ('fuzz_estimator', (contract.MEASUREMENT, contract.STATUS)),
     contract.RECORDER: ('fuzz_recorder', contract.RECORDED),
     contract.CONTROLLER: ('fuzz_controller', (contract.MEASUREMENT, contract.ESTIMATE)),
+    contract.PLANT: ('fuzz_plant', (contract.TORQUE_PLAN,)),
 }
 YEAR_NS = 365 * 86400 * NS
 RNG = np.random.default_rng(11)
@@ -314,6 +315,11 @@ def expected(out) -> dict:
             checks[contract.RECORDER].append((f'{key} > 0',
                                               lambda v, key=key: (v.get(key) or 0) > 0))
     checks[contract.RECORDER].append(('bad_status > 0', lambda v: v.get('bad_status', 0) > 0))
+    # Nobody armed the driver: every plan refused (off its sample grid, unreadable, or not
+    # armed), none executed.
+    checks[contract.PLANT].append((
+        'plan: refused > 0, revisions 0',
+        lambda v: v['plan']['refused'] > 0 and v['plan']['revisions'] == 0))
     return checks
 
 

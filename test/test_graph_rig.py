@@ -80,7 +80,7 @@ def test_second_bringup_is_refused_by_name_and_the_first_finishes(monkeypatch, t
     assert status == 0
     assert summary['flags'] == ref['flags']
     assert summary['switch_times_s'] == pytest.approx(ref['switch_times_s'], abs=1e-12)
-    assert (logs / 'adl_controller.log').read_text().count('maneuver started') == 1
+    assert (logs / 'adl_controller.log').read_text().count('driver armed (') == 1
     assert node_pids(DOMAIN_ID) == []
 
 
