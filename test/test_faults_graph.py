@@ -57,7 +57,7 @@ def test_dead_estimator_falls_back_on_time(rows):
 
 def test_late_estimate_is_flagged(rows):
     row = rows['estimate_late']
-    assert row['state'] == 'done' and row['detected'], row
+    assert row['state'] == 'done' and row['detected'], _brief(row)
     # Later than its t2: re-timed at once (estimate_late) or, past the fallback's deadline,
     # the fallback first and the estimate for what is still to come (both defined).
     assert {'estimate_late', 'estimate_after_commit'} & set(row['flags'])
@@ -65,7 +65,7 @@ def test_late_estimate_is_flagged(rows):
 
 def test_nan_and_spikes_never_reach_a_command(rows):
     row, base = rows['bad_values'], rows['baseline_lockstep']
-    assert row['state'] == 'done' and row['detected'], row
+    assert row['state'] == 'done' and row['detected'], _brief(row)
     assert row['finite_commands']
     injected = row['reported']['plant_injected']
     rejected = row['reported']['sensor_rejected']
@@ -78,7 +78,7 @@ def test_nan_and_spikes_never_reach_a_command(rows):
 
 def test_frozen_gauge_is_detected(rows):
     row = rows['frozen_gauge']
-    assert row['state'] == 'done' and row['detected'], row
+    assert row['state'] == 'done' and row['detected'], _brief(row)
     assert row['reported']['sensor_frozen']['samples'] >= 250
 
 
@@ -93,6 +93,12 @@ def test_bad_input_is_refused_by_name_and_leaves_no_process(name, tmp_path):
     assert row['detected'], row
 
 
+def _brief(row) -> dict:
+    """What tells why a run went wrong (pytest shortens a whole row)."""
+    return {k: row.get(k) for k in ('state', 'reason', 'bringup_error', 'flags', 'detected',
+                                    'killed_ns', 'samples', 'plan')}
+
+
 def test_a_killed_controller_leaves_a_plan_that_finishes_the_slew(tmp_path):
     # Real time, the controller killed in the hold: the driver goes on with the last plan it
     # has, which is complete. Asserted on the recorded ground truth: the torque is zero at
@@ -100,7 +106,7 @@ def test_a_killed_controller_leaves_a_plan_that_finishes_the_slew(tmp_path):
     from adl_slew.recording.mcap_files import read_recording
 
     row = faults.run_fault(BY_NAME['controller_dead'], tmp_path)
-    assert row['detected'] and row['killed_ns'] is not None, row
+    assert row['detected'] and row['killed_ns'] is not None, _brief(row)
     truth = read_recording(tmp_path / 'controller_dead.mcap').ground_truth
     late = truth['stamp_ns'] >= row['killed_ns']
     # Whether the plan still had torque left at the kill depends on how far the (loaded)
@@ -113,6 +119,6 @@ def test_a_killed_controller_leaves_a_plan_that_finishes_the_slew(tmp_path):
 
 def test_sensor_loss_in_real_time_is_detected_and_never_crashes(tmp_path):
     row = faults.run_fault(BY_NAME['sensor_loss'], tmp_path)
-    assert row['state'] == 'done' and row['detected'], row
+    assert row['state'] == 'done' and row['detected'], _brief(row)
     assert 'measurements_missing' in row['flags'] and row['finite_commands']
     assert row['inputs']['missing'] > 0

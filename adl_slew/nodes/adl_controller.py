@@ -78,9 +78,12 @@ from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_paramete
 
 NAN_ARRAY = np.array([np.nan])
 #: Real-time mode: the plan starts after a measurement at most this old [s], waiting for one
-#: at most START_TIMEOUT_S [s] (then on the next one; none at all by then: aborted).
+#: at most START_FRESH_S [s] (then on the next one); no measurement at all within
+#: START_TIMEOUT_S of the arming aborts the maneuver (it would start whenever one came). On
+#: a machine running two test suites beside the graph the sensor chain lagged 1-3 s.
 START_MAX_LAG_S = 0.010
-START_TIMEOUT_S = 2.0
+START_FRESH_S = 2.0
+START_TIMEOUT_S = 10.0
 #: While running, the status is checked for a change every this many samples (and at every
 #: revision): building its key costs more than the rest of a sample's work.
 STATUS_CHECK_SAMPLES = 10
@@ -88,7 +91,7 @@ STATUS_CHECK_SAMPLES = 10
 #: aborts the maneuver [samples].
 MAX_FILL_SAMPLES = 100
 #: The driver must answer driver/arm within this long [s].
-ARM_TIMEOUT_S = 2.0
+ARM_TIMEOUT_S = 10.0
 #: States in which a maneuver is under way (``arming`` comes before them; ``done``,
 #: ``aborted`` and ``refused`` end one, ``idle`` is before the first).
 ACTIVE = ('starting', 'running', 'waiting_for_estimate')
@@ -233,7 +236,9 @@ class AdlControllerNode(TestbedNode):
         else:
             self.state = 'starting'
             run.min_stamp = int(armed.get('next_sample_stamp_ns') or 0)
-            run.wait_until = STEADY.now().nanoseconds + int(START_TIMEOUT_S * 1e9)
+            now = STEADY.now().nanoseconds
+            run.wait_until = now + int(START_FRESH_S * 1e9)
+            run.start_deadline = now + int(START_TIMEOUT_S * 1e9)
             self._publish_status()
 
     def _give_up(self, state: str, reason: str, stop: bool = True) -> None:
@@ -404,16 +409,17 @@ class AdlControllerNode(TestbedNode):
 
     def _check_wait(self) -> None:
         run = self.run
+        if (self.state == 'starting' and not run.seen_after_arm
+                and STEADY.now().nanoseconds >= run.start_deadline):
+            self._give_up('aborted', f'no measurement within {START_TIMEOUT_S:g} s of the '
+                          'arming: the maneuver is not started (is the sensor chain '
+                          'running?); it would start late, whenever one came')
+            return
         if run is None or STEADY.now().nanoseconds < run.wait_until:
             return
         if self.state == 'arming':
             self._give_up('refused', f'the driver did not answer driver/arm within '
                           f'{ARM_TIMEOUT_S:g} s')
-            return
-        if self.state == 'starting' and not run.seen_after_arm:
-            self._give_up('aborted', f'no measurement within {START_TIMEOUT_S:g} s of the '
-                          'arming: the maneuver is not started (is the sensor chain '
-                          'running?); it would start late, whenever one came')
             return
         if self.state != 'waiting_for_estimate':
             return
@@ -588,6 +594,7 @@ class _Run(PlanningSession):
         self.angle_start_rad = 0.0
         self.min_stamp = 0
         self.seen_after_arm = 0
+        self.start_deadline = 0
         self.bad_messages = 0
 
     def inputs(self) -> dict:

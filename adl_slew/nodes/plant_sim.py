@@ -81,7 +81,7 @@ class PlantSim(TestbedNode):
                         'Lockstep mode: /clock is published every this long of '
                         'simulation time, rounded to whole samples (at least one) [s]',
                         0.0, 1.0),
-        range_parameter('arm_timeout_s', 5.0,
+        range_parameter('arm_timeout_s', 15.0,
                         'An arming that has had no plan for this long (steady clock) ends '
                         '(expired) [s]', 0.0, 60.0, low_open=True),
         bool_parameter('settle_on_arm', True,
