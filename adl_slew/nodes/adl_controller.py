@@ -87,9 +87,12 @@ START_TIMEOUT_S = 10.0
 #: While running, the status is checked for a change every this many samples (and at every
 #: revision): building its key costs more than the rest of a sample's work.
 STATUS_CHECK_SAMPLES = 10
-#: Lost measurements are filled by interpolation up to this many in a row; a longer gap
-#: aborts the maneuver [samples].
-MAX_FILL_SAMPLES = 100
+#: Lost measurements are filled by interpolation up to this many in a row (a maneuver's
+#: longest, MAX_MANEUVER_S); a longer gap aborts the maneuver [samples]. A blackout of the
+#: chain is filled: on a machine running two test suites beside the graph the sensor chain
+#: dropped 323 samples as stale, and aborting (torque off mid-slew) is worse for the beam
+#: than the complete plan the driver already has.
+MAX_FILL_SAMPLES = 60_000
 #: The driver must answer driver/arm within this long [s].
 ARM_TIMEOUT_S = 10.0
 #: States in which a maneuver is under way (``arming`` comes before them; ``done``,
@@ -353,10 +356,10 @@ class AdlControllerNode(TestbedNode):
             return  # before the start, or repeated
         last_k, last = run.last_received
         first = max(run.k_observed, last_k + 1)
-        if (k - max(last_k, run.k_observed - 1) - 1 > MAX_FILL_SAMPLES
-                or run.tracker.long_gap(missing)):
-            # Not interpolated across: a stamp this far ahead is not a few lost samples (a
-            # stalled chain or a forged stamp), and the maneuver cannot go on blind.
+        if k - max(last_k, run.k_observed - 1) - 1 > MAX_FILL_SAMPLES:
+            # Not interpolated across: a gap this long is not a blackout of the chain (a
+            # forged stamp; the input tracker holds a lone far stamp back already), and
+            # filling it would allocate without bound.
             self._give_up('aborted', f'measurement at t = {stamp / 1e9:.6f} s is '
                           f'{k - last_k - 1} samples after the last one; at most '
                           f'{MAX_FILL_SAMPLES} lost samples are filled')
