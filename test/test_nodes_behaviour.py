@@ -521,3 +521,29 @@ def _quiet(graph, value, quiet_s=1.0, timeout_s=120.0):
         now = value()
         if now != last:
             last, since = now, time.monotonic()
+
+
+def test_a_late_status_of_an_earlier_maneuver_does_not_restart_the_estimator(graph):
+    """The controller's status and the measurements are separate topics, delivered in no
+    order with each other: an 'idle' stamped before the maneuver's sample 0 that arrives after
+    the maneuver began (a replay, a loaded machine) is counted as stale and changes nothing
+    (the estimator once published its t* estimate twice after one); a 'done' stamped after
+    sample 0 ends the maneuver."""
+    estimator = graph.add(EtfeEstimator)
+    ms = 1_000_000
+    t0 = time.time_ns()
+    for k in range(50):
+        estimator._on_measurement(contract.joint_state_values_cdr(
+            t0 + k * ms, 0.0, 0.0, 1e-5 * k, CFG.plant.max_torque_n_m))
+    assert estimator.start_ns == t0 and len(estimator.moment) == 50
+
+    def status(stamp_ns, state):
+        estimator._on_status(conversions.diagnostic_array(stamp_ns, 'adl_controller',
+                                                          {'state': state}))
+
+    for state in ('idle', 'done', 'aborted', 'refused'):
+        status(t0 - ms, state)
+    assert estimator.start_ns == t0 and len(estimator.moment) == 50
+    assert estimator.node_status['stale_status'] == 4
+    status(t0 + 60 * ms, 'done')
+    assert estimator.start_ns is None and estimator.node_status['stale_status'] == 4

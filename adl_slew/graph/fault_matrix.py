@@ -63,7 +63,10 @@ class Fault:
         ``{node: {parameter: value}}`` for an extra parameter file.
     kill : tuple or None
         (node, phase or None for at readiness, seconds to run on after the kill or None to
-        let the maneuver finish).
+        let the maneuver finish). With the controller killed, the run stops earlier, once
+        the driver has ended its arming (the last plan executed to its end, or a stop, trip
+        or expiry) and the recorder holds :data:`SAMPLES_AFTER_END` ground-truth samples past
+        it: a final state, whatever the load; the seconds are then only a safety bound.
     argv : list or None
         A bad-input ``adl-slew bringup`` command line instead of a run.
     expect : str
@@ -79,6 +82,10 @@ class Fault:
     expect: str = ''
     no_disk: bool = False
 
+
+#: Ground-truth samples the recorder must hold past the driver's end of the arming before a
+#: killed-controller run stops (the evaluation reads the last 100 of them).
+SAMPLES_AFTER_END = 300
 
 _SENSOR_LOSS = {'plant_sim': {'fault_drop_ratio': 0.05, 'fault_seed': 11},
                 'sensor_publisher': {'fault_drop_ratio': 0.05, 'fault_seed': 12}}
@@ -100,7 +107,7 @@ FAULTS = (
     Fault('estimate_late_realtime', '2. estimator publishes 50 ms late (real time)',
           'realtime', params={'etfe_estimator': {'fault_publish_delay_s': 0.05}}),
     Fault('controller_dead', '3. controller killed in the hold phase (real time)', 'realtime',
-          kill=('adl_controller', 'hold', 5.0)),
+          kill=('adl_controller', 'hold', 60.0)),
     Fault('sensor_loss', '4. 5 % loss on daq/raw and 5 % on sensors/joint_states (real time)',
           'realtime', params=_SENSOR_LOSS),
     Fault('bad_values', '5. NaN and spikes: 1 % each on daq/raw, 0.5 % each on '
@@ -159,8 +166,9 @@ class _Hooks:
         if kill and kill[1] is not None and self.killed_ns is None \
                 and monitor.status.get('phase') == kill[1]:
             self._kill(processes)
-        if kill and kill[2] is not None and self.killed_monotonic is not None \
-                and time.monotonic() > self.killed_monotonic + kill[2]:
+        if kill and kill[2] is not None and self.killed_monotonic is not None and (
+                time.monotonic() > self.killed_monotonic + kill[2]
+                or (kill[0] == 'adl_controller' and _driver_done_and_recorded(monitor))):
             raise _Stop()
 
     def may_exit(self, name: str) -> bool:
@@ -178,6 +186,17 @@ class _Hooks:
                 proc.signal_group(signal.SIGKILL)
         self.killed_ns = time.time_ns()
         self.killed_monotonic = time.monotonic()
+
+
+def _driver_done_and_recorded(monitor) -> bool:
+    """Whether the driver has ended its arming and the recorder holds
+    :data:`SAMPLES_AFTER_END` ground-truth samples past that end (counts, not times)."""
+    plant = monitor.diagnostics.get('plant_sim', {})
+    end = plant.get('arming_ended_sample')
+    recorded = monitor.diagnostics.get('recorder', {}).get('count ground_truth/joint_states')
+    # The recorder counts from its own start, never before the driver's first sample, so
+    # its count reaching the driver's sample index means it has recorded at least that far.
+    return end is not None and recorded is not None and recorded >= end + SAMPLES_AFTER_END
 
 
 def _params_file(fault: Fault, folder: Path) -> list:

@@ -20,9 +20,12 @@ maneuver done (``controller/status``). A maneuver also ends when the torque has 
 ``maneuver.residual_window_s``; the next non-zero torque starts the next one.
 
 Bad input (counted in ``diagnostics``): a message that cannot be read (or a controller
-status that is not one) is ignored; measurements are checked as by ``sensor_publisher``
-(stale, from the future, older or repeated, rate mismatch, gaps, stamps on another clock;
-non-finite moments and spikes are replaced by the last accepted value); a gap in the moment
+status that is not one) is ignored; so is a status that ends a maneuver (idle, done,
+aborted, refused) stamped before the sample 0 of the one under way (``stale_status``: the
+status and the measurements are separate topics, in no order with each other); measurements
+are checked as by ``sensor_publisher`` (stale, from the future, older or repeated, rate
+mismatch, gaps, stamps on another clock; non-finite moments and spikes are replaced by the
+last accepted value); a gap in the moment
 or torque buffer is filled, by linear interpolation between its neighbours (moment) or by
 holding the last torque, so that the windows stay on the sample grid. A gap longer than
 ``max_gap_s`` is not filled: the maneuver under way is given up (``maneuvers_given_up``),
@@ -73,7 +76,7 @@ class EtfeEstimator(TestbedNode):
         modal_model(self.cfg.plant)  # computed once now rather than at the first t*
         self.node_status = {'sample_rate_hz': self.cfg.maneuver.sample_rate_hz,
                             'input torque_non_finite': 0, 'bad_messages': 0,
-                            'maneuvers_given_up': 0}
+                            'maneuvers_given_up': 0, 'stale_status': 0}
         self._jumps = watch_time_jumps(self, self.node_status)
         self._estimate_pub = self.contract_publisher(contract.ESTIMATE, DiagnosticArray)
         self._diagnostics_pub = self.contract_publisher(contract.ESTIMATE_DIAGNOSTICS,
@@ -119,6 +122,14 @@ class EtfeEstimator(TestbedNode):
             self._bad_message(f'bad controller status ignored: {exc}')
             return
         state = values.get('state')
+        stamp = msg.header.stamp.sec * contract.NS_PER_S + msg.header.stamp.nanosec
+        if state in ('done', 'idle', 'aborted', 'refused') and self.start_ns is not None \
+                and stamp < self.start_ns:
+            # Sent before this maneuver's sample 0, so about an earlier one: the status and
+            # the measurements are separate topics, delivered in no order with each other
+            # (a replay, a loaded machine), and a late 'idle' must not restart the maneuver.
+            self.node_status['stale_status'] += 1
+            return
         if state in ('done', 'idle', 'aborted', 'refused'):
             # The maneuver is over (an aborted one too, whose torque may not have been zero
             # for a residual window before the next starts).

@@ -217,6 +217,7 @@ class PlantSim(TestbedNode):
             self.hard_limit = {'sample': sample.k, 'reason': broken}
             self.node_status['hard_limit'] = self.hard_limit
             self.gate.end('hard_limit')
+            self._ended_at(self.k)
             self.log.error(f'hard limit at sample {sample.k}: {broken}; torque off')
             self._publish_state()
         elif self._plan_end is not None and self.k >= self._plan_end:
@@ -224,7 +225,13 @@ class PlantSim(TestbedNode):
             # driver, and nothing more is taken under this arming.
             self.plans.plan = None
             self.gate.end('completed')
+            self._ended_at(self.k)
             self._publish_state()
+
+    def _ended_at(self, k: int) -> None:
+        """Report an arming's end in the diagnostics: the counts and the driver's sample."""
+        self.node_status['driver'] = dict(self.gate.counts)
+        self.node_status['arming_ended_sample'] = k
 
     # ------------------------------------------------------------------ plans
     def _next_sample(self) -> int:
@@ -300,6 +307,7 @@ class PlantSim(TestbedNode):
                  'limits': dataclasses.asdict(self.limits)}
         response.success, response.message = True, json.dumps(reply)
         self.node_status['driver'] = dict(self.gate.counts)
+        self.node_status.pop('arming_ended_sample', None)
         self._publish_state()
         self.log.info(f'armed ({arming_id}) from sample {next_sample}')
         return response
@@ -333,7 +341,7 @@ class PlantSim(TestbedNode):
         self.tape.revised(next_sample)
         self.gate.end('stopped')
         self.node_status['plan'] = dict(self.plans.counts)
-        self.node_status['driver'] = dict(self.gate.counts)
+        self._ended_at(next_sample)
         self._publish_state()
         response.success = True
         response.message = (f'torque zeroed from sample {next_sample} on; plan dropped; '
@@ -343,7 +351,7 @@ class PlantSim(TestbedNode):
 
     def _check_expiry(self) -> None:
         if self.gate.expire(STEADY.now().nanoseconds / contract.NS_PER_S):
-            self.node_status['driver'] = dict(self.gate.counts)
+            self._ended_at(self.k)
             self.log.warning('arming expired: no plan within '
                              f'{self.own("arm_timeout_s"):g} s')
             self._publish_state()
