@@ -1,7 +1,9 @@
 """Each executable, given a bad parameter, logs the core's message naming it and exits with
 status 2 (as ``adl-slew`` does for bad input)."""
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -39,3 +41,60 @@ def test_lockstep_controller_needs_simulation_time(tmp_path):
     done = subprocess.run(cmd, env=ros_environment(domain_id=DOMAIN_ID), cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and 'use_sim_time' in done.stderr, done.stderr
+
+
+def _started(name: str, tmp_path):
+    """A node process that has joined the graph (its signal handlers are in place by then)."""
+    import rclpy
+
+    from adl_slew.graph.bringup import NodeProcess
+
+    proc = NodeProcess(name, [sys.executable, '-m', f'adl_slew.nodes.{name}', '--ros-args',
+                              '--params-file', str(CONFIG), '-p', 'mode:=realtime'],
+                       tmp_path / f'{name}.log')
+    proc.start(ros_environment(domain_id=DOMAIN_ID))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID)
+    probe = rclpy.create_node('signal_probe', context=context)
+    try:
+        deadline = time.monotonic() + 60.0
+        while name not in probe.get_node_names():
+            assert proc.exit_code() is None and time.monotonic() < deadline, proc.log_tail()
+            time.sleep(0.1)
+    finally:
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return proc
+
+
+def _exit_code(proc, timeout_s: float = 60.0):
+    deadline = time.monotonic() + timeout_s
+    while proc.exit_code() is None:
+        assert time.monotonic() < deadline, proc.log_tail()
+        time.sleep(0.05)
+    return proc.exit_code()
+
+
+def test_sigint_then_sigterm_is_a_clean_stop(tmp_path):
+    """What ``adl-slew bringup`` and ``ros2 launch`` send (SIGINT, then SIGTERM after a
+    deadline) ends a node with exit code 0 whenever the SIGTERM comes: the handlers stay
+    installed through the shutdown and the interpreter's teardown (a SIGTERM during a slow
+    teardown on a loaded machine once killed a cleanly exiting node, code -15)."""
+    proc = _started('plant_sim', tmp_path)
+    proc.signal_group(signal.SIGINT)
+    time.sleep(0.2)
+    proc.signal_group(signal.SIGTERM)
+    assert _exit_code(proc) == 0, proc.log_tail()
+
+
+def test_the_third_stop_signal_is_obeyed_at_once():
+    from adl_slew.nodes.base import SIGNALS_TO_FORCE, StopSignals
+
+    forced = []
+    stop = StopSignals(force=forced.append)
+    assert not stop
+    stop(signal.SIGINT)
+    stop(signal.SIGTERM)
+    assert stop and forced == [] and SIGNALS_TO_FORCE == 3
+    stop(signal.SIGINT)
+    assert forced == [signal.SIGINT]

@@ -612,6 +612,37 @@ class TestbedNode(Node):
                 message='running'))
 
 
+#: The signal (SIGINT or SIGTERM) that ends a node at once instead of asking it to stop.
+SIGNALS_TO_FORCE = 3
+
+
+def _die_of(signum: int) -> None:
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM as a request to stop: true once one came; the
+    :data:`SIGNALS_TO_FORCE`-th is obeyed at once (``force(signum)``: die of it)."""
+
+    def __init__(self, force: Callable[[int], None] = _die_of):
+        self.received: list = []
+        self._force = force
+
+    def install(self) -> None:
+        """Handle SIGINT and SIGTERM with this object (until the process ends)."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self)
+
+    def __call__(self, signum: int, frame=None) -> None:
+        self.received.append(signum)
+        if len(self.received) >= SIGNALS_TO_FORCE:
+            self._force(signum)
+
+    def __bool__(self) -> bool:
+        return bool(self.received)
+
+
 def run(node_class: type, args=None) -> int:
     """Jazzy ``main``: init, build the node, spin, shut down; 2 if a parameter is bad.
 
@@ -624,12 +655,16 @@ def run(node_class: type, args=None) -> int:
     ``KeyboardInterrupt``, at whatever bytecode the main thread is at: when that was inside
     the ``finally`` block, it cut ``destroy_node`` short (the recorder's file lost its last
     chunk and its summary) and the process died of SIGINT.
+
+    The handlers stay until the process ends: the shutdown and the interpreter's teardown
+    after it (DDS participants, threads) took over 10 s on a loaded machine, and a SIGTERM
+    sent then (``adl-slew bringup`` escalates after 10 s) killed a node that was exiting
+    cleanly (exit code -15, reported as a failure). A third signal is obeyed at once.
     """
     from rclpy.signals import SignalHandlerOptions
 
-    stop: list = []
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopSignals()
+    stop.install()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     logger = rclpy.logging.get_logger(getattr(node_class, 'node_name', node_class.__name__))
     try:
@@ -662,8 +697,6 @@ def run(node_class: type, args=None) -> int:
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return code
 
 
