@@ -496,3 +496,31 @@ def test_adl_without_mode2_shaping_has_no_pulse():
     assert levels.size == 7  # eq (5): 1, 0, A3, 0, -A3, 0, -1
     assert torque.sum() == pytest.approx(0.0, abs=1e-12)
     assert_first_mode_cancelled(torque, OMEGA_1)
+
+
+@pytest.mark.parametrize('ei_scale', [1.0, 1.4])
+def test_adl_refined_hold_cancels_the_first_mode_of_the_executed_first_half(ei_scale):
+    """The refinement re-times t3 and A3 for the steps really executed; the hold's split may
+    begin before the second halves of the first-coast pulse's split edges, so the re-timed
+    t3 is never held back (it was in 7 of these 20 runs at EI x1.0 and 8 at x1.4, leaving up
+    to 5.6 % / 7.7 % of the hold as first-mode vibration). The first-half steps then leave no
+    first-mode residual at the controller's omega_1 beyond grid rounding, and the torque stays
+    within the motor's limit."""
+    from adl_slew.core import dl
+
+    cfg = load_config()
+    torque = cfg.plant.max_torque_n_m
+    dt = cfg.maneuver.dt_s
+    worst = 0.0
+    for seed in range(20):
+        r = simulate(cfg, 'adl', plant=cfg.plant.with_changes(ei_scale=ei_scale), seed=seed)
+        assert np.abs(r.torque_n_m).max() <= torque * (1.0 + 1e-12)
+        st = r.status
+        assert 'estimate_refined' in st.flags
+        # Everything before the (split) t4 switch: t1, t2, the pulse, the hold.
+        k4 = int(round(st.switch_times_s[3] / dt))
+        steps = np.diff(np.concatenate([[0.0], r.torque_n_m[:k4 - 40] / torque]))
+        z = dl.mode_phasor(st.omega_1_rad_s,
+                           [(k * dt, steps[k]) for k in np.flatnonzero(steps)])
+        worst = max(worst, abs(z) / st.a3_ratio)
+    assert worst < 0.01, worst

@@ -403,7 +403,7 @@ class AdlController:
         if k3 is None or k3 - h <= earliest or omega * k2 * self.dt_s >= math.pi:
             return
         a3, k3_new = self._hold(omega, self.coast_steps)
-        k3_new = max(self.coast_steps[-1][0] + h + 1, k3_new)
+        k3_new = max(self._pulse_end(self.coast_steps) + h + 1, k3_new)
         if k3_new - h <= earliest:
             return
         # Replace the pending hold switch (the last one added) by the re-timed one.
@@ -433,7 +433,7 @@ class AdlController:
             k2 = self.sample + self.lead
         self.coast_steps = self._co_design(omega, k2, min(2.0 * dl_ratio, 1.0), late)
         a3, k3 = self._hold(omega, self.coast_steps)
-        k3 = max(self.coast_steps[-1][0] + self.half_split_samples + 1, k3)
+        k3 = max(self._pulse_end(self.coast_steps) + self.half_split_samples + 1, k3)
         self.omega = self.omega_second = omega
         self.dl_ratio = 0.5 * a3
         self.a3 = a3
@@ -454,11 +454,13 @@ class AdlController:
         split at the mode-3 ZV spacing (model ratios omega_r / omega_1). The mode-2 vibration
         left by t1 and t2 is cancelled in the first coast by a full-torque pulse
         (:func:`~adl_slew.core.dl.cancelling_pulse`) that must end before the split t3
-        starts; cancelling it there, a fraction of a second after it arose, keeps the
-        cancellation insensitive to the error of omega_2. The pulse moves the first mode, so
-        t2 is re-chosen on the grid near ``k2`` (at ``k2`` when ``late``) for the hold
-        closest to ``a3_target``; the hold is then exact (:meth:`_hold`). Without a fitting
-        pulse the plan is a sharp t2 at ``k2``. The second coast mirrors all of it.
+        starts (:meth:`_pulse_end`: the second halves of its split edges may fall after it,
+        the torque staying within +/- T_max); cancelling it there, a fraction of a second
+        after it arose, keeps the cancellation insensitive to the error of omega_2. The
+        pulse moves the first mode, so t2 is re-chosen on the grid near ``k2`` (at ``k2``
+        when ``late``) for the hold closest to ``a3_target``; the hold is then exact
+        (:meth:`_hold`). Without a fitting pulse the plan is a sharp t2 at ``k2``. The second
+        coast mirrors all of it.
 
         Returns the steps (sample, step in units of T_max), t2 first.
         """
@@ -488,12 +490,28 @@ class AdlController:
                 kb, kc = (int(round(t / dt)) for t in span)
                 steps = t2_steps + self._split_3(kb, level) + self._split_3(kc, -level)
                 a3, k3 = self._hold(omega, steps, flag=False)
-                if k3 - self.half_split_samples <= steps[-1][0]:
+                if k3 - self.half_split_samples <= self._pulse_end(steps):
                     continue
                 miss = abs(a3 - a3_target)
                 if (late or miss <= omega * dt) and (best is None or miss < best[0]):
                     best = (miss, steps)
         return plain if best is None else best[1]
+
+    def _pulse_end(self, steps: list[tuple[int, float]]) -> int:
+        """The last sample the hold's first half step must come after: the end of the
+        first-coast pulse itself (its sharp edge, the first half of the mode-3 split), or
+        t2 when there is no pulse.
+
+        The second halves of the pulse's split edges may then fall inside the hold's split:
+        the torque is a sum of steps, and there it is at most half a pulse level (+/- T/2)
+        plus half the hold (A3 T / 2), within +/- T_max. Waiting for those second halves
+        as well (2 x the mode-3 half split later, 26 samples for Table 1) left no pulse for
+        the holds of the stiffer plants, whose mode 2 then went uncancelled: the residual
+        reached 8.8 % at EI x1.4 (3.2 % with this rule, 8 seeds).
+        """
+        if len(steps) <= 2:
+            return steps[-1][0]
+        return steps[-1][0] - 2 * self.half_split_3_samples
 
     def _k2_for(self, omega: float, dl_ratio: float) -> int:
         """Sample of t2 for a DL (eq 8a, with the t3 split); sets the split for omega."""
