@@ -7,7 +7,13 @@ Layers, bottom up (a module may import its own layer and those below, never abov
 circle.
 """
 import ast
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / 'adl_slew'
 LAYERS = {'core': 0, 'contract': 1, 'command': 1, 'recording': 2, 'nodes': 3, 'graph': 4,
@@ -107,3 +113,35 @@ def test_the_reader_sees_the_imports_it_must():
     assert 'adl_slew.core.params' in graph['adl_slew.core.plant']
     assert 'adl_slew.contract' in graph['adl_slew.nodes.plant_sim']
     assert 'adl_slew.core.maneuver' in graph['adl_slew.core.simulate']
+
+
+#: Modules every process of the package imports (each node, each ``adl-slew`` command, each
+#: sweep worker): scipy costs 0.5-1 s to import, more than a maneuver, so they must not.
+STARTUP_MODULES = ('adl_slew.contract', 'adl_slew.tools.cli', 'adl_slew.core.simulate',
+                   'adl_slew.tools.sweep', 'adl_slew.tools.backends')
+NODE_MODULES = ('adl_slew.nodes.plant_sim', 'adl_slew.nodes.sensor_publisher',
+                'adl_slew.nodes.etfe_estimator', 'adl_slew.nodes.adl_controller',
+                'adl_slew.nodes.recorder')
+
+
+def _imported_scipy(modules) -> list:
+    """scipy modules in sys.modules of a fresh interpreter after importing ``modules``."""
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join([str(PACKAGE.parent)]
+                                        + [p for p in [env.get('PYTHONPATH')] if p])
+    code = ('import importlib, json, sys\n'
+            f'for name in {list(modules)!r}:\n'
+            '    importlib.import_module(name)\n'
+            'print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] == "scipy")))\n')
+    done = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                          text=True, timeout=120, check=True)
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def test_start_up_imports_no_scipy():
+    assert _imported_scipy(STARTUP_MODULES) == []
+
+
+def test_nodes_import_no_scipy():
+    pytest.importorskip('rclpy')
+    assert _imported_scipy(NODE_MODULES) == []

@@ -61,8 +61,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
+from .numerics import minimize_bounded
 from .params import EstimatorParams, check_choice, check_range
 from .plant import ModalModel
 
@@ -457,9 +457,8 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
 
     bracket = (grid[max(best - 1, 0)], grid[min(best + 1, n_grid - 1)])
     xatol = _REFINE_XTOL_RATIO * structure.omega_1_rad_s
-    result = minimize_scalar(cost, bounds=bracket, method='bounded',
-                             options={'xatol': xatol})
-    omega_1 = float(result.x) if result.fun <= cost_grid[best] else float(grid[best])
+    x_min, cost_min = minimize_bounded(cost, *bracket, xatol=xatol)
+    omega_1 = float(x_min) if cost_min <= cost_grid[best] else float(grid[best])
     z, dz = _response(np.array([omega_1]), steps, window.dt_s, structure, derivative=True)
     gain = float(_profile(z, moment, weight, gain_0)[0][0])
     residual = moment - gain * z[0]

@@ -52,11 +52,11 @@ instead: every entry is bounded by one and the change of basis has a non-zero de
 become nearly equal, so below ``_S_SWITCH`` the Krylov-Duncan functions S, T, U, V (values
 1, z, z^2/2, z^3/6 to leading order, summed as power series) are used.  Each row is divided
 by its largest entry (a positive factor, which keeps the sign of the determinant).  Roots are
-bracketed by sign changes on a fine grid in s within one basis and refined with brentq;
-each root is accepted only if the smallest singular value of the normalised matrix is ~0,
-which rejects a sign change that is not a root.  The rigid mode (s = 0) is never bracketed
-because the grid starts at ``_S_MIN``; this misses a first mode only for a tip mass above
-~1e12 beam masses (s_1 ~ (3 rho l / m_t)^(1/4) < ``_S_MIN``).
+bracketed by sign changes on a fine grid in s within one basis and refined by Brent's method
+(``numerics.find_root``); each root is accepted only if the smallest singular value of the
+normalised matrix is ~0, which rejects a sign change that is not a root.  The rigid mode
+(s = 0) is never bracketed because the grid starts at ``_S_MIN``; this misses a first mode
+only for a tip mass above ~1e12 beam masses (s_1 ~ (3 rho l / m_t)^(1/4) < ``_S_MIN``).
 """
 from __future__ import annotations
 
@@ -64,8 +64,8 @@ import math
 from numbers import Integral
 
 import numpy as np
-from scipy.optimize import brentq
 
+from adl_slew.core.numerics import find_root
 from adl_slew.core.params import PlantParams
 
 _S_MIN = 1e-3
@@ -152,8 +152,8 @@ def _roots_in(grid: np.ndarray, plant: PlantParams, clamped: bool, krylov: bool
     values = det(grid)
     candidates = list(grid[values == 0.0])
     for i in np.flatnonzero(values[:-1] * values[1:] < 0.0):
-        candidates.append(brentq(lambda x: det(x)[0], grid[i], grid[i + 1], xtol=1e-15,
-                                 rtol=4.0 * np.finfo(float).eps))
+        candidates.append(find_root(lambda x: det(x)[0], grid[i], grid[i + 1], xtol=1e-15,
+                                    rtol=4.0 * np.finfo(float).eps))
     roots = []
     for root in sorted(candidates):
         sigma = np.linalg.svd(_frequency_matrices(np.array([root]), plant, clamped, krylov),

@@ -20,9 +20,8 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import eigh
-from scipy.optimize import brentq
 
+from .numerics import eigh_generalized, find_root
 from .params import PlantParams
 
 _QUAD_POINTS = 600
@@ -110,7 +109,8 @@ def _clamped_roots(n: int, mu: float, j: float) -> np.ndarray:
     values = np.array([_clamped_det(u, mu, j) for u in grid])
     for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:]):
         if fa == 0.0 or fa * fb < 0.0:
-            roots.append(brentq(_clamped_det, a, b, args=(mu, j), xtol=1e-14, rtol=1e-15))
+            roots.append(find_root(lambda u: _clamped_det(u, mu, j), a, b, xtol=1e-14,
+                                   rtol=1e-15))
             if len(roots) == n:
                 break
     if len(roots) < n:
@@ -192,8 +192,13 @@ def modal_model(plant: PlantParams) -> ModalModel:
         stiff[i + 1, i + 1] = clamped_omega[i] ** 2
         # Root moment on the beam, positive when the hub drives it towards +theta: -EI eta''.
         moment_row[i + 1] = -ei * (curv0 / ell ** 2) / norm
-    eigval, vectors = eigh(stiff, mass)
-    eigval[0] = 0.0  # the rigid mode; eigh returns round-off around zero
+    eigval, vectors = eigh_generalized(stiff, mass)
+    # The rigid mode: K e_0 = 0, so its eigenvalue is 0 and its vector the hub rotation
+    # e_0 / sqrt(M_00) exactly (the solver returns both to round-off: a rigid rotation
+    # would bend the root by ~1e-15 N m).
+    eigval[0] = 0.0
+    vectors[:, 0] = 0.0
+    vectors[0, 0] = 1.0 / np.sqrt(mass[0, 0])
     omega = np.sqrt(np.clip(eigval, 0.0, None))
     signs = np.where(vectors[0] < 0.0, -1.0, 1.0)  # make each mode's hub gain positive
     vectors = vectors * signs
