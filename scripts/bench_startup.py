@@ -43,7 +43,9 @@ def timed(argv: list, env: dict) -> tuple[float, float]:
     """(wall, CPU) seconds of one fresh process running ``argv``."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, *argv], env=env, check=True, stdout=subprocess.DEVNULL)
+    # -P: the working directory must not come before PYTHONPATH (it may be another tree).
+    subprocess.run([sys.executable, '-P', *argv], env=env, check=True,
+                   stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
