@@ -76,6 +76,10 @@ _GRID_PHASE_RAD = math.pi / 4.0
 _GRID_MIN_POINTS = 32
 # Up to this many torque steps the response is superposed directly, beyond by FFT.
 _DIRECT_MAX_STEPS = 16
+# Grid kernels depend on the model, the sample period and the grid only, not on the data:
+# (structure, dt, grid) -> (kernels, samples), kept for the last few grids.
+_GRID_KERNELS: dict = {}
+_GRID_KERNELS_SIZE = 16
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
 # Gauss-Newton tolerance of the free fit, relative; far below its noise (~0.2 % and ~1 %).
@@ -204,6 +208,11 @@ class _Structure:
         """Model ratio omega_2 / omega_1 used in step 3 [-]."""
         return float(self.ratios[1])
 
+    @property
+    def key(self) -> tuple:
+        """What the responses depend on, hashable."""
+        return self.ratios.tobytes(), self.shares.tobytes(), self.damping_ratio
+
 
 def _structure(model: ModalModel) -> _Structure:
     omega = np.asarray(model.flexible_omega_rad_s, dtype=float)
@@ -233,6 +242,34 @@ def _window_steps(window: EstimationWindow) -> np.ndarray:
         raise ValueError('window.moment_n_m is all zero: the window holds no response to '
                          'estimate a frequency from (is the gauge connected?)')
     return steps
+
+
+def _kernels(omega_1_rad_s: np.ndarray, n_samples: int, dt_s: float, structure: _Structure,
+             derivative: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """Unit-gain step response ``sum_r s_r z_r(k dt)`` and optionally its derivative in
+    omega_1, shape (M, N) each (see :func:`_response`).
+
+    The modes are summed one by one, elementwise: each value is then the same whatever the
+    number of samples or trial frequencies, so a kernel computed for a longer window, or for
+    a grid, and sliced equals the one computed for this window (no BLAS blocking).
+    """
+    t = np.arange(n_samples) * dt_s
+    zeta = structure.damping_ratio
+    root = math.sqrt(1.0 - zeta ** 2)
+    w = omega_1_rad_s[:, None]
+    kernel = np.zeros((w.shape[0], n_samples))
+    d_kernel = np.zeros_like(kernel) if derivative else None
+    for ratio, share in zip(structure.ratios, structure.shares):
+        wt = (w * ratio) * t
+        if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is 0 or 1
+            kernel += share * (1.0 - np.cos(wt))
+            continue
+        decay = np.exp(-zeta * wt)
+        cos, sin = np.cos(root * wt), np.sin(root * wt)
+        kernel += share * (1.0 - decay * (cos + zeta / root * sin))
+        if derivative:
+            d_kernel += share * ((t * (ratio / root)) * decay * sin)
+    return kernel, d_kernel
 
 
 def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
@@ -265,20 +302,26 @@ def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
     dz : numpy.ndarray, shape (M, N) or None
         Its derivative in omega_1 [N m s per unit gain].
     """
-    t = np.arange(steps.size) * dt_s
-    zeta = structure.damping_ratio
-    root = math.sqrt(1.0 - zeta ** 2)
-    wt = omega_1_rad_s[:, None, None] * structure.ratios * t[:, None]  # (M, N, R)
-    cos = np.cos(root * wt)
-    if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is identically 0 or 1
-        return _superpose((1.0 - cos) @ structure.shares, steps), None
-    decay = np.exp(-zeta * wt)
-    sin = np.sin(root * wt)
-    z = _superpose((1.0 - decay * (cos + zeta / root * sin)) @ structure.shares, steps)
-    if not derivative:
-        return z, None
-    d_step = (t[:, None] * structure.ratios / root) * decay * sin
-    return z, _superpose(d_step @ structure.shares, steps)
+    kernel, d_kernel = _kernels(omega_1_rad_s, steps.size, dt_s, structure, derivative)
+    return (_superpose(kernel, steps),
+            None if d_kernel is None else _superpose(d_kernel, steps))
+
+
+def _grid_kernels(grid: np.ndarray, n_samples: int, dt_s: float, structure: _Structure
+                  ) -> np.ndarray:
+    """:func:`_kernels` on model_fit's grid, from a cache (they do not depend on the data)."""
+    key = (structure.key, dt_s, float(grid[0]), float(grid[-1]), grid.size)
+    cached = _GRID_KERNELS.get(key)
+    if cached is None or cached.shape[1] < n_samples:
+        # Room for the longer windows of the next maneuvers (the t* window varies by tens
+        # of samples); equal values either way (see _kernels).
+        cached = _kernels(grid, -(-n_samples * 5 // 4 // 64) * 64, dt_s, structure)[0]
+        cached.setflags(write=False)
+        _GRID_KERNELS.pop(key, None)
+        while len(_GRID_KERNELS) >= _GRID_KERNELS_SIZE:
+            del _GRID_KERNELS[next(iter(_GRID_KERNELS))]
+        _GRID_KERNELS[key] = cached
+    return cached[:, :n_samples]
 
 
 def _superpose(kernels: np.ndarray, steps: np.ndarray) -> np.ndarray:
@@ -447,7 +490,7 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
     step_rad_s = _GRID_PHASE_RAD / (ratio_max * window.duration_s)
     n_grid = max(_GRID_MIN_POINTS, int(math.ceil((high - low) / step_rad_s)) + 1)
     grid = np.linspace(low, high, n_grid)
-    z_grid, _ = _response(grid, steps, window.dt_s, structure)
+    z_grid = _superpose(_grid_kernels(grid, steps.size, window.dt_s, structure), steps)
     _, cost_grid = _profile(z_grid, moment, weight, gain_0)
     best = int(np.argmin(cost_grid))
 

@@ -115,8 +115,8 @@ def _float_vectors(**arrays) -> list[np.ndarray]:
             raise ValueError(f'{name} = {value!r} is not a numeric array') from None
         if array.ndim != 1:
             raise ValueError(f'{name} must be a 1-D array; got shape {array.shape}')
-        bad = np.flatnonzero(~np.isfinite(array))
-        if bad.size:
+        if not np.isfinite(array).all():
+            bad = np.flatnonzero(~np.isfinite(array))
             raise ValueError(f'{name} has a non-finite value {array[bad[0]]!r} at index '
                              f'{bad[0]}; all values must be finite')
         out.append(array)
@@ -416,6 +416,10 @@ class SensorProcessor:
             message names the argument).
         """
         code, counts = _int_vectors(self._limits, adc_code=adc_code, encoder_counts=encoder_counts)
+        return self._calibrate(code, counts)
+
+    def _calibrate(self, code: np.ndarray, counts: np.ndarray) -> Measurement:
+        """:meth:`process` on validated int64 arrays."""
         p = self._params
         gauge_v = _code_to_v(code, p)
         moment = (gauge_v - p.gauge_offset_v) / p.gauge_gain_v_per_n_m
@@ -472,10 +476,11 @@ class SensorProcessor:
         # does not break chunk invariance.
         base = extended.min()
         shifted = extended - base
-        windows = np.lib.stride_tricks.sliding_window_view(shifted, self._weights.size)
         if int(shifted.max()) * self._weight_abs_sum <= _INT64_LIMIT:
-            numerators = windows @ self._weights
+            # The integer sums of products over each window (exact, as the object path).
+            numerators = np.correlate(shifted, self._weights, 'valid')
         else:
+            windows = np.lib.stride_tricks.sliding_window_view(shifted, self._weights.size)
             numerators = windows.astype(object) @ self._weights.astype(object)
         return numerators.astype(np.float64) * self._rate_scale
 
@@ -510,7 +515,8 @@ class SensorChain:
         See :meth:`Daq.sample` for the inputs and errors.
         """
         raw = self.daq.sample(root_moment_n_m, hub_angle_rad)
-        return self.processor.process(raw.adc_code, raw.encoder_counts)
+        # The DAQ's codes and counts are in range by construction: no second validation.
+        return self.processor._calibrate(raw.adc_code, raw.encoder_counts)
 
     def reset(self) -> None:
         """Start a new maneuver: reset the rate history; the gauge noise stream continues."""
