@@ -222,3 +222,31 @@ def test_model_fit_with_our_minimiser_equals_scipys(ei_scale, monkeypatch):
         assert abs(mine.omega_1_rad_s - ref.omega_1_rad_s) <= tol
         assert mine.static_gain_n_m_per_n_m == pytest.approx(ref.static_gain_n_m_per_n_m,
                                                              rel=1e-7)
+
+
+def test_model_fit_does_not_depend_on_what_ran_before():
+    """The grid kernels are cached: an estimate must be the same, bit for bit, whether the
+    cache is empty or holds the kernels of other windows (sweep rows equal on every backend)."""
+    cfg = load_config()
+    model = plant.modal_model(cfg.plant)
+    truth = plant.Plant(cfg.plant.with_changes(ei_scale=1.2), cfg.maneuver.dt_s)
+    rng = np.random.default_rng(5)
+    windows = []
+    for n in (70, 120, 170, 250):
+        truth.reset()
+        torque = np.full(n, cfg.plant.max_torque_n_m)
+        torque[n // 2:] = 0.0
+        moment = truth.advance(cfg.plant.max_torque_n_m, n).root_moment_n_m
+        windows.append(EstimationWindow(torque, moment + 1e-4 * rng.standard_normal(n),
+                                        cfg.maneuver.dt_s, 1e-4))
+    params = EstimatorParams()
+    alone = []
+    for window in windows:
+        estimators._GRID_KERNELS.clear()
+        alone.append(model_fit(window, model, params))
+    estimators._GRID_KERNELS.clear()
+    after_others = [model_fit(w, model, params) for w in windows[::-1]][::-1]
+    for a, b in zip(alone, after_others):
+        assert a.omega_1_rad_s == b.omega_1_rad_s
+        assert a.static_gain_n_m_per_n_m == b.static_gain_n_m_per_n_m
+        assert a.diagnostics.get('chi2_drop') == b.diagnostics.get('chi2_drop')

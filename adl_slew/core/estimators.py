@@ -77,9 +77,10 @@ _GRID_MIN_POINTS = 32
 # Up to this many torque steps the response is superposed directly, beyond by FFT.
 _DIRECT_MAX_STEPS = 16
 # Grid kernels depend on the model, the sample period and the grid only, not on the data:
-# (structure, dt, grid) -> (kernels, samples), kept for the last few grids.
+# (structure, dt, grid, length) -> kernels, kept for the last few.
 _GRID_KERNELS: dict = {}
 _GRID_KERNELS_SIZE = 16
+_GRID_KERNELS_BUCKET = 128
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
 # Gauss-Newton tolerance of the free fit, relative; far below its noise (~0.2 % and ~1 %).
@@ -247,29 +248,20 @@ def _window_steps(window: EstimationWindow) -> np.ndarray:
 def _kernels(omega_1_rad_s: np.ndarray, n_samples: int, dt_s: float, structure: _Structure,
              derivative: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
     """Unit-gain step response ``sum_r s_r z_r(k dt)`` and optionally its derivative in
-    omega_1, shape (M, N) each (see :func:`_response`).
-
-    The modes are summed one by one, elementwise: each value is then the same whatever the
-    number of samples or trial frequencies, so a kernel computed for a longer window, or for
-    a grid, and sliced equals the one computed for this window (no BLAS blocking).
-    """
+    omega_1, shape (M, N) each (see :func:`_response`)."""
     t = np.arange(n_samples) * dt_s
     zeta = structure.damping_ratio
     root = math.sqrt(1.0 - zeta ** 2)
-    w = omega_1_rad_s[:, None]
-    kernel = np.zeros((w.shape[0], n_samples))
-    d_kernel = np.zeros_like(kernel) if derivative else None
-    for ratio, share in zip(structure.ratios, structure.shares):
-        wt = (w * ratio) * t
-        if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is 0 or 1
-            kernel += share * (1.0 - np.cos(wt))
-            continue
-        decay = np.exp(-zeta * wt)
-        cos, sin = np.cos(root * wt), np.sin(root * wt)
-        kernel += share * (1.0 - decay * (cos + zeta / root * sin))
-        if derivative:
-            d_kernel += share * ((t * (ratio / root)) * decay * sin)
-    return kernel, d_kernel
+    wt = omega_1_rad_s[:, None, None] * structure.ratios * t[:, None]  # (M, N, R)
+    cos = np.cos(root * wt)
+    if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is identically 0 or 1
+        return (1.0 - cos) @ structure.shares, None
+    decay = np.exp(-zeta * wt)
+    sin = np.sin(root * wt)
+    kernel = (1.0 - decay * (cos + zeta / root * sin)) @ structure.shares
+    if not derivative:
+        return kernel, None
+    return kernel, ((t[:, None] * structure.ratios / root) * decay * sin) @ structure.shares
 
 
 def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
@@ -309,15 +301,19 @@ def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
 
 def _grid_kernels(grid: np.ndarray, n_samples: int, dt_s: float, structure: _Structure
                   ) -> np.ndarray:
-    """:func:`_kernels` on model_fit's grid, from a cache (they do not depend on the data)."""
-    key = (structure.key, dt_s, float(grid[0]), float(grid[-1]), grid.size)
+    """:func:`_kernels` on model_fit's grid, from a cache (they do not depend on the data).
+
+    The kernels are computed for the window's length rounded up to ``_GRID_KERNELS_BUCKET``
+    samples, which the key holds, and cut: a product's last bits may depend on the shape of
+    the arrays (BLAS blocking), so a window always gets the values of the same shape,
+    whatever ran before (the rows of a sweep are the same on every backend).
+    """
+    length = -(-n_samples // _GRID_KERNELS_BUCKET) * _GRID_KERNELS_BUCKET
+    key = (structure.key, dt_s, float(grid[0]), float(grid[-1]), grid.size, length)
     cached = _GRID_KERNELS.get(key)
-    if cached is None or cached.shape[1] < n_samples:
-        # Room for the longer windows of the next maneuvers (the t* window varies by tens
-        # of samples); equal values either way (see _kernels).
-        cached = _kernels(grid, -(-n_samples * 5 // 4 // 64) * 64, dt_s, structure)[0]
+    if cached is None:
+        cached = _kernels(grid, length, dt_s, structure)[0]
         cached.setflags(write=False)
-        _GRID_KERNELS.pop(key, None)
         while len(_GRID_KERNELS) >= _GRID_KERNELS_SIZE:
             del _GRID_KERNELS[next(iter(_GRID_KERNELS))]
         _GRID_KERNELS[key] = cached
