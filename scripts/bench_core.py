@@ -5,12 +5,15 @@ Scenario: Table 1, 60 deg, 1 kHz, default sensor noise, plant EI scale 0.6..1.4 
 0.1 (model fixed at Table 1), ``--seeds`` seeds each (default 5). Prints, per EI scale, the
 worst case over seeds of: max root moment / allowable, residual / allowable, maneuver time /
 bang-bang, and the p95 of |omega_1 error|; then the speed of one simulated maneuver as a
-multiple of real time, against the same maneuver run sample by sample (the node graph's
-loop) measured in the same run.
+multiple of real time (median of ``--speed-runs`` maneuvers, seeds 0.., wall and CPU time,
+bang-bang and ADL in the same run, with the load average), against the same maneuver run
+sample by sample (the node graph's loop) measured in the same run.
 
-    python scripts/bench_core.py [--seeds N]
+    python scripts/bench_core.py [--seeds N] [--speed-only] [--speed-runs 20]
 """
 import argparse
+import os
+import statistics
 import time
 
 import numpy as np
@@ -27,11 +30,21 @@ from adl_slew.core.simulate import simulate
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seeds', type=int, default=5)
+    parser.add_argument('--speed-only', action='store_true',
+                        help='only the speed figures, not the scenario')
+    parser.add_argument('--speed-runs', type=int, default=20)
     args = parser.parse_args()
     cfg = load_config()
+    if not args.speed_only:
+        scenario(cfg, args.seeds)
+    speed(cfg, args.speed_runs)
+
+
+def scenario(cfg, seeds: int) -> None:
+    """The goals' figures over the EI scales."""
     runs = [r for r in default_runs(cfg) if r[0] in ('bang_bang', 'dl', 'adl_paper', 'adl')]
-    rows = sweep(cfg, runs, list(range(args.seeds)))
-    print(f'scenario: Table 1, EI scale {EI_SCALES[0]}..{EI_SCALES[-1]}, {args.seeds} seeds')
+    rows = sweep(cfg, runs, list(range(seeds)))
+    print(f'scenario: Table 1, EI scale {EI_SCALES[0]}..{EI_SCALES[-1]}, {seeds} seeds')
     print(f'{"run":10s} {"EI":>4s} {"max/allow":>9s} {"resid/allow":>11s} {"time/BB":>8s} '
           f'{"w1 err p95 %":>12s} {"flags":s}')
     for label, *_ in runs:
@@ -71,7 +84,7 @@ def main() -> None:
         plant = cfg.plant.with_changes(ei_scale=scale)
         truth = float(modal_model(plant).flexible_omega_rad_s[0])
         stats = {'first': ([], []), 'refined': ([], [])}
-        for seed in range(args.seeds):
+        for seed in range(seeds):
             r = simulate(cfg, 'adl', plant=plant, seed=seed)
             ends = estimation_window_ends(int(round(r.status.t_star_s / dt)), cfg.estimator, dt)
             for key, est, n in (('first', r.estimate, ends[0]),
@@ -91,21 +104,29 @@ def main() -> None:
                          f'{np.sqrt(np.mean(err ** 2)) / np.sqrt(np.mean(crb ** 2)):8.2f}')
         print(f'{scale:4.1f} {cells[0]}   {cells[1]}')
 
-    # Speed: chunked offline simulation vs the sample-by-sample loop, same maneuver.
+
+def speed(cfg, reps: int) -> None:
+    """Chunked offline simulation vs the sample-by-sample loop, same maneuvers."""
+    print(f'speed: median of {reps} maneuvers (seeds 0..{reps - 1}); load average (1/5/15 min) '
+          + '/'.join(f'{x:.2f}' for x in os.getloadavg()))
     for name in ('bang_bang', 'adl'):
         simulate(cfg, name, seed=0)
-        reps = 20
-        t0 = time.perf_counter()
+        walls, cpus, sims = [], [], []
         for i in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
             result = simulate(cfg, name, seed=i)
-        chunked = (time.perf_counter() - t0) / reps
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+            sims.append(result.t_s[-1] + cfg.maneuver.dt_s)
+        chunked, cpu, sim_s = (statistics.median(v) for v in (walls, cpus, sims))
         t0 = time.perf_counter()
         simulate(cfg, name, seed=0, max_chunk_samples=1)
         per_sample = time.perf_counter() - t0
-        sim_s = result.t_s[-1] + cfg.maneuver.dt_s
-        print(f'speed {name:9s}: {sim_s:.2f} s simulated in {chunked * 1e3:.1f} ms = '
-              f'{sim_s / chunked:.0f}x real time (sample by sample: {per_sample * 1e3:.0f} ms, '
-              f'{sim_s / per_sample:.0f}x; chunking gains {per_sample / chunked:.0f}x)')
+        print(f'speed {name:9s}: {sim_s:.2f} s simulated in {chunked * 1e3:.1f} ms wall '
+              f'({cpu * 1e3:.1f} ms CPU) = {sim_s / chunked:.0f}x real time (sample by sample: '
+              f'{per_sample * 1e3:.0f} ms, {sim_s / per_sample:.0f}x; chunking gains '
+              f'{per_sample / chunked:.0f}x)')
+    print('load average at the end ' + '/'.join(f'{x:.2f}' for x in os.getloadavg()))
 
 
 if __name__ == '__main__':
