@@ -290,8 +290,13 @@ class Plant:
         static = b[1:] * u / w ** 2
         e0 = disp0[1:] - static
         v0 = vel0[1:]
-        out[0, :, 1:] = static + decay * (e0 * cos + (v0 + zeta * w * e0) / wd * sin)
-        out[1, :, 1:] = decay * (v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin)
+        displacement = e0 * cos + (v0 + zeta * w * e0) / wd * sin
+        velocity = v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin
+        if zeta != 0.0:  # undamped, the decay is exactly 1 and its products the identity
+            displacement *= decay
+            velocity *= decay
+        out[0, :, 1:] = static + displacement
+        out[1, :, 1:] = velocity
         return out
 
     def advance(self, torque_n_m: float, n_samples: int = 1) -> PlantOutput:
