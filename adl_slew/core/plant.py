@@ -106,7 +106,7 @@ def _clamped_roots(n: int, mu: float, j: float) -> np.ndarray:
     """First n roots u = beta*l of the clamped-free beam with tip mass/inertia."""
     roots = []
     grid = np.linspace(1e-3, (n + 2) * np.pi, 400 * (n + 2))
-    values = np.array([_clamped_det(u, mu, j) for u in grid])
+    values = _clamped_det(grid, mu, j)  # only their signs matter: each root is refined below
     for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:]):
         if fa == 0.0 or fa * fb < 0.0:
             roots.append(find_root(lambda u: _clamped_det(u, mu, j), a, b, xtol=1e-14,
@@ -142,6 +142,16 @@ def _mode_shape(u: float, mu: float, j: float, x_over_l: np.ndarray):
     return shape, root_curvature, tip_value, tip_slope
 
 
+@functools.lru_cache(maxsize=4)
+def _gauss_legendre(points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [-1, 1] (an eigenproblem of size ``points``: tens
+    of milliseconds, once per process instead of once per plant)."""
+    nodes, weights = np.polynomial.legendre.leggauss(points)
+    nodes.setflags(write=False)
+    weights.setflags(write=False)
+    return nodes, weights
+
+
 @functools.lru_cache(maxsize=64)
 def modal_model(plant: PlantParams) -> ModalModel:
     """Assemble and diagonalise the assumed-modes model of ``plant`` (eq 25-28).
@@ -167,7 +177,7 @@ def modal_model(plant: PlantParams) -> ModalModel:
     beta = roots / ell
     clamped_omega = beta ** 2 * np.sqrt(ei / rho)
 
-    nodes, weights = np.polynomial.legendre.leggauss(_QUAD_POINTS)
+    nodes, weights = _gauss_legendre(_QUAD_POINTS)
     x_over_l = (nodes + 1.0) / 2.0
     dx = weights * ell / 2.0
     x = x_over_l * ell
