@@ -77,9 +77,11 @@ _GRID_MIN_POINTS = 32
 # Up to this many torque steps the response is superposed directly, beyond by FFT.
 _DIRECT_MAX_STEPS = 16
 # Grid kernels depend on the model, the sample period and the grid only, not on the data:
-# (structure, dt, grid, length) -> kernels, kept for the last few.
+# (structure, dt, grid, length) -> kernels, kept for the last few, none above 4 MB (a
+# 600-sample window's are 0.2 MB).
 _GRID_KERNELS: dict = {}
 _GRID_KERNELS_SIZE = 16
+_GRID_KERNELS_MAX_BYTES = 4 << 20
 _GRID_KERNELS_BUCKET = 128
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
@@ -314,9 +316,10 @@ def _grid_kernels(grid: np.ndarray, n_samples: int, dt_s: float, structure: _Str
     if cached is None:
         cached = _kernels(grid, length, dt_s, structure)[0]
         cached.setflags(write=False)
-        while len(_GRID_KERNELS) >= _GRID_KERNELS_SIZE:
-            del _GRID_KERNELS[next(iter(_GRID_KERNELS))]
-        _GRID_KERNELS[key] = cached
+        if cached.nbytes <= _GRID_KERNELS_MAX_BYTES:
+            while len(_GRID_KERNELS) >= _GRID_KERNELS_SIZE:
+                del _GRID_KERNELS[next(iter(_GRID_KERNELS))]
+            _GRID_KERNELS[key] = cached
     return cached[:, :n_samples]
 
 

@@ -302,7 +302,7 @@ class Plant:
         v0 = vel0[1:]
         displacement = e0 * cos + (v0 + zeta * w * e0) / wd * sin
         velocity = v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin
-        if zeta != 0.0:  # undamped, the decay is exactly 1 and its products the identity
+        if zeta != 0.0:  # undamped the decay is exactly 1: its products would change nothing
             displacement *= decay
             velocity *= decay
         out[0, :, 1:] = static + displacement
