@@ -8,7 +8,8 @@ from scipy.optimize import brentq, minimize_scalar
 
 from adl_slew.core import estimators, frequency_equation, plant
 from adl_slew.core.estimators import EstimationWindow, model_fit
-from adl_slew.core.numerics import eigh_generalized, find_root, minimize_bounded
+from adl_slew.core.numerics import (eigh_generalized, find_root, gauss_legendre,
+                                    minimize_bounded)
 from adl_slew.core.params import EstimatorParams, PlantParams, load_config
 
 SQRT_EPS = math.sqrt(np.finfo(float).eps)
@@ -250,3 +251,23 @@ def test_model_fit_does_not_depend_on_what_ran_before():
         assert a.omega_1_rad_s == b.omega_1_rad_s
         assert a.static_gain_n_m_per_n_m == b.static_gain_n_m_per_n_m
         assert a.diagnostics.get('chi2_drop') == b.diagnostics.get('chi2_drop')
+
+
+@pytest.mark.parametrize('n', [1, 2, 3, 8, 64, 600])
+def test_gauss_legendre_agrees_with_numpy_and_is_exact(n):
+    nodes, weights = gauss_legendre(n)
+    ref_nodes, ref_weights = np.polynomial.legendre.leggauss(n)
+    np.testing.assert_allclose(nodes, ref_nodes, rtol=0.0, atol=4e-16)
+    # numpy's weights err by up to ~2e-10 at 600 points (its companion eigenproblem).
+    np.testing.assert_allclose(weights, ref_weights, rtol=1e-9)
+    assert np.all(np.diff(nodes) > 0.0) and np.all(weights > 0.0)
+    np.testing.assert_array_equal(nodes, -nodes[::-1])
+    # Exact for x^k, k <= 2n - 1 (the odd ones vanish by symmetry).
+    for k in range(0, min(2 * n - 1, 60) + 1, 2):
+        assert abs(weights @ nodes ** k - 2.0 / (k + 1)) <= 4e-15
+
+
+def test_gauss_legendre_refuses_bad_counts():
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match='points'):
+            gauss_legendre(bad)

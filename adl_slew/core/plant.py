@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .numerics import eigh_generalized, find_root
+from .numerics import eigh_generalized, find_root, gauss_legendre
 from .params import PlantParams
 
 _QUAD_POINTS = 600
@@ -144,9 +144,8 @@ def _mode_shape(u: float, mu: float, j: float, x_over_l: np.ndarray):
 
 @functools.lru_cache(maxsize=4)
 def _gauss_legendre(points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre nodes and weights on [-1, 1] (an eigenproblem of size ``points``: tens
-    of milliseconds, once per process instead of once per plant)."""
-    nodes, weights = np.polynomial.legendre.leggauss(points)
+    """Gauss-Legendre nodes and weights on [-1, 1], once per process (not once per plant)."""
+    nodes, weights = gauss_legendre(points)
     nodes.setflags(write=False)
     weights.setflags(write=False)
     return nodes, weights

@@ -17,8 +17,9 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 #: Tasks in flight per worker: enough to keep each busy while a result travels back.
 IN_FLIGHT_PER_WORKER = 3
-#: Module every pool worker imports before its first task (the sweep and its numerics).
-WORKER_PRELOAD = 'adl_slew.tools.sweep'
+#: Modules every pool worker imports before its first task: the sweep and its numerics, and
+#: numpy's own lazily imported submodules the first simulation would import in each worker.
+WORKER_PRELOAD = ('adl_slew.tools.sweep', 'numpy.random', 'numpy.fft')
 #: Thread counts of the numerical libraries in pool workers unless set already: one per
 #: process, as Dask's nanny sets them, since a pool already has a process per core and BLAS
 #: threads that spin-wait on a shared machine slow the small matrices of a run down severalfold.
@@ -77,7 +78,7 @@ class PoolBackend:
         """Start the fork server (once per process) with :data:`WORKER_ENVIRON`."""
         from multiprocessing import forkserver
 
-        self._context.set_forkserver_preload([WORKER_PRELOAD])
+        self._context.set_forkserver_preload(list(WORKER_PRELOAD))
         saved = {name: os.environ.get(name) for name in WORKER_ENVIRON}
         for name, value in WORKER_ENVIRON.items():
             os.environ.setdefault(name, value)
