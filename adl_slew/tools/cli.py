@@ -1,7 +1,7 @@
 """adl-slew: the command line of the slewing testbed.
 
 The offline commands (modes, feasibility, simulate, table2, sweep) work without ROS: only
-numpy, scipy, PyYAML and (for plots) matplotlib. The others are delegated to their own modules
+numpy, PyYAML and (for plots) matplotlib. The others are delegated to their own modules
 (:data:`DELEGATED`), imported only when used, so that the offline ones never import rclpy.
 """
 from __future__ import annotations
