@@ -61,8 +61,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
+from .numerics import minimize_bounded
 from .params import EstimatorParams, check_choice, check_range
 from .plant import ModalModel
 
@@ -76,6 +76,13 @@ _GRID_PHASE_RAD = math.pi / 4.0
 _GRID_MIN_POINTS = 32
 # Up to this many torque steps the response is superposed directly, beyond by FFT.
 _DIRECT_MAX_STEPS = 16
+# Grid kernels depend on the model, the sample period and the grid only, not on the data:
+# (structure, dt, grid, length) -> kernels, kept for the last few, none above 4 MB (a
+# 600-sample window's are 0.2 MB).
+_GRID_KERNELS: dict = {}
+_GRID_KERNELS_SIZE = 16
+_GRID_KERNELS_MAX_BYTES = 4 << 20
+_GRID_KERNELS_BUCKET = 128
 # Refinement tolerance relative to the model's omega_1 [-]; far below any noise level.
 _REFINE_XTOL_RATIO = 1e-10
 # Gauss-Newton tolerance of the free fit, relative; far below its noise (~0.2 % and ~1 %).
@@ -204,6 +211,11 @@ class _Structure:
         """Model ratio omega_2 / omega_1 used in step 3 [-]."""
         return float(self.ratios[1])
 
+    @property
+    def key(self) -> tuple:
+        """What the responses depend on, hashable."""
+        return self.ratios.tobytes(), self.shares.tobytes(), self.damping_ratio
+
 
 def _structure(model: ModalModel) -> _Structure:
     omega = np.asarray(model.flexible_omega_rad_s, dtype=float)
@@ -233,6 +245,25 @@ def _window_steps(window: EstimationWindow) -> np.ndarray:
         raise ValueError('window.moment_n_m is all zero: the window holds no response to '
                          'estimate a frequency from (is the gauge connected?)')
     return steps
+
+
+def _kernels(omega_1_rad_s: np.ndarray, n_samples: int, dt_s: float, structure: _Structure,
+             derivative: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """Unit-gain step response ``sum_r s_r z_r(k dt)`` and optionally its derivative in
+    omega_1, shape (M, N) each (see :func:`_response`)."""
+    t = np.arange(n_samples) * dt_s
+    zeta = structure.damping_ratio
+    root = math.sqrt(1.0 - zeta ** 2)
+    wt = omega_1_rad_s[:, None, None] * structure.ratios * t[:, None]  # (M, N, R)
+    cos = np.cos(root * wt)
+    if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is identically 0 or 1
+        return (1.0 - cos) @ structure.shares, None
+    decay = np.exp(-zeta * wt)
+    sin = np.sin(root * wt)
+    kernel = (1.0 - decay * (cos + zeta / root * sin)) @ structure.shares
+    if not derivative:
+        return kernel, None
+    return kernel, ((t[:, None] * structure.ratios / root) * decay * sin) @ structure.shares
 
 
 def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
@@ -265,20 +296,31 @@ def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
     dz : numpy.ndarray, shape (M, N) or None
         Its derivative in omega_1 [N m s per unit gain].
     """
-    t = np.arange(steps.size) * dt_s
-    zeta = structure.damping_ratio
-    root = math.sqrt(1.0 - zeta ** 2)
-    wt = omega_1_rad_s[:, None, None] * structure.ratios * t[:, None]  # (M, N, R)
-    cos = np.cos(root * wt)
-    if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is identically 0 or 1
-        return _superpose((1.0 - cos) @ structure.shares, steps), None
-    decay = np.exp(-zeta * wt)
-    sin = np.sin(root * wt)
-    z = _superpose((1.0 - decay * (cos + zeta / root * sin)) @ structure.shares, steps)
-    if not derivative:
-        return z, None
-    d_step = (t[:, None] * structure.ratios / root) * decay * sin
-    return z, _superpose(d_step @ structure.shares, steps)
+    kernel, d_kernel = _kernels(omega_1_rad_s, steps.size, dt_s, structure, derivative)
+    return (_superpose(kernel, steps),
+            None if d_kernel is None else _superpose(d_kernel, steps))
+
+
+def _grid_kernels(grid: np.ndarray, n_samples: int, dt_s: float, structure: _Structure
+                  ) -> np.ndarray:
+    """:func:`_kernels` on model_fit's grid, from a cache (they do not depend on the data).
+
+    The kernels are computed for the window's length rounded up to ``_GRID_KERNELS_BUCKET``
+    samples, which the key holds, and cut: a product's last bits may depend on the shape of
+    the arrays (BLAS blocking), so a window always gets the values of the same shape,
+    whatever ran before (the rows of a sweep are the same on every backend).
+    """
+    length = -(-n_samples // _GRID_KERNELS_BUCKET) * _GRID_KERNELS_BUCKET
+    key = (structure.key, dt_s, float(grid[0]), float(grid[-1]), grid.size, length)
+    cached = _GRID_KERNELS.get(key)
+    if cached is None:
+        cached = _kernels(grid, length, dt_s, structure)[0]
+        cached.setflags(write=False)
+        if cached.nbytes <= _GRID_KERNELS_MAX_BYTES:
+            while len(_GRID_KERNELS) >= _GRID_KERNELS_SIZE:
+                del _GRID_KERNELS[next(iter(_GRID_KERNELS))]
+            _GRID_KERNELS[key] = cached
+    return cached[:, :n_samples]
 
 
 def _superpose(kernels: np.ndarray, steps: np.ndarray) -> np.ndarray:
@@ -447,7 +489,7 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
     step_rad_s = _GRID_PHASE_RAD / (ratio_max * window.duration_s)
     n_grid = max(_GRID_MIN_POINTS, int(math.ceil((high - low) / step_rad_s)) + 1)
     grid = np.linspace(low, high, n_grid)
-    z_grid, _ = _response(grid, steps, window.dt_s, structure)
+    z_grid = _superpose(_grid_kernels(grid, steps.size, window.dt_s, structure), steps)
     _, cost_grid = _profile(z_grid, moment, weight, gain_0)
     best = int(np.argmin(cost_grid))
 
@@ -457,9 +499,8 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
 
     bracket = (grid[max(best - 1, 0)], grid[min(best + 1, n_grid - 1)])
     xatol = _REFINE_XTOL_RATIO * structure.omega_1_rad_s
-    result = minimize_scalar(cost, bounds=bracket, method='bounded',
-                             options={'xatol': xatol})
-    omega_1 = float(result.x) if result.fun <= cost_grid[best] else float(grid[best])
+    x_min, cost_min = minimize_bounded(cost, *bracket, xatol=xatol)
+    omega_1 = float(x_min) if cost_min <= cost_grid[best] else float(grid[best])
     z, dz = _response(np.array([omega_1]), steps, window.dt_s, structure, derivative=True)
     gain = float(_profile(z, moment, weight, gain_0)[0][0])
     residual = moment - gain * z[0]

@@ -20,9 +20,8 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import eigh
-from scipy.optimize import brentq
 
+from .numerics import eigh_generalized, find_root, gauss_legendre
 from .params import PlantParams
 
 _QUAD_POINTS = 600
@@ -107,10 +106,11 @@ def _clamped_roots(n: int, mu: float, j: float) -> np.ndarray:
     """First n roots u = beta*l of the clamped-free beam with tip mass/inertia."""
     roots = []
     grid = np.linspace(1e-3, (n + 2) * np.pi, 400 * (n + 2))
-    values = np.array([_clamped_det(u, mu, j) for u in grid])
+    values = _clamped_det(grid, mu, j)  # only their signs matter: each root is refined below
     for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:]):
         if fa == 0.0 or fa * fb < 0.0:
-            roots.append(brentq(_clamped_det, a, b, args=(mu, j), xtol=1e-14, rtol=1e-15))
+            roots.append(find_root(lambda u: _clamped_det(u, mu, j), a, b, xtol=1e-14,
+                                   rtol=1e-15))
             if len(roots) == n:
                 break
     if len(roots) < n:
@@ -142,6 +142,15 @@ def _mode_shape(u: float, mu: float, j: float, x_over_l: np.ndarray):
     return shape, root_curvature, tip_value, tip_slope
 
 
+@functools.lru_cache(maxsize=4)
+def _gauss_legendre(points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [-1, 1], once per process (not once per plant)."""
+    nodes, weights = gauss_legendre(points)
+    nodes.setflags(write=False)
+    weights.setflags(write=False)
+    return nodes, weights
+
+
 @functools.lru_cache(maxsize=64)
 def modal_model(plant: PlantParams) -> ModalModel:
     """Assemble and diagonalise the assumed-modes model of ``plant`` (eq 25-28).
@@ -167,7 +176,7 @@ def modal_model(plant: PlantParams) -> ModalModel:
     beta = roots / ell
     clamped_omega = beta ** 2 * np.sqrt(ei / rho)
 
-    nodes, weights = np.polynomial.legendre.leggauss(_QUAD_POINTS)
+    nodes, weights = _gauss_legendre(_QUAD_POINTS)
     x_over_l = (nodes + 1.0) / 2.0
     dx = weights * ell / 2.0
     x = x_over_l * ell
@@ -192,8 +201,13 @@ def modal_model(plant: PlantParams) -> ModalModel:
         stiff[i + 1, i + 1] = clamped_omega[i] ** 2
         # Root moment on the beam, positive when the hub drives it towards +theta: -EI eta''.
         moment_row[i + 1] = -ei * (curv0 / ell ** 2) / norm
-    eigval, vectors = eigh(stiff, mass)
-    eigval[0] = 0.0  # the rigid mode; eigh returns round-off around zero
+    eigval, vectors = eigh_generalized(stiff, mass)
+    # The rigid mode: K e_0 = 0, so its eigenvalue is 0 and its vector the hub rotation
+    # e_0 / sqrt(M_00) exactly (the solver returns both to round-off: a rigid rotation
+    # would bend the root by ~1e-15 N m).
+    eigval[0] = 0.0
+    vectors[:, 0] = 0.0
+    vectors[0, 0] = 1.0 / np.sqrt(mass[0, 0])
     omega = np.sqrt(np.clip(eigval, 0.0, None))
     signs = np.where(vectors[0] < 0.0, -1.0, 1.0)  # make each mode's hub gain positive
     vectors = vectors * signs
@@ -285,8 +299,13 @@ class Plant:
         static = b[1:] * u / w ** 2
         e0 = disp0[1:] - static
         v0 = vel0[1:]
-        out[0, :, 1:] = static + decay * (e0 * cos + (v0 + zeta * w * e0) / wd * sin)
-        out[1, :, 1:] = decay * (v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin)
+        displacement = e0 * cos + (v0 + zeta * w * e0) / wd * sin
+        velocity = v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin
+        if zeta != 0.0:  # undamped the decay is exactly 1: its products would change nothing
+            displacement *= decay
+            velocity *= decay
+        out[0, :, 1:] = static + displacement
+        out[1, :, 1:] = velocity
         return out
 
     def advance(self, torque_n_m: float, n_samples: int = 1) -> PlantOutput:
