@@ -34,7 +34,7 @@ def check_range(name: str, value: Any, low: float | None = None, high: float | N
     low_open, high_open : bool
         Whether the corresponding bound is excluded.
     """
-    allowed = _interval(low, high, low_open, high_open)
+    # The message is built only when it is needed (the core checks ~400 values a maneuver).
     try:
         # A boolean (``yes``, ``on``: booleans to rcl) or a string (``'1e-400'``, a string to
         # rcl) is not a number, though float() takes it.
@@ -42,14 +42,16 @@ def check_range(name: str, value: Any, low: float | None = None, high: float | N
             raise TypeError
         number = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f'{name} = {value!r} is not a number; allowed range {allowed}') from None
+        raise ValueError(f'{name} = {value!r} is not a number; allowed range '
+                         f'{_interval(low, high, low_open, high_open)}') from None
     bad = not math.isfinite(number)
     if low is not None:
         bad = bad or number < low or (low_open and number == low)
     if high is not None:
         bad = bad or number > high or (high_open and number == high)
     if bad:
-        raise ValueError(f'{name} = {value!r} is out of range; allowed range {allowed}')
+        raise ValueError(f'{name} = {value!r} is out of range; allowed range '
+                         f'{_interval(low, high, low_open, high_open)}')
 
 
 def check_choice(name: str, value: Any, choices) -> None:
