@@ -54,7 +54,7 @@
       search_min_ratio: 0.5
       search_max_ratio: 2.0
       gain_prior_ratio: 0.01          # mass properties and gauge calibration known to ~1 %
-      refine_delay_s: 0.08            # second estimate 80 ms after t* (0: paper, none)
+      refine_delay_s: 0.1             # second estimate 100 ms after t* (0: paper, none)
       refine_late_delay_s: 0.45       # last estimate, for t4..t8 (0: none)
       free_fit_min_samples: 180       # refinements also fit gain and omega_2/omega_1 (0: never)
       mismatch_chi2: 30.0             # model_mismatch when the free fit is this much better
