@@ -25,6 +25,7 @@ ENV = ros_environment(domain_id=DOMAIN_ID)
 RUN_TIMEOUT_S = 600
 #: Generous: a parameter list answers in milliseconds on an idle machine.
 PARAM_TIMEOUT_S = 10.0
+NAMES_TIMEOUT_S = 60.0
 
 
 def bringup_cmd(*args) -> list:
@@ -95,6 +96,12 @@ class _ParameterProbe(bringup.BringupHooks):
         from rcl_interfaces.srv import ListParameters
 
         node = monitor.node
+        # The graph is ready (every topic matched) before every node's name has been
+        # discovered on a loaded machine: wait for the names, with a deadline.
+        deadline = time.monotonic() + NAMES_TIMEOUT_S
+        while (not set(bringup.TESTBED_NODES) <= set(node.get_node_names())
+               and time.monotonic() < deadline):
+            monitor.spin(0.05)
         self.nodes = sorted(node.get_node_names_and_namespaces())
         for name, namespace in self.nodes:
             if name == node.get_name():

@@ -291,7 +291,11 @@ def test_three_lockstep_maneuvers_in_a_row_each_equal_the_offline_simulation(gra
         ids.append(ctl.run.arming_id)
         starts.append(ctl.run.angle_start_rad)
     assert len(set(ids)) == 3
-    np.testing.assert_allclose(np.diff(starts), CFG.maneuver.slew_angle_rad, atol=2e-3)
+    # Each maneuver moves the hub as far as the offline one (whose own final error, up to a
+    # few mrad over seeds, is the controller's, not the graph's): to a few encoder counts.
+    count_rad = 2.0 * np.pi / CFG.sensors.encoder_counts_per_rev
+    np.testing.assert_allclose(np.diff(starts), offline.hub_angle_rad[-1], atol=5 * count_rad)
+    np.testing.assert_allclose(np.diff(starts), CFG.maneuver.slew_angle_rad, atol=0.01)
     plant = graph.nodes[0]
     assert plant.gate.counts['armings'] == 3 and plant.gate.counts['completed'] == 3
     assert plant.plans.counts['refused'] == 0

@@ -656,10 +656,12 @@ def run(node_class: type, args=None) -> int:
     the ``finally`` block, it cut ``destroy_node`` short (the recorder's file lost its last
     chunk and its summary) and the process died of SIGINT.
 
-    The handlers stay until the process ends: the shutdown and the interpreter's teardown
-    after it (DDS participants, threads) took over 10 s on a loaded machine, and a SIGTERM
-    sent then (``adl-slew bringup`` escalates after 10 s) killed a node that was exiting
-    cleanly (exit code -15, reported as a failure). A third signal is obeyed at once.
+    The handlers stay through the shutdown, and once the node is down both signals are
+    ignored: the shutdown and the interpreter's teardown after it (DDS participants,
+    threads) took over 10 s on a loaded machine, and a SIGTERM sent then (``adl-slew
+    bringup`` escalates after 10 s) killed a node that was exiting cleanly (exit code -15,
+    reported as a failure). A third signal during the shutdown is obeyed at once; a hung
+    teardown is for SIGKILL (which the bringup and ``ros2 launch`` send last).
     """
     from rclpy.signals import SignalHandlerOptions
 
@@ -697,6 +699,11 @@ def run(node_class: type, args=None) -> int:
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()
+        # The node is down; what follows is the interpreter's teardown, at whose end Python
+        # puts the default action back for signals it handles (not for ignored ones): a
+        # SIGTERM then would still end a clean exit with -15. Ignore them from here on.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
     return code
 
 
