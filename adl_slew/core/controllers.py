@@ -505,9 +505,10 @@ class AdlController:
         The second halves of the pulse's split edges may then fall inside the hold's split:
         the torque is a sum of steps, and there it is at most half a pulse level (+/- T/2)
         plus half the hold (A3 T / 2), within +/- T_max. Waiting for those second halves
-        as well (2 x the mode-3 half split later, 26 samples for Table 1) left no pulse for
-        the holds of the stiffer plants, whose mode 2 then went uncancelled: the residual
-        reached 8.8 % at EI x1.4 (3.2 % with this rule, 8 seeds).
+        as well (2 x the mode-3 half split later, 26 samples for Table 1) held back the t3
+        a refinement re-times in 7 of 20 runs at EI x1.0 and 8 of 15 at x1.4, which then
+        cancelled the first mode only in part (worst of 20 seeds at EI x1.4: max 1.084,
+        residual 8.8 %; with this rule 1.036 and 6.6 %).
         """
         if len(steps) <= 2:
             return steps[-1][0]
