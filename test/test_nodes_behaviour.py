@@ -547,7 +547,9 @@ def test_a_late_status_of_an_earlier_maneuver_does_not_restart_the_estimator(gra
 
     for state in ('idle', 'done', 'aborted', 'refused'):
         status(t0 - ms, state)
+    # Lockstep: the clock stands at 0 until sample 0, so 'idle' and sample 0 share a stamp.
+    status(t0, 'idle')
     assert estimator.start_ns == t0 and len(estimator.moment) == 50
-    assert estimator.node_status['stale_status'] == 4
+    assert estimator.node_status['stale_status'] == 5
     status(t0 + 60 * ms, 'done')
-    assert estimator.start_ns is None and estimator.node_status['stale_status'] == 4
+    assert estimator.start_ns is None and estimator.node_status['stale_status'] == 5

@@ -43,27 +43,20 @@ def test_lockstep_controller_needs_simulation_time(tmp_path):
     assert done.returncode == 2 and 'use_sim_time' in done.stderr, done.stderr
 
 
-def _started(name: str, tmp_path):
-    """A node process that has joined the graph (its signal handlers are in place by then)."""
-    import rclpy
-
+def _started(tmp_path):
+    """A plant_sim process that is spinning: its own start line is in its own log (written
+    from the spin loop, so the stop-signal handlers, installed before the node, are in place;
+    a node name on the graph could be another process's)."""
     from adl_slew.graph.bringup import NodeProcess
 
-    proc = NodeProcess(name, [sys.executable, '-m', f'adl_slew.nodes.{name}', '--ros-args',
-                              '--params-file', str(CONFIG), '-p', 'mode:=realtime'],
-                       tmp_path / f'{name}.log')
+    proc = NodeProcess('plant_sim', [sys.executable, '-m', 'adl_slew.nodes.plant_sim',
+                                     '--ros-args', '--params-file', str(CONFIG),
+                                     '-p', 'mode:=realtime'], tmp_path / 'plant_sim.log')
     proc.start(ros_environment(domain_id=DOMAIN_ID))
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID)
-    probe = rclpy.create_node('signal_probe', context=context)
-    try:
-        deadline = time.monotonic() + 60.0
-        while name not in probe.get_node_names():
-            assert proc.exit_code() is None and time.monotonic() < deadline, proc.log_tail()
-            time.sleep(0.1)
-    finally:
-        probe.destroy_node()
-        rclpy.try_shutdown(context=context)
+    deadline = time.monotonic() + 60.0
+    while 'realtime plant at' not in proc.log_tail():
+        assert proc.exit_code() is None and time.monotonic() < deadline, proc.log_tail()
+        time.sleep(0.1)
     return proc
 
 
@@ -80,7 +73,7 @@ def test_sigint_then_sigterm_is_a_clean_stop(tmp_path):
     deadline) ends a node with exit code 0 whenever the SIGTERM comes: the handlers stay
     installed through the shutdown and the interpreter's teardown (a SIGTERM during a slow
     teardown on a loaded machine once killed a cleanly exiting node, code -15)."""
-    proc = _started('plant_sim', tmp_path)
+    proc = _started(tmp_path)
     proc.signal_group(signal.SIGINT)
     time.sleep(0.2)
     proc.signal_group(signal.SIGTERM)

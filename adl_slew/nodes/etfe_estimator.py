@@ -21,7 +21,7 @@ maneuver done (``controller/status``). A maneuver also ends when the torque has 
 
 Bad input (counted in ``diagnostics``): a message that cannot be read (or a controller
 status that is not one) is ignored; so is a status that ends a maneuver (idle, done,
-aborted, refused) stamped before the sample 0 of the one under way (``stale_status``: the
+aborted, refused) stamped at or before the sample 0 of the one under way (``stale_status``: the
 status and the measurements are separate topics, in no order with each other); measurements
 are checked as by ``sensor_publisher`` (stale, from the future, older or repeated, rate
 mismatch, gaps, stamps on another clock; non-finite moments and spikes are replaced by the
@@ -124,10 +124,12 @@ class EtfeEstimator(TestbedNode):
         state = values.get('state')
         stamp = msg.header.stamp.sec * contract.NS_PER_S + msg.header.stamp.nanosec
         if state in ('done', 'idle', 'aborted', 'refused') and self.start_ns is not None \
-                and stamp < self.start_ns:
-            # Sent before this maneuver's sample 0, so about an earlier one: the status and
-            # the measurements are separate topics, delivered in no order with each other
-            # (a replay, a loaded machine), and a late 'idle' must not restart the maneuver.
+                and stamp <= self.start_ns:
+            # Sent before this maneuver's sample 0 (or at it: in lockstep the clock stands at
+            # 0 until the first sample, and 'idle' is stamped 0 like sample 0), so about an
+            # earlier one: the status and the measurements are separate topics, delivered in
+            # no order with each other (a replay, a loaded machine), and a late 'idle' must
+            # not restart the maneuver.
             self.node_status['stale_status'] += 1
             return
         if state in ('done', 'idle', 'aborted', 'refused'):
