@@ -612,7 +612,8 @@ class TestbedNode(Node):
                 message='running'))
 
 
-#: The signal (SIGINT or SIGTERM) that ends a node at once instead of asking it to stop.
+#: How many stop signals (SIGINT or SIGTERM, in any mix) end a node at once instead of
+#: asking it to stop.
 SIGNALS_TO_FORCE = 3
 
 
@@ -630,7 +631,8 @@ class StopSignals:
         self._force = force
 
     def install(self) -> None:
-        """Handle SIGINT and SIGTERM with this object (until the process ends)."""
+        """Handle SIGINT and SIGTERM with this object (:func:`run` ignores both once its
+        node is down)."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self)
 

@@ -21,13 +21,13 @@ maneuver done (``controller/status``). A maneuver also ends when the torque has 
 
 Bad input (counted in ``diagnostics``): a message that cannot be read (or a controller
 status that is not one) is ignored; so is a status that ends a maneuver (idle, done,
-aborted, refused) stamped at or before the sample 0 of the one under way (``stale_status``: the
-status and the measurements are separate topics, in no order with each other); measurements
-are checked as by ``sensor_publisher`` (stale, from the future, older or repeated, rate
-mismatch, gaps, stamps on another clock; non-finite moments and spikes are replaced by the
-last accepted value); a gap in the moment
-or torque buffer is filled, by linear interpolation between its neighbours (moment) or by
-holding the last torque, so that the windows stay on the sample grid. A gap longer than
+aborted, refused) stamped at or before the sample 0 of the one under way (``stale_status``:
+the status and the measurements are separate topics, in no order with each other);
+measurements are checked as by ``sensor_publisher`` (stale, from the future, older or
+repeated, rate mismatch, gaps, stamps on another clock; non-finite moments and spikes are
+replaced by the last accepted value); a gap in the moment or torque buffer is filled, by
+linear interpolation between its neighbours (moment) or by holding the last torque, so that
+the windows stay on the sample grid. A gap longer than
 ``max_gap_s`` is not filled: the maneuver under way is given up (``maneuvers_given_up``),
 each of its windows not yet estimated goes out as a failure (so the controller need not
 wait for it), and the samples until the torque has been zero for
@@ -58,6 +58,8 @@ from .base import (INPUT_PARAMETERS, STEADY, TestbedNode, input_tracker, main_fo
 
 #: Samples kept to restart a maneuver from its announced start [samples].
 RECENT_SAMPLES = 2000
+#: Controller states that end a maneuver (or say none is under way).
+ENDING_STATES = ('done', 'idle', 'aborted', 'refused')
 
 
 class EtfeEstimator(TestbedNode):
@@ -122,9 +124,8 @@ class EtfeEstimator(TestbedNode):
             self._bad_message(f'bad controller status ignored: {exc}')
             return
         state = values.get('state')
-        stamp = msg.header.stamp.sec * contract.NS_PER_S + msg.header.stamp.nanosec
-        if state in ('done', 'idle', 'aborted', 'refused') and self.start_ns is not None \
-                and stamp <= self.start_ns:
+        if state in ENDING_STATES and self.start_ns is not None \
+                and conversions.to_ns(msg.header.stamp) <= self.start_ns:
             # Sent before this maneuver's sample 0 (or at it: in lockstep the clock stands at
             # 0 until the first sample, and 'idle' is stamped 0 like sample 0), so about an
             # earlier one: the status and the measurements are separate topics, delivered in
@@ -132,7 +133,7 @@ class EtfeEstimator(TestbedNode):
             # not restart the maneuver.
             self.node_status['stale_status'] += 1
             return
-        if state in ('done', 'idle', 'aborted', 'refused'):
+        if state in ENDING_STATES:
             # The maneuver is over (an aborted one too, whose torque may not have been zero
             # for a residual window before the next starts).
             self._reset()
