@@ -117,14 +117,16 @@ def test_driver_clock_share_within_half_a_millisecond():
 
 def test_packet_clock_is_the_timer_lateness_against_the_newest_sample():
     t0 = 5 * MS
-    # Packets of samples 0-4 (timer 0.2 ms late), 5-9 (on time), 10-14 (3 ms late): each
-    # packet's samples go out 0.05 ms apart from the wake-up on.
+    # Packets of samples 0-4 (ready 0.2 ms after sample 4's tick), 5-9 (on time), 10-14
+    # (3 ms late): each packet's samples go out 0.05 ms apart from then on.
     wakes = {4: 0.2, 9: 0.0, 14: 3.0}
     times = []
     for last, late in wakes.items():
         wake = t0 + last * MS + late * MS
         times += [int(wake + j * 0.05 * MS) for j in range(5)]
-    plant = {'sample_rate_hz': RATE, 't0_steady_ns': t0, 'sample_steady_ns': times}
+    plant = {'sample_rate_hz': RATE, 't0_steady_ns': t0, 'sample_steady_ns': times,
+             'packet_newest': list(wakes),
+             'packet_ready_ns': [int(t0 + k * MS + late * MS) for k, late in wakes.items()]}
     out = bench.packet_clock(plant)
     assert out['packets'] == 3 and out['within'] == 2
     assert out['late_ms']['max'] == pytest.approx(3.0)

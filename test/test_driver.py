@@ -29,8 +29,10 @@ def stepped(plan_at, n, seed=3):
     return np.array(rows)
 
 
-def taped(executor, n, seed=3, block=50, revisions=()):
-    """The tape, with revisions (arrival sample, plan) applied as a driver would."""
+def taped(executor, n, seed=3, block=50, revisions=(), prefetch=False):
+    """The tape, with revisions (arrival sample, plan) applied as a driver would (and with
+    ``prefetch``, the next block computed after every read, as the real-time driver does
+    after each packet)."""
     tape = PlanTape(Plant(CFG.plant, DT), Daq(CFG.sensors, seed), executor, block)
     pending = dict(revisions)
     rows = []
@@ -43,6 +45,8 @@ def taped(executor, n, seed=3, block=50, revisions=()):
         s = tape.next()
         rows.append((s.torque_n_m, s.hub_angle_rad, s.hub_rate_rad_s, s.root_moment_n_m,
                      s.encoder_counts, s.gauge_v))
+        if prefetch:
+            tape.prefetch()
     return np.array(rows)
 
 
@@ -72,10 +76,12 @@ def test_a_revision_cuts_the_tape_where_it_changes_the_plan():
     final.revise(first, 0)
     final.revise(revision, 250)
     ref = stepped(lambda k: final.torque_at(k), 900)
-    got = taped(PlanExecutor(LIMIT), 900, block=50, revisions=[(0, first), (250, revision)])
-    np.testing.assert_array_equal(got[:, [0, 4, 5]], ref[:, [0, 4, 5]])
-    np.testing.assert_allclose(got[:, 1:4], ref[:, 1:4], rtol=0, atol=1e-12)
-    assert got[280, 0] == -0.01 and got[279, 0] == 0.02
+    for prefetch in (False, True):
+        got = taped(PlanExecutor(LIMIT), 900, block=50, revisions=[(0, first), (250, revision)],
+                    prefetch=prefetch)
+        np.testing.assert_array_equal(got[:, [0, 4, 5]], ref[:, [0, 4, 5]])
+        np.testing.assert_allclose(got[:, 1:4], ref[:, 1:4], rtol=0, atol=1e-12)
+        assert got[280, 0] == -0.01 and got[279, 0] == 0.02
 
 
 def test_a_late_revision_applies_from_the_next_sample():

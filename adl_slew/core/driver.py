@@ -101,6 +101,13 @@ class PlanTape:
             i = 0
         return DriverSample(self.k, *self._rows[i])
 
+    def prefetch(self) -> None:
+        """Compute the next block now if the tape has run out (what the next :meth:`next`
+        would do), so that a real-time driver computes between its ticks, not on them. A
+        revision before the next read cuts the block as usual."""
+        if self.k - self._start >= len(self._rows):
+            self._compute(self.k)
+
     def settle(self, daq: Daq) -> None:
         """Simulation: from the next sample on, the beam at rest, the hub at rest where it
         stands (on the encoder count it reads there, so the reading is exact) and ``daq``'s

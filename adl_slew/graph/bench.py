@@ -248,36 +248,34 @@ def driver_clock(plant: dict, first: int = 0, count: int | None = None,
 
 
 def packet_clock(plant: dict, first: int = 0, count: int | None = None,
-                 tolerance_s: float = TICK_TOLERANCE_S, gap_s: float = 2.5e-4) -> dict:
-    """How late the driver's packet timer woke, against the tick of its newest sample.
+                 tolerance_s: float = TICK_TOLERANCE_S) -> dict:
+    """How late the driver's packet timer got to each packet, against its newest sample's tick.
 
     The driver publishes its samples in packets (``plant_sim`` ``packet_period_s``): one
-    timer wake-up publishes every sample due by then. A packet is a run of samples
-    published less than ``gap_s`` apart; its lateness is the publication of its first sample
-    minus the tick (t0 + k / rate) of its last one, i.e. how long after its newest sample
-    became due the driver got to it. (The publication delay of each sample, which also holds
-    the packet period, is :func:`driver_clock`.)
+    timer wake-up, scheduled ``timer_lead_s`` before the tick of the packet's newest sample,
+    waits for that tick and publishes every sample due by then. ``plant_sim`` records, per
+    packet, the newest sample and the steady time it was ready to publish it; the lateness
+    is that time minus the tick t0 + k / rate. (The publication delay of each sample, which
+    also holds the packet period and the publishing itself, is :func:`driver_clock`.)
 
     Returns
     -------
     dict
-        ``packets``, ``within`` (packets late by at most ``tolerance_s``), ``within_ratio``
-        and ``late_ms``: p50 / p99 / max [ms].
+        ``packets`` (whose newest sample is in ``first`` .. ``first + count - 1``), ``within``
+        (late by at most ``tolerance_s``), ``within_ratio`` and ``late_ms``: p50 / p99 / max.
     """
-    published = np.asarray(plant.get('sample_steady_ns') or [], dtype=np.int64)
+    newest = np.asarray(plant.get('packet_newest') or [], dtype=np.int64)
+    ready = np.asarray(plant.get('packet_ready_ns') or [], dtype=np.int64)
     t0 = plant.get('t0_steady_ns')
-    end = published.size if count is None else min(published.size, first + count)
-    first = max(0, first)
-    if t0 is None or end - first < 1:
+    keep = newest >= max(0, first)
+    if count is not None:
+        keep &= newest < first + count
+    if t0 is None or not keep.any():
         return {'packets': 0, 'within': 0, 'within_ratio': None,
                 'late_ms': percentiles([], (50, 99))}
-    times = published[first:end]
-    starts = np.concatenate([[0], np.flatnonzero(np.diff(times) > gap_s * 1e9) + 1])
-    lasts = np.concatenate([starts[1:] - 1, [times.size - 1]])
-    tick = t0 + (first + lasts) * (1e9 / plant['sample_rate_hz'])
-    late = (times[starts] - tick) * 1e-9
+    late = (ready[keep] - t0 - newest[keep] * (1e9 / plant['sample_rate_hz'])) * 1e-9
     within = int(np.sum(late <= tolerance_s))
-    return {'packets': int(starts.size), 'within': within, 'within_ratio': within / starts.size,
+    return {'packets': int(late.size), 'within': within, 'within_ratio': within / late.size,
             'late_ms': percentiles(1e3 * late, (50, 99))}
 
 

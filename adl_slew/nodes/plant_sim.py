@@ -77,6 +77,12 @@ class PlantSim(TestbedNode):
                         'long (rounded to whole samples, at least one); each sample keeps its '
                         'own message and stamp and is executed at its own tick, a plan '
                         'revision from the sample after its arrival [s]', 0.0, 0.05),
+        range_parameter('timer_lead_s', 0.0005,
+                        'Real-time mode: the packet timer is scheduled this long before the '
+                        'ticks of the samples it publishes and waits in its callback for the '
+                        'newest one, so that the executor\'s wake-up latency (0.2-0.4 ms '
+                        'alone on this machine) does not make every packet late [s]',
+                        0.0, 0.002),
         range_parameter('clock_period_s', 0.01,
                         'Lockstep mode: /clock is published every this long of '
                         'simulation time, rounded to whole samples (at least one) [s]',
@@ -135,12 +141,16 @@ class PlantSim(TestbedNode):
         self._disturbed = False
         # Benchmark timing (TestbedNode.timing, on with ADL_SLEW_TIMING_DIR): the steady time
         # [ns] each DAQ sample k was published (index k), against the sample clock's ticks.
-        self._sample_steady_ns = None
+        # Real time, per packet: its newest sample and the steady time the driver was ready
+        # to publish it (after the timer's lead), against that sample's tick.
+        self._sample_steady_ns = self._packet_newest = self._packet_ready_ns = None
         if self.timing is not None:
-            self._sample_steady_ns = []
+            self._sample_steady_ns, self._packet_newest, self._packet_ready_ns = [], [], []
             self.timing.update({'mode': self.own('mode'), 'sample_rate_hz': self.rate_hz,
                                 'start_ns': self.start_ns,
-                                'sample_steady_ns': self._sample_steady_ns})
+                                'sample_steady_ns': self._sample_steady_ns,
+                                'packet_newest': self._packet_newest,
+                                'packet_ready_ns': self._packet_ready_ns})
 
         self._raw_pub = self.contract_publisher(contract.DAQ_RAW, JointState)
         self._truth_pub = self.contract_publisher(contract.GROUND_TRUTH, JointState)
@@ -166,7 +176,10 @@ class PlantSim(TestbedNode):
         else:
             self._t0_steady_ns = None
             packet = max(1, int(round(self.own('packet_period_s') * self.rate_hz)))
-            self.create_timer(packet / self.rate_hz, self._tick, clock=STEADY)
+            self._packet_ns = int(round(packet * self.dt_ns))
+            self._lead_ns = int(round(self.own('timer_lead_s') * contract.NS_PER_S))
+            self._packet_timer = self.create_timer(packet / self.rate_hz, self._tick,
+                                                   clock=STEADY)
         if self._injector is not None:
             self.node_status['injected'] = dict(self._injector.counts)
         self._publish_state()
@@ -240,7 +253,7 @@ class PlantSim(TestbedNode):
         executed under the plan in force then, even if not yet published)."""
         if self.lockstep or self._t0_steady_ns is None:
             return self.k
-        elapsed = STEADY.now().nanoseconds - self._t0_steady_ns
+        elapsed = time.monotonic_ns() - self._t0_steady_ns
         return max(self.k, int(elapsed // self.dt_ns) + 1)
 
     def _on_plan(self, data: bytes) -> None:
@@ -402,16 +415,31 @@ class PlantSim(TestbedNode):
 
     # ------------------------------------------------------------------ real time
     def _tick(self) -> None:
-        now = STEADY.now().nanoseconds
+        now = time.monotonic_ns()
         if self._t0_steady_ns is None:
-            self._t0_steady_ns = now
-            self.start_ns = self.get_clock().now().nanoseconds
+            # Sample 0's tick is this wake-up's scheduled time (the timer's next call less one
+            # period) plus the lead, not the moment the callback got to run: the ticks then
+            # fall on the timer's own schedule. (Anchored on a late first wake-up, every later
+            # one came just before a tick and left that sample a packet late.)
+            scheduled = now + (self._packet_timer.time_until_next_call() or 0) - self._packet_ns
+            t0 = min(now, max(scheduled, now - self._packet_ns)) + self._lead_ns
+            self._t0_steady_ns = t0
+            self.start_ns = self.get_clock().now().nanoseconds + (t0 - now)
             if self.timing is not None:
                 self.timing['start_ns'] = self.start_ns
-                self.timing['t0_steady_ns'] = now
-        due = int((now - self._t0_steady_ns) // self.dt_ns) + 1 - self.k
+                self.timing['t0_steady_ns'] = t0
+        # The newest sample due by the end of the lead, published at its tick.
+        newest = int((now + self._lead_ns - self._t0_steady_ns) // self.dt_ns)
+        wait_ns = self._t0_steady_ns + newest * self.dt_ns - now
+        if wait_ns > 0:
+            time.sleep(wait_ns * 1e-9)
+        due = newest + 1 - self.k
+        if self._packet_newest is not None and due > 0:
+            self._packet_newest.append(newest)
+            self._packet_ready_ns.append(time.monotonic_ns())
         for _ in range(max(0, due)):
             self._step()
+        self.tape.prefetch()
 
 
 main = main_for(PlantSim)
