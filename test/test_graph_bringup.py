@@ -276,3 +276,24 @@ def test_realtime_mode_runs_a_maneuver_at_the_wall_clock_rate(tmp_path):
     assert min(lags) >= 0
     assert summary['max_root_moment_ratio'] > 1.0  # bang-bang exceeds the allowable moment
     assert node_processes() == []
+
+
+def test_the_environment_takes_the_discovery_profile_unless_the_lab_names_its_own():
+    from adl_slew.graph.bringup import discovery_profile_path
+
+    profile = discovery_profile_path()
+    assert profile is not None and profile.name == 'fastdds_discovery.xml'
+    text = profile.read_text()
+    assert 'is_default_profile="true"' in text and '<leaseAnnouncement>' in text
+    base = {'PATH': os.environ.get('PATH', '')}
+    env = ros_environment(base, domain_id=7)
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(profile)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and env['ROS_DOMAIN_ID'] == '7'
+    for name in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        own = ros_environment({**base, name: '/lab/dds.xml'})
+        assert own[name] == '/lab/dds.xml'
+        assert all(own.get(other) in (None, '/lab/dds.xml')
+                   for other in ('FASTRTPS_DEFAULT_PROFILES_FILE',
+                                 'FASTDDS_DEFAULT_PROFILES_FILE'))
+    other_rmw = ros_environment({**base, 'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'})
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in other_rmw

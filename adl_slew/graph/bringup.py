@@ -123,16 +123,34 @@ def package_paths() -> tuple:
     raise FileNotFoundError('config: cannot find testbed.yaml')
 
 
+#: The RMW the discovery profile is for (Jazzy's default), and the environment variables that
+#: name a Fast DDS profile file (Fast DDS 2.x reads the first; 3.x the second).
+FASTDDS_RMW = 'rmw_fastrtps_cpp'
+PROFILE_ENV = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+
+
+def discovery_profile_path() -> Path | None:
+    """``config/fastdds_discovery.xml`` beside ``testbed.yaml`` (None if not installed)."""
+    path = package_paths()[1].parent / 'fastdds_discovery.xml'
+    return path if path.is_file() else None
+
+
 def ros_environment(base: dict | None = None, domain_id: int | None = None) -> dict:
     """Environment for a testbed process: loopback discovery, the ament index, the package.
 
     Keeps everything else (the wheels' re-exec needs ``LD_LIBRARY_PATH`` and its guard
     together), sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, puts ``sys.prefix`` on
     ``AMENT_PREFIX_PATH`` and this package on ``PYTHONPATH`` (so a source checkout runs
-    without installing), and ``ROS_DOMAIN_ID`` if given.
+    without installing), ``ROS_DOMAIN_ID`` if given, and the package's Fast DDS discovery
+    profile (:func:`discovery_profile_path`) unless the environment names a profile file
+    already or selects another RMW.
     """
     env = dict(os.environ if base is None else base)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    profile = discovery_profile_path()
+    if (profile is not None and env.get('RMW_IMPLEMENTATION', FASTDDS_RMW) == FASTDDS_RMW
+            and not any(env.get(name) for name in PROFILE_ENV)):
+        env[PROFILE_ENV[0]] = str(profile)
     prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     if sys.prefix not in prefixes:
         prefixes.insert(0, sys.prefix)
@@ -558,6 +576,12 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
     overrides.write_text(yaml.safe_dump(node_overrides(args, plant, record, run_info)))
     processes = _node_commands(args, config_path, testbed_yaml, overrides, log_dir)
     env = ros_environment()
+    # The monitor's participant takes the same discovery profile as the nodes (its own
+    # announcements are what lets a starting node find it soon): Fast DDS reads the variable
+    # when this process creates its first participant.
+    for name in PROFILE_ENV:
+        if env.get(name):
+            os.environ.setdefault(name, env[name])
     _SIGNALS.clear()
     previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     monitor = None
