@@ -243,6 +243,9 @@ def test_one_lockstep_run_through_the_graph(monkeypatch):
     row = bench.run_once('lockstep', 1.0, 0, controller='bang_bang', timeout_s=600.0)
     assert row['error'] is None, row['error']
     assert row['speed_ratio'] > 0 and row['startup_s'] > 0
+    # The start-up is the listen for another rig, then the nodes' own part.
+    assert row['listen_s'] > 0 and row['nodes_startup_s'] > 0
+    assert row['listen_s'] + row['nodes_startup_s'] == pytest.approx(row['startup_s'])
     assert row['plan_events']['revisions'] >= 1 and row['plan_events']['refused'] == 0
     execution = row['execution']
     assert execution['samples'] >= round(row['simulated_s'] * 1000)

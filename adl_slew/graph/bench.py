@@ -392,13 +392,16 @@ def _hooks(timeout_s: float):
 
         def __init__(self):
             self.t_begin = time.monotonic()
-            self.t_ready = self.t_done = None
+            self.t_started = self.t_ready = self.t_done = None
             self.monitor = None
             self.summary: dict | None = None
 
         @property
         def status(self) -> dict:
             return dict(self.monitor.status) if self.monitor is not None else {}
+
+        def on_started(self, processes) -> None:
+            self.t_started = time.monotonic()
 
         def on_ready(self, processes, monitor) -> None:
             self.monitor, self.t_ready = monitor, time.monotonic()
@@ -478,6 +481,11 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
     status = hooks.status
     summary = hooks.summary or {}
     row.update({'startup_s': (hooks.t_ready - hooks.t_begin) if hooks.t_ready else None,
+                # Of which: the listen for another rig before any node starts, and the nodes'
+                # own part (their processes' start to a connected graph).
+                'listen_s': (hooks.t_started - hooks.t_begin) if hooks.t_started else None,
+                'nodes_startup_s': ((hooks.t_ready - hooks.t_started)
+                                    if hooks.t_ready and hooks.t_started else None),
                 'wall_time_s': summary.get('wall_time_s'),
                 'simulated_s': (status.get('samples') or 0) / rate or None,
                 'flags': summary.get('flags', status.get('flags')),
@@ -578,11 +586,17 @@ def report(rows: list, floor: list, out=sys.stdout) -> None:
             print(f'  EI x {r["ei_scale"]:.1f} seed {r["seed"]}: {_f(r["speed_ratio"], ".2f")}x'
                   f' ({_f(r["simulated_s"], ".2f")} s in {_f(r["wall_time_s"], ".2f")} s; goal'
                   f' >= {GOAL_LOCKSTEP_SPEED_RATIO:g}x); start-up {_f(r["startup_s"], ".1f")} s'
-                  f' (goal <= {GOAL_STARTUP_S:g} s)', file=out)
-    starts = [r['startup_s'] for r in rows if r.get('startup_s') is not None]
-    if starts:
-        print(f'  start-up over all runs [s]: min {min(starts):.1f}, max {max(starts):.1f}',
-              file=out)
+                  f' = listen {_f(r.get("listen_s"), ".1f")} s + nodes '
+                  f'{_f(r.get("nodes_startup_s"), ".1f")} s (goal <= {GOAL_STARTUP_S:g} s)',
+                  file=out)
+    parts = (('startup_s', 'start-up'),
+             ('listen_s', 'of which the listen for another rig'),
+             ('nodes_startup_s', 'and the nodes (process start to a connected graph)'))
+    for key, what in parts:
+        values = [r[key] for r in rows if r.get(key) is not None]
+        if values:
+            print(f'  {what} over all runs [s]: min {min(values):.2f}, median '
+                  f'{float(np.median(values)):.2f}, max {max(values):.2f}', file=out)
     for f in floor:
         lat = f.get('latency_s') or {}
         text = (f'  transport floor, {f["mode"]} (bare rclpy, 3 hops; load avg '

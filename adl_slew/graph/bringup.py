@@ -78,9 +78,12 @@ class OtherRigError(BringupError):
 #: Exit status of a bringup refused because another rig is on its graph.
 OTHER_RIG_STATUS = 5
 #: Before starting: how long the bringup listens for other testbed nodes on its domain [s].
-#: Measured here: the five nodes of a running lockstep rig were discovered 0.5-2 s after a
-#: new node joined; a rig that comes up later is caught by the check before ``~/start``.
-DISCOVERY_WAIT_S = 2.5
+#: A new participant sees a running one at that one's next announcement: measured here,
+#: 0.03-0.08 s for a rig with the package's discovery profile (one every 0.5 s), 0.01-2.94 s
+#: for one with Fast DDS's defaults (every 3 s: a lab's nodes started without the profile).
+#: So it covers the default period; a rig that comes up later is caught by the check before
+#: ``~/start``.
+DISCOVERY_WAIT_S = 3.5
 #: Once another rig is seen: listen on until no new node of it appeared for this long, so
 #: that the refusal names all of them [s], at most DISCOVERY_MAX_S in all.
 DISCOVERY_SETTLE_S = 2.0
@@ -94,6 +97,9 @@ class BringupHooks:
 
     Subclass and override what you need; :func:`run_bringup` takes an instance.
     """
+
+    def on_started(self, processes: list) -> None:
+        """The node processes have been started (after the listen for another rig)."""
 
     def on_ready(self, processes: list, monitor) -> None:
         """The graph is connected; the maneuver has not been started yet."""
@@ -592,6 +598,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
         refuse_other_rig(monitor, args.mode == 'lockstep')
         for proc in processes:
             proc.start(env)
+        hooks.on_started(processes)
         wall = _run_maneuver(monitor, processes, args, hooks)
         hooks.on_maneuver_done(processes, monitor)
         codes = stop_all(processes)

@@ -23,6 +23,7 @@ Readiness
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import functools
 import gc
 import inspect
@@ -70,6 +71,8 @@ LIVE_GROUPS = ('controller', 'estimator')
 LIVE_PARAMETERS = ('maneuver.slew_angle_deg', 'maneuver.residual_window_s')
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
+#: A node shutdown still running after this long writes every thread's stack to stderr [s].
+SHUTDOWN_TRACE_S = 8.0
 
 #: Benchmark switches, read from the environment (``adl-slew bench`` sets them; a node started
 #: with a bad value exits with status 2 and the message naming it):
@@ -664,6 +667,10 @@ def run(node_class: type, args=None) -> int:
     bringup`` escalates after 10 s) killed a node that was exiting cleanly (exit code -15,
     reported as a failure). A third signal during the shutdown is obeyed at once; a hung
     teardown is for SIGKILL (which the bringup and ``ros2 launch`` send last).
+
+    The shutdown destroys, in order, the node, the executor, the context and with it the DDS
+    participant, so that the rest of the graph hears the node leave at once; a console
+    script then ends the process with :func:`exit_now`, without the interpreter's teardown.
     """
     from rclpy.signals import SignalHandlerOptions
 
@@ -677,6 +684,7 @@ def run(node_class: type, args=None) -> int:
     except (ValueError, rclpy.exceptions.ParameterException) as exc:
         logger.fatal(f'bad parameter: {exc}')
         rclpy.try_shutdown()
+        rclpy.get_default_context().destroy()
         return 2
     executor.add_node(node)
     # Everything built so far (modules, the model, the node) lives as long as the process:
@@ -695,12 +703,20 @@ def run(node_class: type, args=None) -> int:
         logger.fatal('a callback failed:\n' + traceback.format_exc())
         code = 1
     finally:
+        # A shutdown that hangs writes every thread's stack to the log (stderr) after
+        # SHUTDOWN_TRACE_S, so that the next one says where (the process goes on waiting
+        # for its signals as before).
+        faulthandler.dump_traceback_later(SHUTDOWN_TRACE_S, exit=False)
         if profile is not None:
             profile.disable()
             profile.dump_stats(str(Path(os.environ[PROFILE_DIR_ENV]) / f'{node.get_name()}.prof'))
         executor.remove_node(node)
         node.destroy_node()
+        executor.shutdown()
         rclpy.try_shutdown()
+        # The DDS participant goes now, in order (the other participants hear it leave),
+        # not in the interpreter's teardown.
+        rclpy.get_default_context().destroy()
         # The node is down; what follows is the interpreter's teardown, at whose end Python
         # puts the default action back for signals it handles (not for ignored ones): a
         # SIGTERM then would still end a clean exit with -15. Ignore them from here on.
@@ -709,9 +725,30 @@ def run(node_class: type, args=None) -> int:
     return code
 
 
+def exit_now(code: int) -> None:
+    """End a node's process once :func:`run` has shut everything down: flush the standard
+    streams and ``os._exit(code)``, skipping the interpreter's teardown.
+
+    By then the node, the executor, the rclpy context and its DDS participant are destroyed
+    and every file the node wrote is closed; what the teardown has left to do is finalise
+    modules and the middleware's singletons, with its threads. That took over 10 s on a
+    loaded machine (the bringup then escalated to SIGTERM), and once in 60 benchmark runs
+    it did not end at all (``etfe_estimator`` killed by the bringup's SIGKILL 15 s after its
+    SIGINT, with a clean node shutdown logged before).
+    """
+    faulthandler.cancel_dump_traceback_later()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def main_for(node_class: type) -> Callable:
-    """A console-script ``main(args=None)`` for ``node_class``."""
+    """A console-script ``main(args=None)`` for ``node_class``: :func:`run`, then
+    :func:`exit_now` with its status."""
     def main(args=None) -> None:
-        sys.exit(run(node_class, args))
+        exit_now(run(node_class, args))
     main.__doc__ = f'Run the ``{node_class.node_name}`` node.'
     return main
