@@ -37,6 +37,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from adl_slew.graph.bringup import BringupHooks
+
 #: A slew the last plan finished ends within this of theta_f [rad] (3 deg).
 FINISHED_ANGLE_RAD = 0.05
 #: Recorded data a killed recorder may lose [s].
@@ -148,7 +150,7 @@ _BAD_FILES = {
 
 
 # ----------------------------------------------------------------------------- one run
-class _Hooks:
+class _Hooks(BringupHooks):
     """Bringup hooks that kill a node at readiness or in a phase, then maybe stop."""
 
     def __init__(self, fault: Fault):
@@ -173,9 +175,6 @@ class _Hooks:
 
     def may_exit(self, name: str) -> bool:
         return bool(self.fault.kill) and name == self.fault.kill[0]
-
-    def on_maneuver_done(self, processes, monitor) -> None:
-        pass
 
     def on_summary(self, summary) -> None:
         self.summary = summary
