@@ -297,3 +297,33 @@ def test_the_environment_takes_the_discovery_profile_unless_the_lab_names_its_ow
                                  'FASTDDS_DEFAULT_PROFILES_FILE'))
     other_rmw = ros_environment({**base, 'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'})
     assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in other_rmw
+
+
+def test_a_gated_process_waits_for_its_release_and_ends_cleanly_without_it(tmp_path):
+    import io
+
+    from adl_slew.graph.bringup import NodeProcess, stop_all
+    from adl_slew.nodes import gate
+
+    # The gate itself: open only on 'go'; no gate without the variable.
+    os.environ.pop(gate.START_GATE_ENV, None)
+    assert gate.wait_at_gate(io.StringIO(''))
+    env = {**os.environ, gate.START_GATE_ENV: '1'}
+    code = ('import sys, time; from adl_slew.nodes.gate import wait_at_gate; '
+            'ok = wait_at_gate(); print("joined" if ok else "ended", flush=True); '
+            'time.sleep(30 if ok else 0); sys.exit(0)')
+    procs = [NodeProcess(name, [sys.executable, '-c', code], tmp_path / f'{name}.log')
+             for name in ('released', 'refused')]
+    for proc in procs:
+        proc.start(env, gated=True)
+    time.sleep(0.5)
+    # Neither has passed its gate before it is opened.
+    assert all(proc.exit_code() is None for proc in procs)
+    assert procs[0].release() and not procs[0].release()
+    # stop_all closes the other's gate and lets it end by itself (status 0) before any
+    # signal; the released one is stopped by SIGINT as a node would be.
+    codes = stop_all(procs)
+    assert codes['refused'] == 0
+    assert (tmp_path / 'refused.log').read_text().strip() == 'ended'
+    assert (tmp_path / 'released.log').read_text().startswith('joined\n')
+    assert codes['released'] != 0  # this stand-in has no SIGINT handler: KeyboardInterrupt

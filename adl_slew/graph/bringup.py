@@ -39,6 +39,7 @@ from adl_slew.core.controllers import CONTROLLERS
 from adl_slew.core.params import check_estimator_used, default_config_path, load_config
 from adl_slew.graph.launch_args import check_namespace, clock_topic
 from adl_slew.graph.workdir import make_work_dir, remove_work_dir
+from adl_slew.nodes.gate import START_GATE_ENV
 
 MODES = ('lockstep', 'realtime')
 #: Deadlines [s] (wall clock).
@@ -52,6 +53,9 @@ FLUSH_TIMEOUT_S = 60.0
 #: be recorded as well [s].
 DIAGNOSTICS_GRACE_S = 0.25
 STOP_DEADLINES_S = (10.0, 5.0, 5.0)  # after SIGINT, after SIGTERM, after SIGKILL
+#: A node process stopped at its start gate: how long it has to reach the gate (its imports)
+#: and end by itself before the signals [s].
+GATE_EXIT_S = 10.0
 #: Free space the recording's file system must have before a run starts [bytes]: ~10x a
 #: measured lockstep ADL recording (see adl_slew.graph.fault_matrix).
 RECORD_MIN_FREE_MB = 64.0
@@ -210,12 +214,31 @@ class NodeProcess:
     log_path: Path
     popen: subprocess.Popen | None = None
 
-    def start(self, env: dict) -> None:
+    def start(self, env: dict, gated: bool = False) -> None:
+        """Start the process; ``gated``: it imports, then waits for :meth:`release` before
+        it joins the graph (:data:`adl_slew.nodes.base.START_GATE_ENV`)."""
+        if gated:
+            env = {**env, START_GATE_ENV: '1'}
         with open(self.log_path, 'wb') as log:
-            self.popen = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL,
+            self.popen = subprocess.Popen(self.argv, env=env,
+                                          stdin=subprocess.PIPE if gated else subprocess.DEVNULL,
                                           stdout=log, stderr=subprocess.STDOUT,
                                           start_new_session=True,
                                           preexec_fn=_die_with_parent)
+
+    def release(self, go: bool = True) -> bool:
+        """Open a gated process's gate (``go``: it joins the graph; else it ends, status 0,
+        without joining); whether it was waiting (False if not gated or released before)."""
+        pipe = self.popen.stdin if self.popen is not None else None
+        if pipe is None or pipe.closed:
+            return False
+        try:
+            if go:
+                pipe.write(b'go\n')
+            pipe.close()
+        except (BrokenPipeError, OSError):
+            pass
+        return True
 
     def exit_code(self) -> int | None:
         return None if self.popen is None else self.popen.poll()
@@ -241,6 +264,12 @@ def stop_all(processes: list, deadlines=STOP_DEADLINES_S) -> dict:
     Returns ``{name: exit code}``. The whole group of each node is signalled, not only its
     leader, while the leader runs (its process group id cannot have been reused then).
     """
+    # A process still at its gate ends on its own (status 0) once the gate closes: give it
+    # the time to get there (it may still be importing) before any signal.
+    gated = [proc for proc in processes if proc.release(go=False)]
+    end = time.monotonic() + GATE_EXIT_S
+    while time.monotonic() < end and any(p.exit_code() is None for p in gated):
+        time.sleep(0.02)
     for sig, deadline in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), deadlines):
         for proc in processes:
             proc.signal_group(sig)
@@ -593,11 +622,15 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
     monitor = None
     try:
         monitor = _Monitor(args.namespace)
-        # One rig per graph: listen first, and start nothing if another rig is there.
+        # The node processes start now and import while the bringup listens, but wait at
+        # their gate: none joins the graph before the listen has found no other rig.
+        for proc in processes:
+            proc.start(env, gated=True)
+        # One rig per graph: listen first, and let no node join if another rig is there.
         _listen_for_other_rigs(monitor, args.mode == 'lockstep')
         refuse_other_rig(monitor, args.mode == 'lockstep')
         for proc in processes:
-            proc.start(env)
+            proc.release()
         hooks.on_started(processes)
         wall = _run_maneuver(monitor, processes, args, hooks)
         hooks.on_maneuver_done(processes, monitor)
@@ -715,7 +748,7 @@ def _print(summary: dict, as_json: bool, out) -> None:
 def cmd_bringup(args) -> int:
     """Run :func:`run_bringup`; exit status 0 for a maneuver within its limit and undisturbed,
     3 if it exceeded its limit, 4 if it was disturbed (:mod:`adl_slew.graph.outcome`), 5 if
-    another rig is on the graph (nothing started, or this rig's nodes stopped before
+    another rig is on the graph (no node of this rig joined it, or this rig's nodes stopped before
     ``~/start``), 2 for bad input, 1 if a node fails, 130 if interrupted (every node is
     stopped in all cases)."""
     try:

@@ -55,6 +55,7 @@ from adl_slew.core.injection import FaultParams
 from adl_slew.core.params import Rule, TestbedConfig, config_from_dict, required_names
 
 from . import conversions, ros_qos
+from .gate import wait_at_gate
 
 _PARAMETER_TYPES = {'float': ParameterType.PARAMETER_DOUBLE,
                     'int': ParameterType.PARAMETER_INTEGER,
@@ -674,6 +675,8 @@ def run(node_class: type, args=None) -> int:
     """
     from rclpy.signals import SignalHandlerOptions
 
+    if not wait_at_gate():
+        return 0
     stop = StopSignals()
     stop.install()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
