@@ -91,3 +91,34 @@ def test_the_third_stop_signal_is_obeyed_at_once():
     assert stop and forced == [] and SIGNALS_TO_FORCE == 3
     stop(signal.SIGINT)
     assert forced == [signal.SIGINT]
+
+
+def test_fifo_priority_is_given_to_every_thread_or_refused_with_the_reason():
+    """``realtime_priority``'s mechanism, in a process of its own (never this one): either
+    every thread (those started before, and one started after) runs SCHED_FIFO at the
+    priority, or the call says why not and the threads stay on the normal scheduler."""
+    code = '''if True:
+        import os, threading, time
+        from adl_slew.nodes.base import set_fifo_priority
+        stop = threading.Event()
+        before = threading.Thread(target=stop.wait); before.start()
+        why = set_fifo_priority(7)
+        after = threading.Thread(target=stop.wait); after.start()
+        time.sleep(0.1)
+        tids = sorted(int(t) for t in os.listdir('/proc/self/task'))
+        policies = {os.sched_getscheduler(t) for t in tids}
+        priorities = {os.sched_getparam(t).sched_priority for t in tids}
+        stop.set()
+        print(repr(why), len(tids), sorted(policies), sorted(priorities))
+    '''
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    why, count, policies, priorities = done.stdout.split(' ', 3)
+    assert int(count) >= 3
+    import os
+    if why == 'None':
+        assert policies == f'[{os.SCHED_FIFO}]' and priorities.strip() == '[7]'
+    else:
+        assert 'PermissionError' in why or 'Operation not permitted' in why, why
+        assert str(os.SCHED_FIFO) not in policies

@@ -358,6 +358,20 @@ def loss_params(folder: Path) -> Path:
     return path
 
 
+#: The nodes of the real-time chain (``realtime_priority``; the recorder keeps its own).
+CHAIN_NODES = ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controller')
+
+
+def priority_params(folder: Path, priority: int) -> Path:
+    """A ROS 2 parameter file giving the real-time chain's nodes ``realtime_priority``."""
+    import yaml
+
+    path = Path(folder) / 'priority.yaml'
+    path.write_text(yaml.safe_dump({f'/**/{name}': {'ros__parameters': {
+        'realtime_priority': int(priority)}} for name in CHAIN_NODES}))
+    return path
+
+
 # ----------------------------------------------------------------------------- runs
 @contextlib.contextmanager
 def busy_core(active: bool = True):
@@ -432,8 +446,10 @@ def _recording_figures(path: Path, rate: float) -> dict:
 
 
 def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
-             controller: str = 'adl', timeout_s: float = RUN_TIMEOUT_S) -> dict:
-    """One bringup run; its figures (see the module docstring).
+             controller: str = 'adl', timeout_s: float = RUN_TIMEOUT_S,
+             realtime_priority: int = 0) -> dict:
+    """One bringup run; its figures (see the module docstring); ``realtime_priority``: the
+    chain's nodes' parameter of that name (0: not given).
 
     A run whose graph fails or times out has ``error`` set and the figures the recording and
     the timing files still give.
@@ -455,6 +471,9 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
                 '--plant-ei-scale', repr(ei_scale), '--record', str(record), '--json']
         if condition == 'loss':
             argv += ['--params-file', str(loss_params(Path(folder)))]
+        if realtime_priority:
+            argv += ['--params-file', str(priority_params(Path(folder), realtime_priority))]
+        row['realtime_priority'] = realtime_priority
         timing_dir = Path(folder) / 'timing'
         timing_dir.mkdir()
         os.environ[TIMING_DIR_ENV] = str(timing_dir)
@@ -480,6 +499,10 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
                 row['recording_error'] = str(exc)[:300]
     status = hooks.status
     summary = hooks.summary or {}
+    if realtime_priority and hooks.monitor is not None:
+        # What each node of the chain says it got (SCHED_FIFO n, refused: why, or normal).
+        row['scheduling'] = {name: hooks.monitor.diagnostics.get(name, {}).get('scheduling')
+                             for name in CHAIN_NODES}
     row.update({'startup_s': (hooks.t_ready - hooks.t_begin) if hooks.t_ready else None,
                 # Of which: the listen for another rig before any node starts, and the nodes'
                 # own part (their processes' start to a connected graph).
@@ -524,6 +547,12 @@ def _pct(value) -> str:
 
 def report(rows: list, floor: list, out=sys.stdout) -> None:
     """Print the runs, the summary per condition and the floor."""
+    given = sorted({r.get('realtime_priority') or 0 for r in rows})
+    if given != [0]:
+        got = sorted({f'{name}: {how}' for r in rows if r['mode'] == 'realtime'
+                      for name, how in (r.get('scheduling') or {}).items()})
+        print(f'\nrealtime_priority {given} for {", ".join(CHAIN_NODES)}; real-time runs got: '
+              + ('; '.join(got) or 'no report'), file=out)
     print('\n(a)/(b) ADL: max root moment and residual / allowable (real time - lockstep, same '
           f'seed and scale); goal <= {GOAL_MAX_RATIO:.2f}x, <= {_pct(GOAL_RESIDUAL_RATIO)}, '
           f'within {GOAL_LOCKSTEP_DIFF}x', file=out)
@@ -662,6 +691,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='skip the transport floor (bare rclpy relays, same run)')
     parser.add_argument('--timeout-s', type=float, default=RUN_TIMEOUT_S,
                         help=f'wall-time limit of one maneuver (default {RUN_TIMEOUT_S:g} s)')
+    parser.add_argument('--realtime-priority', type=int, default=0,
+                        help='realtime_priority of the chain\'s nodes (SCHED_FIFO 1-99 in real '
+                        'time, if the machine grants it; default 0: the normal scheduler)')
     parser.add_argument('--json', action='store_true', help='print the runs as JSON')
     return parser
 
@@ -685,6 +717,9 @@ def options(args) -> tuple:
     if not args.timeout_s > 0:
         raise ValueError(f'--timeout-s = {args.timeout_s!r} is not allowed; allowed range '
                          '(0, inf)')
+    if not 0 <= args.realtime_priority <= 99:
+        raise ValueError(f'--realtime-priority = {args.realtime_priority} is not allowed; '
+                         'allowed range [0, 99]')
     return scales, tuple(range(args.seeds)), tuple(dict.fromkeys(conditions))
 
 
@@ -706,7 +741,8 @@ def main(argv=None) -> int:
             sys.stderr.write(f'adl-slew bench: run {i + 1}/{len(runs)}: {mode} {condition}, '
                              f'EI x {scale:g}, seed {seed}; load avg '
                              f'{os.getloadavg()[0]:.2f}\n')
-            rows.append(run_once(mode, scale, seed, condition, timeout_s=args.timeout_s))
+            rows.append(run_once(mode, scale, seed, condition, timeout_s=args.timeout_s,
+                                 realtime_priority=args.realtime_priority))
             if rows[-1]['error']:
                 sys.stderr.write(f'adl-slew bench:   {rows[-1]["error"]}\n')
         floor = [] if args.no_floor else measure_floor()

@@ -73,8 +73,9 @@ from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
 
 from . import conversions
-from .base import (INPUT_PARAMETERS, MODES, STEADY, TestbedNode, choice_parameter,
-                   input_tracker, main_for, range_parameter, watch_time_jumps)
+from .base import (INPUT_PARAMETERS, MODES, REALTIME_PARAMETERS, STEADY, TestbedNode,
+                   choice_parameter, input_tracker, main_for, range_parameter,
+                   watch_time_jumps)
 
 NAN_ARRAY = np.array([np.nan])
 #: Real-time mode: the plan starts after a measurement at most this old [s], waiting for one
@@ -120,7 +121,7 @@ class AdlControllerNode(TestbedNode):
                         'Lockstep mode: longest wait for an estimate, in wall-clock time; '
                         'then the controller goes on without it (flag estimator_failed) '
                         '[s]', 0.0, 3600.0, low_open=True, read_only=False),
-    ) + INPUT_PARAMETERS
+    ) + INPUT_PARAMETERS + REALTIME_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

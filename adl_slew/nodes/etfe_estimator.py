@@ -52,8 +52,8 @@ from adl_slew.core.maneuver import MAX_MANEUVER_S, EstimationSchedule
 from adl_slew.core.plant import modal_model
 
 from . import conversions
-from .base import (INPUT_PARAMETERS, STEADY, TestbedNode, input_tracker, main_for,
-                   range_parameter, watch_time_jumps)
+from .base import (INPUT_PARAMETERS, REALTIME_PARAMETERS, STEADY, TestbedNode, input_tracker,
+                   main_for, range_parameter, watch_time_jumps)
 
 
 #: Samples kept to restart a maneuver from its announced start [samples].
@@ -71,7 +71,7 @@ class EtfeEstimator(TestbedNode):
         range_parameter('fault_publish_delay_s', 0.0, 'Fault injection: every estimate is '
                         'published this long (wall clock) after it was computed [s]', 0.0,
                         3600.0),
-    )
+    ) + REALTIME_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

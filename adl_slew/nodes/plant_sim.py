@@ -58,8 +58,8 @@ from adl_slew.core.plant import Plant
 from adl_slew.core.sensors import Daq
 
 from . import conversions, ros_qos
-from .base import (FAULT_PARAMETERS, MODES, STEADY, TestbedNode, bool_parameter, choice_parameter,
-                   fault_params, main_for, range_parameter)
+from .base import (FAULT_PARAMETERS, MODES, REALTIME_PARAMETERS, STEADY, TestbedNode,
+                   bool_parameter, choice_parameter, fault_params, main_for, range_parameter)
 
 
 class PlantSim(TestbedNode):
@@ -108,7 +108,7 @@ class PlantSim(TestbedNode):
                         "The structure's allowable root moment as the rig states it: a "
                         'controller whose allowable level is above it is refused at arming '
                         '[N m]', 0.0, 1e3, low_open=True),
-    ) + FAULT_PARAMETERS
+    ) + FAULT_PARAMETERS + REALTIME_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -39,8 +39,8 @@ from adl_slew.core.guards import SampleGuard, interpolate
 from adl_slew.core.sensors import SensorProcessor, adc_code
 
 from . import conversions
-from .base import (FAULT_PARAMETERS, INPUT_PARAMETERS, TestbedNode, fault_params,
-                   input_tracker, main_for, watch_time_jumps)
+from .base import (FAULT_PARAMETERS, INPUT_PARAMETERS, REALTIME_PARAMETERS, TestbedNode,
+                   fault_params, input_tracker, main_for, watch_time_jumps)
 
 
 class SensorPublisher(TestbedNode):
@@ -48,7 +48,7 @@ class SensorPublisher(TestbedNode):
 
     node_name = contract.SENSORS
     groups = ('sensors', 'maneuver')
-    own_parameters = INPUT_PARAMETERS + FAULT_PARAMETERS
+    own_parameters = INPUT_PARAMETERS + FAULT_PARAMETERS + REALTIME_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
