@@ -713,9 +713,13 @@ def run(node_class: type, args=None) -> int:
     reported as a failure). A third signal during the shutdown is obeyed at once; a hung
     teardown is for SIGKILL (which the bringup and ``ros2 launch`` send last).
 
-    The shutdown destroys, in order, the node, the executor, the context and with it the DDS
-    participant, so that the rest of the graph hears the node leave at once; a console
-    script then ends the process with :func:`exit_now`, without the interpreter's teardown.
+    The shutdown destroys, in order, the node, the executor and the context, then the
+    interpreter's teardown runs as usual. Ending with ``os._exit`` instead (to skip a
+    teardown that once, in 60 benchmark runs, never ended) was tried and reverted: a lockstep
+    ``plant_sim``'s DDS participant then outlived its process, and the next bringup within
+    the lease duration saw its ``/clock`` publisher without a node and refused as if another
+    rig were there (``test_faults_graph``, one fresh-clone run). A shutdown or teardown still
+    running after :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr.
     """
     from rclpy.signals import SignalHandlerOptions
 
@@ -772,30 +776,9 @@ def run(node_class: type, args=None) -> int:
     return code
 
 
-def exit_now(code: int) -> None:
-    """End a node's process once :func:`run` has shut everything down: flush the standard
-    streams and ``os._exit(code)``, skipping the interpreter's teardown.
-
-    By then the node, the executor, the rclpy context and its DDS participant are destroyed
-    and every file the node wrote is closed; what the teardown has left to do is finalise
-    modules and the middleware's singletons, with its threads. That took over 10 s on a
-    loaded machine (the bringup then escalated to SIGTERM), and once in 60 benchmark runs
-    it did not end at all (``etfe_estimator`` killed by the bringup's SIGKILL 15 s after its
-    SIGINT, with a clean node shutdown logged before).
-    """
-    faulthandler.cancel_dump_traceback_later()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(code)
-
-
 def main_for(node_class: type) -> Callable:
-    """A console-script ``main(args=None)`` for ``node_class``: :func:`run`, then
-    :func:`exit_now` with its status."""
+    """A console-script ``main(args=None)`` for ``node_class``."""
     def main(args=None) -> None:
-        exit_now(run(node_class, args))
+        sys.exit(run(node_class, args))
     main.__doc__ = f'Run the ``{node_class.node_name}`` node.'
     return main
