@@ -327,3 +327,26 @@ def test_a_gated_process_waits_for_its_release_and_ends_cleanly_without_it(tmp_p
     assert (tmp_path / 'refused.log').read_text().strip() == 'ended'
     assert (tmp_path / 'released.log').read_text().startswith('joined\n')
     assert codes['released'] != 0  # this stand-in has no SIGINT handler: KeyboardInterrupt
+
+
+def test_readiness_waits_for_the_monitor_to_name_every_node_and_a_nameless_clock_is_traced():
+    from types import SimpleNamespace
+
+    from adl_slew.graph import bringup
+
+    graph = [('plant_sim', '/'), ('recorder', '/'), ('plant_sim', '/other')]
+    node = SimpleNamespace(get_namespace=lambda: '/',
+                           get_node_names_and_namespaces=lambda: graph)
+    monitor = SimpleNamespace(node=node)
+    names = ('plant_sim', 'sensor_publisher', 'recorder')
+    procs = [SimpleNamespace(name=name) for name in names]
+    assert bringup._names_unseen(monitor, procs) == [
+        "sensor_publisher: not on the monitor's graph yet"]
+    graph.append(('sensor_publisher', '/'))
+    assert bringup._names_unseen(monitor, procs) == []
+    # A /clock publisher without a node: the message says whose participant it is.
+    gid = bytes([1, 15, 0x78, 0xfd]) + (4660).to_bytes(2, 'little') + bytes(10)
+    nameless = SimpleNamespace(node_name='_NODE_NAME_UNKNOWN_', endpoint_gid=list(gid))
+    assert 'pid 4660 mod 65536' in bringup._endpoint_owner(nameless)
+    named = SimpleNamespace(node_name='plant_sim', endpoint_gid=list(gid))
+    assert bringup._endpoint_owner(named) == ''

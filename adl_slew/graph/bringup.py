@@ -486,8 +486,22 @@ def other_rig_nodes(monitor: _Monitor, lockstep: bool, started: bool = False) ->
             fqn = info.node_namespace.rstrip('/') + '/' + info.node_name
             if fqn not in found and not (started and fqn == space.rstrip('/') + '/plant_sim'
                                          and seen.get(fqn) == 1):
-                found.append(f'{fqn} (publishes {clock})')
+                found.append(f'{fqn} (publishes {clock}{_endpoint_owner(info)})')
     return sorted(found)
+
+
+def _endpoint_owner(info) -> str:
+    """', participant <prefix>, pid <n>' for an endpoint whose node is not known (a
+    participant that has not said its node names, or a node destroyed while its participant
+    lives on): Fast DDS puts the process id's low 16 bits in bytes 4-5 of the GUID prefix."""
+    if info.node_name and not info.node_name.startswith('_NODE_'):
+        return ''
+    gid = bytes(info.endpoint_gid)
+    if len(gid) < 12:
+        return ''
+    pid = int.from_bytes(gid[4:6], 'little')
+    here = ' (this process)' if pid == os.getpid() % 65536 else ''
+    return f', participant {gid[:12].hex()}, pid {pid} mod 65536{here}'
 
 
 def _listen_for_other_rigs(monitor: _Monitor, lockstep: bool) -> None:
@@ -535,6 +549,15 @@ def _unmatched(monitor: _Monitor, expected: dict) -> list:
             if (report.get(key) or 0) < want:
                 missing.append(f'{node}: {key} matched {report.get(key)} of {want}')
     return missing
+
+
+def _names_unseen(monitor: _Monitor, processes: list) -> list:
+    """The nodes started here that the monitor's graph does not name yet."""
+    space = monitor.node.get_namespace()
+    names = {name for name, namespace in monitor.node.get_node_names_and_namespaces()
+             if namespace == space}
+    return [f'{proc.name}: not on the monitor\'s graph yet' for proc in processes
+            if proc.name not in names]
 
 
 def _check_sample_rates(monitor: _Monitor) -> None:
@@ -674,7 +697,12 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
     while True:
         monitor.spin()
         _check_alive(processes, 'while starting up')
-        missing = _unmatched(monitor, expected)
+        # Connected: every node reports its endpoints matched, ~/start is served, and the
+        # monitor's own graph names every node started here. (The nodes' names travel apart
+        # from their endpoints: before they arrive, this rig's own /clock publisher shows
+        # without a node, and the check below would take it for another rig's; it did, in
+        # two of three loaded suite runs.)
+        missing = _unmatched(monitor, expected) + _names_unseen(monitor, processes)
         if not missing and monitor.start_client.service_is_ready():
             break
         if time.monotonic() > deadline:
