@@ -714,12 +714,12 @@ def run(node_class: type, args=None) -> int:
     teardown is for SIGKILL (which the bringup and ``ros2 launch`` send last).
 
     The shutdown destroys, in order, the node, the executor and the context, then the
-    interpreter's teardown runs as usual. Ending with ``os._exit`` instead (to skip a
-    teardown that once, in 60 benchmark runs, never ended) was tried and reverted: a lockstep
-    ``plant_sim``'s DDS participant then outlived its process, and the next bringup within
-    the lease duration saw its ``/clock`` publisher without a node and refused as if another
-    rig were there (``test_faults_graph``, one fresh-clone run). A shutdown or teardown still
-    running after :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr.
+    interpreter's teardown runs as usual; a shutdown or teardown still running after
+    :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr (a teardown once, in 60
+    benchmark runs, never ended). Skipping the teardown with ``os._exit`` was tried and
+    taken back: it was first blamed for a bringup refused as another rig's, which turned out
+    to be a readiness race in the bringup, but the teardown is what releases the DDS
+    participant when ``context.destroy()`` has to wait, so it stays.
     """
     from rclpy.signals import SignalHandlerOptions
 
