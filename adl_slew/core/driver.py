@@ -84,22 +84,14 @@ class PlanTape:
 
     def next(self) -> DriverSample:
         """The next sample (computing a block when the tape has run out)."""
-        i = self.k - self._start
-        if i >= len(self._rows):
-            self._compute(self.k)
-            i = 0
-        row = self._rows[i]
-        sample = DriverSample(self.k, *row)
+        sample = self.peek()
         self.k += 1
         return sample
 
     def peek(self) -> DriverSample:
         """The next sample, without reading it."""
-        i = self.k - self._start
-        if i >= len(self._rows):
-            self._compute(self.k)
-            i = 0
-        return DriverSample(self.k, *self._rows[i])
+        self.prefetch()
+        return DriverSample(self.k, *self._rows[self.k - self._start])
 
     def prefetch(self) -> None:
         """Compute the next block now if the tape has run out (what the next :meth:`next`

@@ -23,7 +23,8 @@ Figures (the computations are the pure functions of this module, over plain data
     plans against the applied torque); the driver's own clock in real time
     (:func:`driver_clock`): the share of samples published within 0.5 ms of their tick;
 (d) lockstep speed (simulated maneuver and residual window / wall time from ``~/start`` to
-    ``done``) and start-up (process start to a connected graph), beside the transport floor
+    ``done``) and start-up (bringup start to a connected graph: the listen for another rig,
+    then the nodes' part from their release at the start gate), beside the transport floor
     measured in the same run (:mod:`adl_slew.graph.bench_floor`).
 
 ``os.getloadavg()`` is printed with every run: this 2-core machine is shared, and its load
@@ -347,15 +348,21 @@ def condition_summary(rows: list) -> list:
     return out
 
 
+def _params_file(path: Path, values: dict) -> Path:
+    """Write a ROS 2 parameter file: ``{node: {parameter: value}}`` for nodes in any
+    namespace."""
+    import yaml
+
+    path.write_text(yaml.safe_dump({f'/**/{node}': {'ros__parameters': params}
+                                    for node, params in values.items()}))
+    return path
+
+
 def loss_params(folder: Path) -> Path:
     """A ROS 2 parameter file that makes ``plant_sim`` drop :data:`LOSS_RATIO` of its DAQ
     readings (seeded)."""
-    import yaml
-
-    path = Path(folder) / 'daq_loss.yaml'
-    path.write_text(yaml.safe_dump({'/**/plant_sim': {'ros__parameters': {
-        'fault_drop_ratio': LOSS_RATIO, 'fault_seed': 11}}}))
-    return path
+    return _params_file(Path(folder) / 'daq_loss.yaml', {'plant_sim': {
+        'fault_drop_ratio': LOSS_RATIO, 'fault_seed': 11}})
 
 
 #: The nodes of the real-time chain (``realtime_priority``; the recorder keeps its own).
@@ -364,12 +371,8 @@ CHAIN_NODES = ('plant_sim', 'sensor_publisher', 'etfe_estimator', 'adl_controlle
 
 def priority_params(folder: Path, priority: int) -> Path:
     """A ROS 2 parameter file giving the real-time chain's nodes ``realtime_priority``."""
-    import yaml
-
-    path = Path(folder) / 'priority.yaml'
-    path.write_text(yaml.safe_dump({f'/**/{name}': {'ros__parameters': {
-        'realtime_priority': int(priority)}} for name in CHAIN_NODES}))
-    return path
+    return _params_file(Path(folder) / 'priority.yaml',
+                        {name: {'realtime_priority': int(priority)} for name in CHAIN_NODES})
 
 
 # ----------------------------------------------------------------------------- runs
@@ -504,8 +507,9 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
         row['scheduling'] = {name: hooks.monitor.diagnostics.get(name, {}).get('scheduling')
                              for name in CHAIN_NODES}
     row.update({'startup_s': (hooks.t_ready - hooks.t_begin) if hooks.t_ready else None,
-                # Of which: the listen for another rig before any node starts, and the nodes'
-                # own part (their processes' start to a connected graph).
+                # Of which: the listen for another rig (the node processes import meanwhile,
+                # at their start gate), and the nodes' own part (their release at the gate to
+                # a connected graph).
                 'listen_s': (hooks.t_started - hooks.t_begin) if hooks.t_started else None,
                 'nodes_startup_s': ((hooks.t_ready - hooks.t_started)
                                     if hooks.t_ready and hooks.t_started else None),
@@ -620,7 +624,7 @@ def report(rows: list, floor: list, out=sys.stdout) -> None:
                   file=out)
     parts = (('startup_s', 'start-up'),
              ('listen_s', 'of which the listen for another rig'),
-             ('nodes_startup_s', 'and the nodes (process start to a connected graph)'))
+             ('nodes_startup_s', 'and the nodes (release at the gate to a connected graph)'))
     for key, what in parts:
         values = [r[key] for r in rows if r.get(key) is not None]
         if values:

@@ -103,7 +103,8 @@ class BringupHooks:
     """
 
     def on_started(self, processes: list) -> None:
-        """The node processes have been started (after the listen for another rig)."""
+        """The listen found no other rig and the node processes have been released at their
+        start gate (they join the graph now)."""
 
     def on_ready(self, processes: list, monitor) -> None:
         """The graph is connected; the maneuver has not been started yet."""
@@ -216,7 +217,7 @@ class NodeProcess:
 
     def start(self, env: dict, gated: bool = False) -> None:
         """Start the process; ``gated``: it imports, then waits for :meth:`release` before
-        it joins the graph (:data:`adl_slew.nodes.base.START_GATE_ENV`)."""
+        it joins the graph (:mod:`adl_slew.nodes.gate`)."""
         if gated:
             env = {**env, START_GATE_ENV: '1'}
         with open(self.log_path, 'wb') as log:
@@ -701,7 +702,7 @@ def _run_maneuver(monitor: _Monitor, processes: list, args, hooks: BringupHooks)
         # monitor's own graph names every node started here. (The nodes' names travel apart
         # from their endpoints: before they arrive, this rig's own /clock publisher shows
         # without a node, and the check below would take it for another rig's; it did, in
-        # two of three loaded suite runs.)
+        # 3 of 5 suite runs beside a second suite.)
         missing = _unmatched(monitor, expected) + _names_unseen(monitor, processes)
         if not missing and monitor.start_client.service_is_ready():
             break

@@ -734,8 +734,7 @@ def run(node_class: type, args=None) -> int:
         node = node_class()
     except (ValueError, rclpy.exceptions.ParameterException) as exc:
         logger.fatal(f'bad parameter: {exc}')
-        rclpy.try_shutdown()
-        rclpy.get_default_context().destroy()
+        _close_context()
         return 2
     executor.add_node(node)
     # Everything built so far (modules, the model, the node) lives as long as the process:
@@ -764,16 +763,20 @@ def run(node_class: type, args=None) -> int:
         executor.remove_node(node)
         node.destroy_node()
         executor.shutdown()
-        rclpy.try_shutdown()
-        # The DDS participant goes now, in order (the other participants hear it leave),
-        # not in the interpreter's teardown.
-        rclpy.get_default_context().destroy()
+        _close_context()
         # The node is down; what follows is the interpreter's teardown, at whose end Python
         # puts the default action back for signals it handles (not for ignored ones): a
         # SIGTERM then would still end a clean exit with -15. Ignore them from here on.
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)
     return code
+
+
+def _close_context() -> None:
+    """Shut the default rclpy context down and destroy it (with its DDS participant, once
+    nothing uses it), in order, rather than in the interpreter's teardown."""
+    rclpy.try_shutdown()
+    rclpy.get_default_context().destroy()
 
 
 def main_for(node_class: type) -> Callable:
