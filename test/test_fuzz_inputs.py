@@ -12,6 +12,7 @@ and flags, never on how soon anything arrives. adl_controller is fuzzed idle: wh
 inputs do to a running maneuver is its own tests' subject.
 """
 import argparse
+import json
 import math
 import signal
 import sys
@@ -52,6 +53,12 @@ NODES = {
     contract.PLANT: ('fuzz_plant', (contract.TORQUE_PLAN,)),
 }
 YEAR_NS = 365 * 86400 * NS
+#: The input tracker's counts every stream reader must show after the fuzz.
+INPUT_COUNTS = ('future', 'jumps', 'long_gaps', 'rate_mismatch')
+#: How far behind the wall clock the 10 kHz case is stamped [s]: further than any stamp the
+#: cases before it had (each case is stamped from the time it is sent, and a parameter get
+#: after each takes less than ``ANSWER_S``).
+BEHIND_S = 3 * ANSWER_S
 RNG = np.random.default_rng(11)
 
 
@@ -105,8 +112,14 @@ def stream_cases(entry, t0_ns):
                   sample(entry, end + 5 * MS, value=1e308, torque=1e308)]
     bad = unreadable_bytes(base[0])
     burst = [sample(entry, end + (10 + k) * MS) for k in range(2000)]
-    tenth = [sample(entry, end + 2100 * MS + k * MS // 10) for k in range(1000)]
-    after = end + 3200 * MS
+    # Stamped far behind every stamp taken so far (a jump), two samples a period apart (the
+    # stream restarts there: a long gap), then a tenth of a period apart: a rate mismatch,
+    # whatever came before and however long the cases before took.
+    behind = t0_ns - BEHIND_S * NS
+    tenth = [sample(entry, behind + k * MS) for k in range(2)]
+    tenth += [sample(entry, behind + MS + k * MS // 10) for k in range(1, 1000)]
+    # Then the stream again, from now: it restarts there (jump, long gap) and is taken.
+    after = t0_ns
     return [
         # The estimator's first sample: stamp 0 with a torque (a maneuver "starts" there).
         ('stamp_0_with_torque', [sample(entry, 0, torque=0.01)], 0),
@@ -293,9 +306,8 @@ def expected(out) -> dict:
             (f'bad_messages = {want}', lambda v, want=want: v.get('bad_messages') == want),
             (f'foreign_clock = [{stream}]',
              lambda v, stream=stream: v.get('foreign_clock') == [stream]),
-            ('input future, jumps, long_gaps and rate_mismatch counted',
-             lambda v: all(v.get('input ' + k, 0) > 0
-                           for k in ('future', 'jumps', 'long_gaps', 'rate_mismatch')))]
+            (f'input {", ".join(INPUT_COUNTS)} counted',
+             lambda v: all(v.get('input ' + k, 0) > 0 for k in INPUT_COUNTS))]
     # The stream after the fuzz is calibrated and published again.
     checks[contract.SENSORS].append(('published >= 400', lambda v: v['published'] >= 400))
     # The first sample, stamped 0 with a torque, "started" a maneuver that the real stream
@@ -405,12 +417,40 @@ def test_every_node_stays_responsive_and_bounded(fuzz):
         assert fuzz['rss_end_mb'][name] - fuzz['rss_start_mb'][name] < RSS_GROWTH_MB, name
 
 
+@pytest.mark.parametrize('pause_s', [0.001, 0.05, 0.3, 3.0, ANSWER_S])
+def test_the_stream_cases_provoke_every_input_count_however_long_they_take(pause_s):
+    # The counts the node checks below ask for come from the stamps of the cases alone: a
+    # node's input tracker, fed each case from both publishers at 10 kHz with ``pause_s``
+    # between cases (a parameter get's time), counts each of them. Each case is stamped from
+    # the time it is sent; before, the rate mismatch came only from one case's stamps
+    # overlapping the next's, which a loaded machine's slower answers pulled apart.
+    from adl_slew.core.guards import StreamTracker
+
+    tracker = StreamTracker(CFG.maneuver.sample_rate_hz, 0.0, 1.0, 0.1)  # the nodes' defaults
+    now_ns = time.time_ns()
+    for index in range(len(stream_cases(contract.MEASUREMENT, 0))):
+        for _ in range(2):
+            _, messages, _ = stream_cases(contract.MEASUREMENT, now_ns)[index]
+            for msg in messages:
+                try:
+                    stamp = conversions.read_joint_state_values_cdr(msg)[0]
+                except ValueError:
+                    stamp = None
+                if stamp is not None:
+                    tracker.accept(stamp, now_ns)
+                now_ns += MS // 10
+            now_ns += int(pause_s * NS)
+    assert all(tracker.counts[k] > 0 for k in INPUT_COUNTS), tracker.counts
+
+
 @pytest.mark.parametrize('name', list(NODES))
 def test_the_node_counts_and_flags_what_it_was_sent(fuzz, name):
     values = fuzz['diagnostics'][name]
-    assert fuzz['failed'][name] == [], ({k: v for k, v in values.items()
-                                         if not k.startswith(('publisher', 'subscription'))},
-                                        fuzz['logs'][name])
+    shown = {k: v for k, v in values.items() if not k.startswith(('publisher', 'subscription'))}
+    # As text: pytest shortens the repr of a long message, which once hid the count missing.
+    assert fuzz['failed'][name] == [], (f"{fuzz['failed'][name]} not met; diagnostics "
+                                        f"{json.dumps(shown, default=str)}; log:\n"
+                                        f"{fuzz['logs'][name]}")
 
 
 @pytest.mark.parametrize('name', list(NODES))
