@@ -148,6 +148,23 @@ def test_maneuver_samples_and_speed():
     assert bench.speed_ratio(None, 1.0) is None and bench.speed_ratio(1.0, 0.0) is None
 
 
+def test_estimate_margins_in_window_order_against_n_plus_l():
+    start = ORIGIN + 17 * MS
+    timing = {'estimates': [
+        {'maneuver_start_ns': start, 'n_samples': 171, 'k_observed': 190,
+         'compute_time_s': 0.002},
+        {'maneuver_start_ns': start, 'n_samples': 71, 'k_observed': 80, 'compute_time_s': None},
+        {'maneuver_start_ns': ORIGIN, 'n_samples': 71, 'k_observed': 0},   # another maneuver
+        {'maneuver_start_ns': start, 'n_samples': 521, 'k_observed': 536,
+         'compute_time_s': 0.01}]}
+    got = bench.estimate_margins(timing, {'maneuver_start_ns': start}, [15, 15, 100])
+    assert [(e['window'], e['n'], e['margin']) for e in got] == [
+        ('initial', 71, 6), ('refined_1', 171, -4), ('refined_2', 521, 85)]
+    assert got[0]['compute_ms'] is None and got[1]['compute_ms'] == pytest.approx(2.0)
+    assert bench.estimate_margins(timing, {}, [15]) == []
+    assert bench.estimate_margins({}, {'maneuver_start_ns': start}, [15]) == []
+
+
 def test_each_real_time_run_beside_its_lockstep_run():
     def row(mode, condition, scale, seed, peak, residual, flags=(), error=None):
         return {'mode': mode, 'condition': condition, 'ei_scale': scale, 'seed': seed,

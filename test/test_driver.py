@@ -202,3 +202,34 @@ def test_settling_puts_the_beam_at_rest_on_an_encoder_count():
     # The noise restarts from the seed: the gauge reads what a fresh DAQ reads at rest.
     fresh = Daq(CFG.sensors, 3).sample(np.zeros(50), np.zeros(50))
     assert [s.gauge_v for s in rest] == fresh.gauge_v.tolist()
+
+
+@pytest.mark.parametrize('block', [1, 7, 50, 1000])
+@pytest.mark.parametrize('read_before', [0, 120, 150, 260])
+def test_the_noise_restarts_at_the_given_sample_wherever_the_blocks_are(block, read_before):
+    # The maneuver's sample 0 (150) gets the seed's first draw however far the tape has read
+    # or computed ahead when told (a real-time driver told on the first plan's arrival);
+    # what was read before keeps its noise; a revision before the restart (cutting a block
+    # that ends there) still gives the first stream's noise before it. Told after it has
+    # been read (260), the restart is at the next sample read.
+    plan = bang()
+    executor = PlanExecutor(LIMIT)
+    executor.revise(plan, 0)
+    ref = stepped(lambda k: 0.0 if k < 10 else plan.value_at(k), 500, seed=3)
+    tape = PlanTape(Plant(CFG.plant, DT), Daq(CFG.sensors, 3), executor, block)
+    rows = [tape.next() for _ in range(read_before)]
+    tape.restart_noise(150, Daq(CFG.sensors, 5))
+    if read_before < 140:
+        executor.revise(TorquePlan([140, 300, 600], [0.02, -0.02, 0.0]), tape.k)
+        tape.revised(140)
+    rows += [tape.next() for _ in range(500 - read_before)]
+    gauge = np.array([s.gauge_v for s in rows])
+    first = max(150, read_before)
+    np.testing.assert_array_equal(gauge[:first], ref[:first, 5])
+    moment = np.array([s.root_moment_n_m for s in rows])
+    angle = np.array([s.hub_angle_rad for s in rows])
+    fresh = Daq(CFG.sensors, 5).sample(moment[first:], angle[first:])
+    np.testing.assert_array_equal(gauge[first:], fresh.gauge_v)
+    assert not np.array_equal(gauge[first:], ref[first:, 5])
+    # The plant is not touched: the torque and the state are those of the plan.
+    np.testing.assert_array_equal([s.torque_n_m for s in rows], ref[:, 0])

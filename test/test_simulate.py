@@ -158,3 +158,25 @@ def test_other_plant_reports_its_own_true_frequency():
 def test_unknown_estimator_name_is_refused():
     with pytest.raises(ValueError, match='model-fit'):
         simulate(CFG, 'adl', estimator='model-fit', seed=1)
+
+
+def test_the_estimator_warm_up_covers_the_windows_of_the_stiffness_band_and_changes_nothing():
+    # What makes an estimator's first maneuver in a process slow, besides code run for the
+    # first time, is model_fit's grid kernels, cached per window length and grid: after the
+    # warm-up, the maneuvers of plants from EI x 0.6 to x 1.4 compute none of their own, and
+    # fly exactly as without it.
+    from adl_slew.core import estimators
+    from adl_slew.core.simulate import warm_up_estimator
+
+    plants = [CFG.plant.with_changes(ei_scale=s) for s in (0.6, 0.8, 1.0, 1.2, 1.4)]
+    estimators._GRID_KERNELS.clear()
+    cold = [simulate(CFG, 'adl', plant=p, seed=1) for p in plants]
+    estimators._GRID_KERNELS.clear()
+    assert warm_up_estimator(CFG) > 0.0
+    warmed = set(estimators._GRID_KERNELS)
+    assert warmed
+    for plant, before in zip(plants, cold):
+        after = simulate(CFG, 'adl', plant=plant, seed=1)
+        np.testing.assert_array_equal(after.torque_n_m, before.torque_n_m)
+        np.testing.assert_array_equal(after.root_moment_n_m, before.root_moment_n_m)
+    assert set(estimators._GRID_KERNELS) == warmed

@@ -81,6 +81,7 @@ class PlanTape:
         self._rows: list = []     # per sample: (torque, angle, rate, moment, counts, gauge_v)
         self._states = None       # states at the start of each row, shape (2, n, modes)
         self._noise_state = None  # the DAQ's noise stream at the block's start
+        self._restart = None      # (sample, Daq): a noise stream to start there
 
     def next(self) -> DriverSample:
         """The next sample (computing a block when the tape has run out)."""
@@ -106,13 +107,24 @@ class PlanTape:
         noise stream; what was computed ahead is dropped."""
         self.revised(self.k)
         self._rows, self._start, self._states = [], self.k, None
-        self.daq = daq
+        self.daq, self._restart = daq, None
         model = self.plant.model
         angle = float(self.plant.state[0] @ model.angle_gain)
         counts = round(angle * self.daq.counts_per_rad)
         state = np.zeros_like(self.plant.state)
         state[0, 0] = counts / self.daq.counts_per_rad / model.angle_gain[0]
         self.plant.state = state
+
+    def restart_noise(self, first: int, daq: Daq) -> None:
+        """Simulation: ``daq``'s noise stream from sample ``first`` on (from the next sample
+        to read if ``first`` has been read); the samples before it keep theirs, and the
+        plant is not touched (what was computed from there is computed again the same way).
+        """
+        first = max(int(first), self.k)
+        self.revised(first)
+        # Taken up by the block that starts there (no block spans it): a revision before it
+        # still rewinds the stream the samples before it were drawn from.
+        self._restart = (first, daq)
 
     def revised(self, first: int) -> None:
         """The plan changed from sample ``first`` on: forget what was computed from there.
@@ -130,9 +142,14 @@ class PlanTape:
 
     def _compute(self, k: int) -> None:
         plant = self.plant
+        block = self.block_samples
+        if self._restart is not None and self._restart[0] <= k:
+            self.daq, self._restart = self._restart[1], None
+        elif self._restart is not None:
+            block = min(block, self._restart[0] - k)  # up to the noise's restart
         self._noise_state = self.daq.noise_state()
         states, torques = [], []
-        for torque, n in self.plans.runs(k, self.block_samples):
+        for torque, n in self.plans.runs(k, block):
             applied = plant.saturate(torque)
             trajectory = plant.trajectory(applied, n)
             states.append(trajectory[:, :-1])

@@ -12,7 +12,8 @@ generator itself, so that :func:`adl_slew.core.simulate.simulate`, the ``adl_con
 :class:`ManeuverSession` (the controller's side)
     The command generator, the latency model of the estimates (the estimate of the window
     ending at sample n is applied before the command of sample n + L, L =
-    ``controller.estimate_latency_s``), the limit monitor, the stop rule (the maneuver ends
+    ``controller.estimate_latency_s``, ``last_estimate_latency_s`` for the last refinement),
+    the limit monitor, the stop rule (the maneuver ends
     ``maneuver.residual_window_s`` after the command has gone to zero for good, or after
     :data:`MAX_MANEUVER_S`, flag ``timeout``) and the flags of the run
     (``estimator_failed``, ``limit_exceeded``, ``timeout``).
@@ -34,7 +35,7 @@ from . import dl
 from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, check_estimator, estimate
 from .guards import LIMIT_FLAG, LimitMonitor
-from .params import TestbedConfig, estimation_window_ends
+from .params import TestbedConfig, estimation_window_ends, estimation_window_latencies_s
 from .plan import Planner, TorquePlan
 from .plant import modal_model
 from .sensors import Measurement
@@ -228,7 +229,9 @@ class ManeuverSession:
             check_estimator(cfg.estimator.name)
         ctl = cfg.controller
         self.schedule = EstimationSchedule(cfg)
-        self.latency = int(round(ctl.estimate_latency_s * rate))
+        #: Modelled latency of each window, in window order [samples].
+        self.latencies = [int(round(s * rate))
+                          for s in estimation_window_latencies_s(cfg.estimator, ctl)]
         self.residual = int(round(cfg.maneuver.residual_window_s * rate))
         self.k_max = int(MAX_MANEUVER_S * rate)
         self.k_commanded = 0
@@ -245,13 +248,22 @@ class ManeuverSession:
         """Whether every sample of the maneuver (command and residual window) was observed."""
         return self.k_stop is not None and self.k_observed >= self.k_stop
 
+    def due_at(self, n: int) -> int | None:
+        """The sample before whose command the estimate of the window ending at ``n`` is
+        applied: n + its modelled latency (``controller.estimate_latency_s``, or
+        ``last_estimate_latency_s`` for the last refinement); None for a window this
+        maneuver does not have (or not yet: before t*)."""
+        if n not in self.windows:
+            return None
+        return n + self.latencies[self.windows.index(n)]
+
     def due_windows(self, k: int) -> list[int]:
         """Estimator windows whose result must be applied before the command of sample k."""
-        return [n for n in self.windows if n + self.latency == k]
+        return [n for n in self.windows if self.due_at(n) == k]
 
     def next_due(self) -> int | None:
         """The next sample before whose command an estimate is due (None: none is)."""
-        later = [n + self.latency for n in self.windows if n + self.latency >= self.k_commanded]
+        later = [self.due_at(n) for n in self.windows if self.due_at(n) >= self.k_commanded]
         return min(later) if later else None
 
     def apply(self, estimate: FrequencyEstimate | None) -> None:

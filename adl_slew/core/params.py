@@ -385,6 +385,11 @@ class ControllerParams:
         Modelled delay from the end of an estimation window to its estimate reaching the
         controller (the estimator's compute time and the transport): the estimate is applied
         this long after its window in every mode (offline, lockstep, real time) [s].
+    last_estimate_latency_s : float
+        The same for the last refinement (the ``estimator.refine_late_delay_s`` window, when
+        there is one), which only t4..t8 use, a few hundred ms later: the longest window,
+        whose estimate takes the longest to compute, gets a budget a loaded machine meets
+        [s].
     plan_lead_s : float
         A decision changes the torque plan no earlier than this long after the last sample
         it is based on, so that the revision reaches the driver before it takes effect (the
@@ -404,6 +409,7 @@ class ControllerParams:
     fallback_margin_ratio: float = 1.0
     limit_margin_ratio: float = 0.0
     estimate_latency_s: float = 0.0
+    last_estimate_latency_s: float = 0.0
     plan_lead_s: float = 0.0
 
     #: Allowed value of each field (validated by check_rules; read by the node descriptors).
@@ -420,6 +426,7 @@ class ControllerParams:
         'fallback_margin_ratio': Rule.range(1.0, 10.0),
         'limit_margin_ratio': Rule.range(0.0, 0.5),
         'estimate_latency_s': Rule.range(0.0, 1.0),
+        'last_estimate_latency_s': Rule.range(0.0, 1.0),
         'plan_lead_s': Rule.range(0.0, 1.0),
     }
 
@@ -496,6 +503,19 @@ class EstimatorParams:
             raise ValueError(f'estimator.refine_late_delay_s = {self.refine_late_delay_s!r} '
                              'is not allowed; allowed: 0 (off) or more than '
                              f'estimator.refine_delay_s = {self.refine_delay_s!r}')
+
+
+def estimation_window_latencies_s(params: EstimatorParams, controller: ControllerParams
+                                  ) -> list[float]:
+    """The modelled latency of each window of :func:`estimation_window_ends`, in order [s]:
+    ``controller.estimate_latency_s``, and ``controller.last_estimate_latency_s`` for the
+    ``refine_late_delay_s`` window."""
+    out = [controller.estimate_latency_s]
+    if params.refine_delay_s > 0.0:
+        out.append(controller.estimate_latency_s)
+    if params.refine_late_delay_s > 0.0:
+        out.append(controller.last_estimate_latency_s)
+    return out
 
 
 def estimation_window_ends(k_star: int, params: EstimatorParams, dt_s: float) -> list[int]:

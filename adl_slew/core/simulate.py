@@ -8,16 +8,17 @@ from there. Every object is chunk-invariant, so the result equals a sample-by-sa
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .controllers import ControllerStatus
 from .estimators import FrequencyEstimate
-from .maneuver import ManeuverSession, WindowResult
+from .maneuver import ManeuverSession, WindowResult, estimate_window
 from .metrics import ManeuverMetrics, maneuver_metrics
 from .estimators import check_estimator
-from .params import PlantParams, TestbedConfig
+from .params import PlantParams, TestbedConfig, estimation_window_ends
 from .plant import Plant, modal_model
 from .sensors import Measurement, SensorChain
 
@@ -155,3 +156,50 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
         refined_estimate=found[-1] if len(found) > 1 else None,
         omega_1_true_rad_s=float(modal_model(plant_params).flexible_omega_rad_s[0]),
         plant=plant_params, extra={'estimator_errors': [r.error for r in results if r.error]})
+
+
+#: t* of the extra warm-up windows, relative to the model's own: where t* falls on plants
+#: from EI x 0.6 (about 1.3) to x 1.4 (about 0.9), the band the ADL figures cover [-].
+WARM_UP_K_STAR_RATIOS = (0.85, 0.95, 1.05, 1.15, 1.25, 1.35)
+
+
+def warm_up_estimator(cfg: TestbedConfig, estimator: str | None = None) -> float:
+    """Run the estimator the way a maneuver will, once, before the first maneuver.
+
+    An estimator's first call in a process costs far more than the later ones: measured in
+    a fresh process, the t* window 44-53 ms against 1.5-2.7 ms, the last refinement 27-30 ms
+    against 9-11 ms (code paths run for the first time, and ``model_fit``'s grid kernels,
+    cached per window length and grid). A node that estimates on its first maneuver cold
+    misses the ``controller.estimate_latency_s`` (15 ms) it is modelled with. This runs
+    ``simulate`` of ADL on the model (``cfg.plant``, seed 0), then the estimator on the
+    windows of a t* at each of :data:`WARM_UP_K_STAR_RATIOS` x the model's (from the same
+    data), so that the windows of plants in that band find their kernels cached. Results do
+    not depend on it (the kernels are the same values, computed once).
+
+    Returns
+    -------
+    float
+        Wall time it took [s].
+
+    Raises
+    ------
+    ValueError
+        If the configuration cannot fly ADL on its own model.
+    """
+    t0 = time.perf_counter()
+    result = simulate(cfg, 'adl', estimator=estimator, seed=0)
+    name = result.estimator
+    dt = cfg.maneuver.dt_s
+    k_star = result.status.t_star_s
+    if k_star is not None:
+        moment = result.measured.root_moment_n_m
+        ends = sorted({n for ratio in WARM_UP_K_STAR_RATIOS
+                       for n in estimation_window_ends(int(round(ratio * k_star / dt)),
+                                                       cfg.estimator, dt)
+                       if n <= moment.size})
+        for n in ends:
+            try:
+                estimate_window(cfg, name, result.torque_n_m, moment, n)
+            except ValueError:
+                pass  # a window this estimator refuses: so would it in a maneuver
+    return time.perf_counter() - t0

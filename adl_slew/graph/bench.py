@@ -291,6 +291,27 @@ def maneuver_samples(plant: dict, status: dict) -> tuple:
     return first, status.get('samples')
 
 
+def estimate_margins(controller: dict, status: dict, latency_samples: list) -> list:
+    """Each estimate of the maneuver as the controller's timing saw it arrive: its window
+    (``initial``, ``refined_1``, ... in window order), length ``n``, ``margin`` = n + L - the
+    sample the controller had observed at its arrival [samples] (negative: later than the
+    modelled latency L of that window, ``latency_samples`` in window order, applied on
+    arrival: ``estimates_late``) and the estimator's ``compute_ms``. Empty without the
+    timing or the maneuver's start."""
+    from adl_slew.core.maneuver import window_name
+
+    start = status.get('maneuver_start_ns')
+    arrived = sorted((e for e in controller.get('estimates', [])
+                      if start is not None and e.get('maneuver_start_ns') == start
+                      and e.get('n_samples') is not None), key=lambda e: e['n_samples'])
+    return [{'window': window_name(i), 'n': e['n_samples'],
+             'margin': e['n_samples'] + latency_samples[min(i, len(latency_samples) - 1)]
+             - e['k_observed'],
+             'compute_ms': (None if e.get('compute_time_s') is None
+                            else 1e3 * e['compute_time_s'])}
+            for i, e in enumerate(arrived)]
+
+
 def speed_ratio(simulated_s: float | None, wall_s: float | None) -> float | None:
     """Simulated time / wall time (None when either is unknown or the wall time is 0)."""
     if not simulated_s or not wall_s or wall_s <= 0:
@@ -457,7 +478,7 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
     A run whose graph fails or times out has ``error`` set and the figures the recording and
     the timing files still give.
     """
-    from adl_slew.core.params import load_config
+    from adl_slew.core.params import estimation_window_latencies_s, load_config
     from adl_slew.graph.bringup import BringupError, build_parser, run_bringup
 
     cfg = load_config()
@@ -520,6 +541,11 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
                 'residual_ratio': summary.get('residual_ratio'),
                 'plan_counts': status.get('plan'), 'inputs': status.get('inputs')})
     row['speed_ratio'] = speed_ratio(row['simulated_s'], row['wall_time_s'])
+    if 'adl_controller' in timing:
+        row['estimates'] = estimate_margins(
+            timing['adl_controller'], status,
+            [int(round(s * rate))
+             for s in estimation_window_latencies_s(cfg.estimator, cfg.controller)])
     plant = timing.get('plant_sim')
     if plant is not None and mode == 'realtime':
         first, count = maneuver_samples(plant, status)
@@ -572,6 +598,22 @@ def report(rows: list, floor: list, out=sys.stdout) -> None:
         print(line, file=out)
         if r.get('error'):
             print(f'      FAILED: {r["error"].splitlines()[0][:300]}', file=out)
+    margins = {}
+    for r in rows:
+        if r['mode'] == 'realtime':
+            for e in r.get('estimates') or []:
+                margins.setdefault(e['window'], []).append(e)
+    if margins:
+        print('  estimates in real time: margin = n + L (the window\'s modelled latency) - '
+              'the sample the controller had observed at arrival [samples] (< 0: late, '
+              'applied on arrival); estimator compute [ms]:', file=out)
+    for window, items in margins.items():
+        margin = [e['margin'] for e in items]
+        compute = [e['compute_ms'] for e in items if e['compute_ms'] is not None]
+        print(f'    {window:10s} {len(items)} run(s): margin min {min(margin)}, median '
+              f'{float(np.median(margin)):g}; late {sum(m < 0 for m in margin)}; compute '
+              f'median {_f(compute and float(np.median(compute)), ".1f")} max '
+              f'{_f(compute and max(compute), ".1f")}', file=out)
     print('  per condition (worst over runs):', file=out)
     for s in condition_summary(rows):
         print(f'    {s["mode"]:8s} {s["condition"]:4s} {s["runs"]} run(s): max '

@@ -4,7 +4,8 @@ A maneuver starts on ``~/start`` (``std_srvs/Trigger``). The node then runs the 
 :class:`~adl_slew.core.maneuver.PlanningSession`: it publishes the complete torque plan of the
 maneuver at once (``torque_plan``, :mod:`adl_slew.core.plan`), observes every measurement in
 sample order, applies each estimate (``estimate``, for ``adl``) before sample ``n + L`` (n the
-estimator's window length, L = ``controller.estimate_latency_s``), and publishes a revision
+estimator's window length, L = ``controller.estimate_latency_s``, or
+``last_estimate_latency_s`` for the last refinement), and publishes a revision
 whenever a decision changes the plan. Every decision changes the plan no earlier than
 ``controller.plan_lead_s`` after the last sample it is based on, so a revision reaches the
 driver in time whenever the transport is faster than that. Nothing waits on a per-sample
@@ -403,7 +404,8 @@ class AdlControllerNode(TestbedNode):
                 'maneuver_start_ns': run.start_ns, 'n_samples': n,
                 'arrival_steady_ns': time.monotonic_ns(), 'k_observed': run.k_observed,
                 'compute_time_s': values.get('compute_time_s')})
-        if not self.lockstep and n is not None and n + run.latency < run.k_observed:
+        due = run.due_at(n) if isinstance(n, int) else None
+        if not self.lockstep and due is not None and due < run.k_observed:
             # Real time: later than the model of the latency; applied now.
             run.estimates_late += 1
             run.applied_windows.add(n)

@@ -79,6 +79,7 @@ class EtfeEstimator(TestbedNode):
         self.node_status = {'sample_rate_hz': self.cfg.maneuver.sample_rate_hz,
                             'input torque_non_finite': 0, 'bad_messages': 0,
                             'maneuvers_given_up': 0, 'stale_status': 0}
+        self._warm_up()
         self._jumps = watch_time_jumps(self, self.node_status)
         self._estimate_pub = self.contract_publisher(contract.ESTIMATE, DiagnosticArray)
         self._diagnostics_pub = self.contract_publisher(contract.ESTIMATE_DIAGNOSTICS,
@@ -94,6 +95,20 @@ class EtfeEstimator(TestbedNode):
         self._reset()
         self._arm()
         self.create_timer(0.05, self._disarm_if_due, clock=STEADY)
+
+    def _warm_up(self) -> None:
+        """The estimator run once on the model's own maneuver, before any subscription, so
+        that the first maneuver's estimates come as soon as the later ones' (cold, the t*
+        window took 40-50 ms against the 15 ms of ``controller.estimate_latency_s``; see
+        :func:`~adl_slew.core.simulate.warm_up_estimator`). ``warm_up_s`` in diagnostics."""
+        from adl_slew.core.simulate import warm_up_estimator
+
+        try:
+            self.node_status['warm_up_s'] = round(warm_up_estimator(self.cfg), 4)
+        except ValueError as exc:
+            # Not fatal: the first maneuver's estimates are then only slower.
+            self.node_status['warm_up_s'] = f'failed: {exc}'
+            self.log.warning(f'estimator warm-up failed: {exc}')
 
     # ------------------------------------------------------------------ subscriptions
     def _arm(self) -> None:

@@ -92,9 +92,10 @@ class PlantSim(TestbedNode):
                         '(expired) [s]', 0.0, 60.0, low_open=True),
         bool_parameter('settle_on_arm', True,
                        'Simulation: at each arming the beam is put at rest where the hub '
-                       'stands (on the encoder count it reads) and the gauge noise restarts '
-                       'from the seed, so that every maneuver starts as the first one (a real '
-                       'rig waits for the beam to settle) [-]'),
+                       'stands (on the encoder count it reads), and the gauge noise restarts '
+                       'from the seed at the first sample of the arming\'s first plan, so '
+                       'that every maneuver starts as the first one, in real time as in '
+                       'lockstep (a real rig waits for the beam to settle) [-]'),
         range_parameter('hub_angle_min_rad', -6.283185307179586,
                         'Hard limit: the hub angle envelope\'s lower end; beyond it the torque '
                         'goes off, flagged [rad]', -1e4, 1e4),
@@ -273,9 +274,16 @@ class PlantSim(TestbedNode):
             else:
                 late, reason = self.plans.revise(plan, next_sample)
             if reason is None:
+                starts = self.gate.state != EXECUTING
                 self.gate.accepted(message[0])
                 self._plan_end = self.plans.plan.end()
                 self.tape.revised(max(first, next_sample))
+                if starts and self.own('settle_on_arm'):
+                    # The maneuver's sample 0: the gauge noise from the seed there, as offline
+                    # and in lockstep (where it restarted at this very sample already), so
+                    # that a real-time run and a lockstep run of one seed see one noise.
+                    self.daq = Daq(self.cfg.sensors, self.own('seed'))
+                    self.tape.restart_noise(max(first, next_sample), self.daq)
         if reason is not None:
             self.log.error(f'torque plan refused: {reason}')
         elif late:
