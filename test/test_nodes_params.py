@@ -114,6 +114,13 @@ def test_bad_value_at_start_raises_the_core_message(context, name, value):
         make(PlantSim, context, **{name: value})
     assert str(info.value) == core_message(**{name: value})
     assert name in str(info.value)
+    # The refused node is gone from the graph at once (the traceback held here keeps the
+    # object alive): a refused /plant_sim left behind was once another rig to a bringup.
+    probe = rclpy.create_node('probe', context=context)
+    try:
+        assert 'plant_sim' not in probe.get_node_names()
+    finally:
+        probe.destroy_node()
 
 
 def test_topic_contract_document_names_every_topic_and_parameter():

@@ -459,8 +459,16 @@ class TestbedNode(Node):
         #: Per-run timing a node may fill in (``None`` unless :data:`TIMING_DIR_ENV` is set);
         #: written as JSON when the node is destroyed.
         self.timing: dict | None = {} if os.environ.get(TIMING_DIR_ENV) else None
-        self._names = self._declare()
-        self.cfg = self._validate(self._values())
+        try:
+            self._names = self._declare()
+            self.cfg = self._validate(self._values())
+        except Exception:
+            # Refused: the node must not stay on the graph. (Left to the garbage collector,
+            # a node refused in a test process stayed discoverable, and a bringup in that
+            # process later took it for another rig's /plant_sim.) rclpy's own destroy:
+            # this class's writes what the node has not built yet.
+            super().destroy_node()
+            raise
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._post_set_parameters)
         self._endpoints: dict = {}
