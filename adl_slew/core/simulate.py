@@ -167,8 +167,8 @@ def warm_up_estimator(cfg: TestbedConfig, estimator: str | None = None) -> float
     """Run the estimator the way a maneuver will, once, before the first maneuver.
 
     An estimator's first call in a process costs far more than the later ones: measured in
-    a fresh process, the t* window 44-53 ms against 1.5-2.7 ms, the last refinement 27-30 ms
-    against 9-11 ms (code paths run for the first time, and ``model_fit``'s grid kernels,
+    a fresh process, the t* window 22-53 ms against 1.5-2.7 ms, the last refinement 15-30 ms
+    against 5-11 ms (code paths run for the first time, and ``model_fit``'s grid kernels,
     cached per window length and grid). A node that estimates on its first maneuver cold
     misses the ``controller.estimate_latency_s`` (15 ms) it is modelled with. This runs
     ``simulate`` of ADL on the model (``cfg.plant``, seed 0), then the estimator on the

@@ -99,7 +99,7 @@ class EtfeEstimator(TestbedNode):
     def _warm_up(self) -> None:
         """The estimator run once on the model's own maneuver, before any subscription, so
         that the first maneuver's estimates come as soon as the later ones' (cold, the t*
-        window took 40-50 ms against the 15 ms of ``controller.estimate_latency_s``; see
+        window took 22-53 ms against the 15 ms of ``controller.estimate_latency_s``; see
         :func:`~adl_slew.core.simulate.warm_up_estimator`). ``warm_up_s`` in diagnostics."""
         from adl_slew.core.simulate import warm_up_estimator
 
