@@ -49,6 +49,7 @@
       estimate_latency_s: 0.015       # the estimate is applied 15 ms after its window
       last_estimate_latency_s: 0.1    # the last refinement's, used from t4 on: 100 ms
       plan_lead_s: 0.015              # decisions take effect 15 ms after their data
+      t4_lead_s: 0.05                 # t4, from the rigid state 50 ms ahead
     estimator:
       name: model_fit                 # 'etfe' is the paper's estimator
       etfe_n_fft: 1024

@@ -127,8 +127,20 @@ def _final_angle(cfg, executor) -> float:
 @pytest.fixture(scope='module')
 def lead_cfg():
     ctl = dataclasses.replace(CFG.controller, plan_lead_s=0.01, estimate_latency_s=0.01,
-                              trigger_fraction=0.25)
+                              t4_lead_s=0.01, trigger_fraction=0.25)
     return dataclasses.replace(CFG, controller=ctl)
+
+
+def test_a_longer_t4_lead_carries_the_t4_revision_through_a_longer_transport(lead_cfg):
+    # With every decision 10 samples ahead, 25 samples of transport make revisions late
+    # (the test below); with t4 decided 50 samples ahead, none is, and the run is the
+    # simulation's (offline models the same t4 lead).
+    ctl = dataclasses.replace(lead_cfg.controller, t4_lead_s=0.05)
+    cfg = dataclasses.replace(lead_cfg, controller=ctl)
+    reference = simulate(cfg, 'adl', seed=3, max_chunk_samples=400)
+    torque, _, _, executor = fly(cfg, 'adl', 25, seed=3)
+    assert executor.counts['late'] == 0 and executor.counts['revisions'] >= 2
+    np.testing.assert_array_equal(torque, reference.torque_n_m)
 
 
 @pytest.mark.parametrize('controller', ['bang_bang', 'zv', 'dl', 'adl'])

@@ -278,6 +278,8 @@ class AdlController:
         # sample it is based on, so that a plan the driver executes on its own clock can
         # carry it in time (0: the next sample, as a sample-synchronous loop).
         self.lead = int(round(ctl.plan_lead_s / self.dt_s))
+        # t4 is decided this many samples ahead (controller.t4_lead_s, at least the lead).
+        self.t4_lead = max(self.lead, int(round(ctl.t4_lead_s / self.dt_s)))
         self.sample = 0
         self.schedule: list[tuple[int, str]] = [(0, 'accel')]
         # Output torque steps (sample, amplitude [N m]); the output is their running sum.
@@ -623,8 +625,9 @@ class AdlController:
         (the middle of the coast): theta + rate (pi/(2 w) + D/2) + a A3 D pi / (4 w), theta
         being the hub angle less the quasi-static beam offset (eq 14 when D = 0). The switch
         is commanded one sample after the measurement, hence the extra lead, and the crossing
-        is rounded to the nearest sample. With a plan lead of L samples the decision is taken
-        L samples earlier still, from the rigid state L dt ahead under the hold torque.
+        is rounded to the nearest sample. With a t4 lead of L samples (``controller.t4_lead_s``,
+        at least the plan lead) the decision is taken L samples earlier still, from the rigid
+        state L dt ahead under the hold torque.
         """
         omega = self.omega_second
         dt = self.dt_s
@@ -632,13 +635,13 @@ class AdlController:
         scale = (self.omega_model / omega) ** 2
         offset = self.hub_offset_rad_per_n_m * self.a3 * self.torque_n_m * scale
         index = np.arange(k, k + np.asarray(measurement.hub_angle_rad).size)
-        coast_s = self._mid_coast_s(index + 1 + self.lead + self.half_split_samples)
+        coast_s = self._mid_coast_s(index + 1 + self.t4_lead + self.half_split_samples)
         lead = 0.5 * coast_s + 0.5 * delay + 1.5 * dt
         extra = self.accel_rad_s2 * self.a3 * delay * coast_s / 4.0
         angle = np.asarray(measurement.hub_angle_rad) - offset
         rate = np.asarray(measurement.hub_rate_rad_s)
-        if self.lead:
-            ahead, accel = self.lead * dt, self.accel_rad_s2 * self.a3
+        if self.t4_lead:
+            ahead, accel = self.t4_lead * dt, self.accel_rad_s2 * self.a3
             angle = angle + rate * ahead + 0.5 * accel * ahead ** 2
             rate = rate + accel * ahead
         predicted = angle + rate * lead + extra
@@ -646,7 +649,7 @@ class AdlController:
                               & (predicted >= 0.5 * self.cfg.maneuver.slew_angle_rad))
         if hits.size == 0:
             return predicted.size
-        self._schedule_second_half(k + int(hits[0]) + 1 + self.lead + self.half_split_samples,
+        self._schedule_second_half(k + int(hits[0]) + 1 + self.t4_lead + self.half_split_samples,
                                    int(round(coast_s[hits[0]] / dt)))
         return int(hits[0]) + 1
 

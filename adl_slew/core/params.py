@@ -395,6 +395,11 @@ class ControllerParams:
         it is based on, so that the revision reaches the driver before it takes effect (the
         transport from the sensors to the controller and from the controller to the driver
         must fit in it); it is also how far the lockstep plant may run ahead [s].
+    t4_lead_s : float
+        The same for the t4 decision of ADL (eq 14, taken from the rigid state extrapolated
+        this far ahead under the hold torque), at least ``plan_lead_s``: t4 is the one
+        decision whose revision otherwise has exactly ``plan_lead_s`` to reach the driver,
+        and the rigid extrapolation costs nothing measurable over tens of ms [s].
     """
 
     allowable_root_moment_n_m: float = 1.0
@@ -411,6 +416,7 @@ class ControllerParams:
     estimate_latency_s: float = 0.0
     last_estimate_latency_s: float = 0.0
     plan_lead_s: float = 0.0
+    t4_lead_s: float = 0.0
 
     #: Allowed value of each field (validated by check_rules; read by the node descriptors).
     RULES: ClassVar[dict] = {
@@ -428,6 +434,7 @@ class ControllerParams:
         'estimate_latency_s': Rule.range(0.0, 1.0),
         'last_estimate_latency_s': Rule.range(0.0, 1.0),
         'plan_lead_s': Rule.range(0.0, 1.0),
+        't4_lead_s': Rule.range(0.0, 1.0),
     }
 
     def __post_init__(self):
