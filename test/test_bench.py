@@ -47,7 +47,7 @@ def test_lead_times_count_late_and_refused_revisions():
               event(None, 60, 0, 'plan point 0: torque = nan is not finite')]
     out = bench.lead_times(events, RATE)
     assert out['revisions'] == 5 and out['refused'] == 1
-    assert out['late'] == 1 and out['late_samples'] == 3
+    assert out['late'] == 1 and out['late_samples'] == 3 and out['late_first_samples'] == [40]
     lead = out['lead_ms']     # 15, 2, -3, 0 ms
     assert lead['n'] == 4 and lead['min'] == pytest.approx(-3.0)
     assert lead['p50'] == pytest.approx(1.0)

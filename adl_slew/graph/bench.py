@@ -116,8 +116,10 @@ def lead_times(events: list, sample_rate_hz: float) -> dict:
     -------
     dict
         ``revisions`` (events), ``refused``, ``late`` (revisions with late samples),
-        ``late_samples`` (sum), and ``lead_ms``: :func:`percentiles` (p50, p1, min) of
-        (first_sample - arrival_sample) [ms] over the revisions not refused (negative: late).
+        ``late_samples`` (sum), ``late_first_samples`` (the first changed sample of each
+        late revision, on the driver's grid), and ``lead_ms``: :func:`percentiles` (p50, p1,
+        min) of (first_sample - arrival_sample) [ms] over the revisions not refused
+        (negative: late).
     """
     leads = [(ev['first_sample'] - ev['arrival_sample']) * 1e3 / sample_rate_hz
              for ev in events if not ev.get('refused') and ev.get('first_sample') is not None]
@@ -125,6 +127,8 @@ def lead_times(events: list, sample_rate_hz: float) -> dict:
             'refused': sum(1 for ev in events if ev.get('refused')),
             'late': sum(1 for ev in events if (ev.get('late_samples') or 0) > 0),
             'late_samples': int(sum(ev.get('late_samples') or 0 for ev in events)),
+            'late_first_samples': [ev['first_sample'] for ev in events
+                                   if (ev.get('late_samples') or 0) > 0],
             'lead_ms': percentiles(leads)}
 
 
@@ -549,6 +553,10 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
     plant = timing.get('plant_sim')
     if plant is not None and mode == 'realtime':
         first, count = maneuver_samples(plant, status)
+        if row.get('plan_events') and count is not None:
+            # Where each late revision's first change fell, from the maneuver's sample 0.
+            row['plan_events']['late_at_ms'] = [
+                (k - first) * 1e3 / rate for k in row['plan_events']['late_first_samples']]
         row['driver_clock'] = driver_clock(plant, first, count)
         row['driver_clock_all'] = driver_clock(plant)
         row['packet_clock'] = packet_clock(plant, first, count)
@@ -628,9 +636,11 @@ def report(rows: list, floor: list, out=sys.stdout) -> None:
                   f'{r["seed"]}: no recording ({r.get("recording_error")})', file=out)
             continue
         lead = ev['lead_ms']
+        late_at = ''.join(f' at {t:.0f}' for t in ev.get('late_at_ms') or [])
         line = (f'  {r["mode"]:8s} {r["condition"]:4s} EI x {r["ei_scale"]:.1f} seed '
                 f'{r["seed"]}: {ev["revisions"]} revisions, {ev["late"]} late '
-                f'({ev["late_samples"]} samples), {ev["refused"]} refused; lead [ms] p50 '
+                f'({ev["late_samples"]} samples{late_at and ", first change" + late_at + " ms"}'
+                f'), {ev["refused"]} refused; lead [ms] p50 '
                 f'{_f(lead["p50"], ".1f")} p1 {_f(lead["p1"], ".1f")} min '
                 f'{_f(lead["min"], ".1f")}; switches on plan {ex["switches_on_plan"]} of '
                 f'{ex["switches"]}, off plan outside late windows {ex["off_plan_in_time"]}, '
