@@ -240,6 +240,8 @@ class ManeuverSession:
         self.timed_out = False
         self.failed = False
         self.windows: list[int] = []
+        #: {window end n: the sample its estimate is applied before} (known from t* on).
+        self._due: dict[int, int] = {}
         self.applied: list[FrequencyEstimate] = []
         self.limit = LimitMonitor(ctl.allowable_root_moment_n_m, noise_std_n_m(cfg))
 
@@ -253,17 +255,15 @@ class ManeuverSession:
         applied: n + its modelled latency (``controller.estimate_latency_s``, or
         ``last_estimate_latency_s`` for the last refinement); None for a window this
         maneuver does not have (or not yet: before t*)."""
-        if n not in self.windows:
-            return None
-        return n + self.latencies[self.windows.index(n)]
+        return self._due.get(n)
 
     def due_windows(self, k: int) -> list[int]:
         """Estimator windows whose result must be applied before the command of sample k."""
-        return [n for n in self.windows if self.due_at(n) == k]
+        return [n for n, due in self._due.items() if due == k]
 
     def next_due(self) -> int | None:
         """The next sample before whose command an estimate is due (None: none is)."""
-        later = [self.due_at(n) for n in self.windows if self.due_at(n) >= self.k_commanded]
+        later = [due for due in self._due.values() if due >= self.k_commanded]
         return min(later) if later else None
 
     def apply(self, estimate: FrequencyEstimate | None) -> None:
@@ -305,6 +305,7 @@ class ManeuverSession:
             used = self.schedule.observe(moment[:used])
             if self.schedule.k_star is not None:
                 self.windows = [n for n in self.schedule.due]
+                self._due = {n: n + latency for n, latency in zip(self.windows, self.latencies)}
         self.limit.observe(moment[:used])
         self.k_observed += used
         if self.k_stop is None and self.ctrl.finished:

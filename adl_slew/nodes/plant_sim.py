@@ -118,7 +118,7 @@ class PlantSim(TestbedNode):
         self.rate_hz = cfg.maneuver.sample_rate_hz
         self.dt_ns = contract.NS_PER_S / self.rate_hz
         self.plant = Plant(cfg.plant, cfg.maneuver.dt_s)
-        self.daq = Daq(cfg.sensors, self.own('seed'))
+        self.daq = self._seeded_daq()
         self.plans = PlanExecutor(cfg.plant.max_torque_n_m)
         self.limits = DriverLimits(cfg.plant.max_torque_n_m, self.own('hub_angle_min_rad'),
                                    self.own('hub_angle_max_rad'), self.own('hub_rate_max_rad_s'),
@@ -282,7 +282,7 @@ class PlantSim(TestbedNode):
                     # The maneuver's sample 0: the gauge noise from the seed there, as offline
                     # and in lockstep (where it restarted at this very sample already), so
                     # that a real-time run and a lockstep run of one seed see one noise.
-                    self.daq = Daq(self.cfg.sensors, self.own('seed'))
+                    self.daq = self._seeded_daq()
                     self.tape.restart_noise(max(first, next_sample), self.daq)
         if reason is not None:
             self.log.error(f'torque plan refused: {reason}')
@@ -342,7 +342,7 @@ class PlantSim(TestbedNode):
         stands (on the count its encoder reads), :data:`SETTLE_SAMPLES` of rest and the
         gauge noise from the seed again (lockstep: exactly at the arming's first sample, as
         offline); the arming's first sample."""
-        self.daq = Daq(self.cfg.sensors, self.own('seed'))
+        self.daq = self._seeded_daq()
         self.tape.settle(self.daq)
         if not self.lockstep:
             self._disturbed = False
@@ -350,10 +350,14 @@ class PlantSim(TestbedNode):
         self.final_k = self.k + self.SETTLE_SAMPLES
         while self.k < self.final_k:
             self._run_lockstep()
-        self.daq = Daq(self.cfg.sensors, self.own('seed'))
+        self.daq = self._seeded_daq()
         self.tape.settle(self.daq)
         self._disturbed = False
         return self.k
+
+    def _seeded_daq(self) -> Daq:
+        """A DAQ whose gauge noise starts from the seed."""
+        return Daq(self.cfg.sensors, self.own('seed'))
 
     def _on_stop(self, request, response):
         next_sample = self._next_sample()
