@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from adl_slew.core.controllers import AdlController
 from adl_slew.core.maneuver import PlanningSession
 from adl_slew.core.params import load_config
 from adl_slew.core.plan import PlanExecutor, TorquePlan
@@ -59,21 +60,24 @@ def test_a_late_revision_applies_from_the_next_sample_and_is_counted():
     assert executor.torque_at(46) == 0.0 and executor.counts['stops'] == 1
 
 
-def fly(cfg, controller, delay_samples, seed=0, plant=None, applied=False, kill_at=None):
+def fly(cfg, controller, delay_samples, seed=0, plant=None, applied=False, kill_at=None,
+        lag_samples=0, clock=True):
     """The graph in one process: the driver executes the plans, the controller sees each
     measurement and its revisions reach the driver `delay_samples` later. ``applied``: the
     controller is told the torque the driver applied (as the measurements carry it);
-    ``kill_at``: the controller dies at that sample, the driver runs its last plan out."""
+    ``kill_at``: the controller dies at that sample, the driver runs its last plan out;
+    ``lag_samples``: the controller sees each measurement that many samples late (a
+    controller behind the driver), told the driver's clock unless ``clock`` is false."""
     dt = cfg.maneuver.dt_s
     session = PlanningSession(cfg, controller)
     executor = PlanExecutor(cfg.plant.max_torque_n_m)
     sim = Plant(plant or cfg.plant, dt)
     sensors = SensorChain(cfg.sensors, dt, seed)
     executor.revise(session.first_plan(), 0)
-    in_flight = []
+    in_flight, seen = [], []
     torques, moments, measured = [], [], []
     k = 0
-    while not session.done:
+    while not session.done and k < 20_000:
         for item in [i for i in in_flight if i[0] <= k]:
             executor.revise(item[1], k)
             in_flight.remove(item)
@@ -85,16 +89,21 @@ def fly(cfg, controller, delay_samples, seed=0, plant=None, applied=False, kill_
         torques.append(torque)
         moments.append(float(out.root_moment_n_m[0]))
         measured.append(float(meas.root_moment_n_m[0]))
-        for _ in session.due_windows(session.k_observed):
-            session.apply(session.schedule.run(cfg.estimator.name, torques, measured).estimate)
+        seen.append((meas, torque))
         if kill_at is not None and k >= kill_at:
             if not executor.torque_at(k) and k >= executor.plan.end():
                 break
             k += 1
             continue
-        revision = session.step(meas, applied_torque_n_m=torque if applied else None)
-        if revision is not None:
-            in_flight.append((k + 1 + delay_samples, revision))
+        while not session.done and session.k_observed <= k - lag_samples:
+            for _ in session.due_windows(session.k_observed):
+                session.apply(session.schedule.run(cfg.estimator.name, torques,
+                                                   measured).estimate)
+            meas_j, torque_j = seen[session.k_observed]
+            revision = session.step(meas_j, applied_torque_n_m=torque_j if applied else None,
+                                    clock_sample=k + 1 if clock and lag_samples else None)
+            if revision is not None:
+                in_flight.append((k + 1 + delay_samples, revision))
         k += 1
     return np.array(torques), np.array(moments), session, executor
 
@@ -157,6 +166,29 @@ def test_plans_in_time_fly_exactly_the_simulation(lead_cfg, controller):
         assert executor.counts['revisions'] == 1  # open loop: the first plan is the whole one
     else:
         assert executor.counts['revisions'] >= 2
+
+
+def test_after_a_late_t2_the_hold_is_re_timed_for_the_coast_the_driver_executed(monkeypatch):
+    """EI x0.6, the controller 35 samples behind the driver (a busy core), revisions 3
+    samples in transit: the t2 commit reaches the driver 20 samples late, which applies it
+    from its arrival. Told the torque the driver applied, the generator re-times its hold
+    for the first coast that really happened (``first_half_retimed``): max 0.86x. Left with
+    the hold designed for its own t2, the same run exceeds the allowable moment (1.06x)."""
+    allowable = CFG.controller.allowable_root_moment_n_m
+    plant = CFG.plant.with_changes(ei_scale=0.6)
+    dt = CFG.maneuver.dt_s
+    torque, moment, session, executor = fly(CFG, 'adl', 2, seed=1, plant=plant,
+                                            lag_samples=35, applied=True)
+    assert executor.counts['late'] == 1 and executor.counts['late_samples'] > 10
+    assert 'first_half_retimed' in session.status().flags
+    assert np.max(np.abs(moment)) < 0.95 * allowable
+    end = int(round(session.status().end_time_s / dt))
+    assert torque[-1] == 0.0 and np.max(np.abs(moment[end:])) < 0.05 * allowable
+    monkeypatch.setattr(AdlController, 'adopt_executed', lambda self, steps, k: None)
+    _, moment, session, _ = fly(CFG, 'adl', 2, seed=1, plant=plant, lag_samples=35,
+                                applied=True)
+    assert np.max(np.abs(moment)) > allowable
+    assert 'first_half_retimed' not in session.status().flags
 
 
 def test_revisions_later_than_the_lead_are_counted_and_still_finish_the_slew(lead_cfg):

@@ -68,7 +68,9 @@ class ControllerStatus:
         ``no_trigger``, ``dl_capped``, ``a3_capped``, ``estimate_after_commit``,
         ``estimate_refined``, ``estimate_early_ignored``, ``estimator_failed``, ``timeout``,
         ``model_mismatch`` (a refinement found the plant's static gain or mode ratio at odds
-        with the model beyond what the noise explains; its identified omega_1 is used).
+        with the model beyond what the noise explains; its identified omega_1 is used),
+        ``first_half_retimed`` (real time: the hold re-timed for a first coast the driver
+        executed late, :meth:`AdlController.adopt_executed`).
     finished : bool
         True once the command is zero for good.
     end_time_s : float or None
@@ -414,6 +416,41 @@ class AdlController:
         self.a3 = a3
         self.dl_ratio = 0.5 * a3
         self.omega = omega
+        self._add(k3_new, 'hold', 'split')
+
+    def adopt_executed(self, steps: list[tuple[int, float]], k: int) -> None:
+        """Re-time the hold for the first coast the driver executed up to sample ``k``.
+
+        ``steps`` are the executed torque steps after t1 (sample, step in units of T_max),
+        different from this generator's own when a revision reached the driver late: it
+        applied the revision from its arrival, so t2 (or the pulse) came later than planned.
+        A3 and t3 are then recomputed (:meth:`_hold`) for the executed steps and the
+        planned ones after ``k``, so that the hold still cancels the first mode for the t2
+        that really happened, if the hold's first half step is still at least the lead
+        ahead; the second half mirrors the executed first half (flag
+        ``first_half_retimed``). Nothing changes before t2 is committed or once the hold
+        has begun.
+        """
+        k3 = self._start_of('hold')
+        h = self.half_split_samples
+        if self.omega is None or k3 is None or k3 - h <= self.sample + self.lead:
+            return
+        effective = [(j, a) for j, a in steps if j <= k] + [
+            (j, a) for j, a in self.coast_steps if j > k]
+        if not effective or (len(effective) == len(self.coast_steps) and all(
+                j == i and abs(a - b) < 1e-9
+                for (j, a), (i, b) in zip(effective, self.coast_steps))):
+            return
+        a3, k3_new = self._hold(self.omega, effective)
+        k3_new = max(self._pulse_end(effective) + h + 1, k3_new)
+        if k3_new - h <= self.sample + self.lead:
+            return
+        self._flag('first_half_retimed')
+        self.coast_steps = effective
+        self.edges = [(0, self.torque_n_m)] + [(j, a * self.torque_n_m) for j, a in effective]
+        self.schedule = [(0, 'accel'), (effective[0][0], 'coast_1')]
+        self.a3 = a3
+        self.dl_ratio = 0.5 * a3
         self._add(k3_new, 'hold', 'split')
 
     def _fallback_omega(self) -> float:

@@ -356,32 +356,75 @@ class PlanningSession(ManeuverSession):
         # A model that predicts a decision early would make a new plan at every sample:
         # at most every half lead (any change it implies lies at least the lead ahead).
         self.replan_interval = max(1, self.lead // 2)
+        #: Samples observed more than the lead behind the driver's clock (real time).
+        self.behind_samples = 0
+        # Whether the driver applied another torque than the generator's at the last sample.
+        self._off_command = False
 
     def first_plan(self) -> TorquePlan:
         """The complete plan from sample 0, before any measurement."""
         return self.planner.revision(self.ctrl, 0)
 
-    def step(self, measurement: Measurement, behind: bool = False,
-             applied_torque_n_m: float | None = None) -> TorquePlan | None:
+    def step(self, measurement: Measurement, applied_torque_n_m: float | None = None,
+             clock_sample: int | None = None) -> TorquePlan | None:
         """Observe the measurement of the next sample (after applying the estimates due at it,
-        see :meth:`due_windows`); return the revision to publish, if any. ``behind``: the
-        caller is more than the lead behind the driver (real time), so only the generator's
-        own decisions make a new plan (see :meth:`Planner.revision`). ``applied_torque_n_m``:
-        the torque the driver reports it applied over the sample; the plans are flown from
-        the state it gives (the command's torque when it is None or not finite, and always
-        in lockstep, where the two are equal)."""
+        see :meth:`due_windows`); return the revision to publish, if any.
+
+        Parameters
+        ----------
+        measurement : Measurement
+            The next sample's measurement (sample :attr:`k_observed`).
+        applied_torque_n_m : float, optional
+            The torque the driver reports it applied over the sample; the plans are flown
+            from the state it gives (the command's torque when it is None or not finite,
+            and always in lockstep, where the two are equal).
+        clock_sample : int, optional
+            Real time: the next sample the driver executes, by the caller's clock. A
+            controller more than the lead behind it (:attr:`behind_samples` counts those
+            samples) replans only on its generator's own decisions, as any other revision
+            would be late anyway (:meth:`Planner.revision`). None (offline, lockstep): the
+            driver's clock is the controller's own.
+
+        When the driver comes back to the generator's command after applying another torque
+        (a revision that reached it late, applied from its arrival), the ADL generator
+        re-times its hold for the first coast the driver really executed
+        (:meth:`~adl_slew.core.controllers.AdlController.adopt_executed`).
+        """
         k = self.k_observed
+        behind = clock_sample is not None and int(clock_sample) - k > self.lead
+        self.behind_samples += behind
         torque, _ = self.ctrl.command_run(1)
+        off = self._off_command
         if applied_torque_n_m is not None and math.isfinite(applied_torque_n_m):
             self.planner.executed(float(applied_torque_n_m), 1, commanded=torque)
+            off = float(applied_torque_n_m) != torque
+        elif off and self.planner.history:
+            # Not known (a lost sample, filled): while the driver is off the command, the
+            # best guess is that it still applies what it did.
+            self.planner.executed(self.planner.history[-1][0], 1)
         else:
             self.planner.executed(torque, 1)
+        if self._off_command and not off and hasattr(self.ctrl, 'adopt_executed'):
+            # The driver is back on the generator's command after a late revision: the
+            # generator re-times what is still ahead for what the driver executed.
+            self.ctrl.adopt_executed(self._executed_steps(), k)
+        self._off_command = off
         self.commanded(1)
         self.observe(measurement)
         if self.done:
             return None
         return self.planner.revision(self.ctrl, k + 1, self.replan_interval,
                                      follow_prediction=not behind)
+
+    def _executed_steps(self) -> list[tuple[int, float]]:
+        """The torque steps the driver executed after sample 0 (sample, step / T_max)."""
+        steps, sample, level = [], 0, 0.0
+        torque_max = self.cfg.plant.max_torque_n_m
+        for torque, n in self.planner.history:
+            if sample > 0:
+                steps.append((sample, (torque - level) / torque_max))
+            sample, level = sample + n, torque
+        return steps
 
     @property
     def deciding(self) -> bool:

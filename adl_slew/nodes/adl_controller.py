@@ -25,7 +25,10 @@ the command has gone to zero for good (or after ``MAX_MANEUVER_S``, flag ``timeo
     ``START_TIMEOUT_S``) and its age tell it; an estimate that has arrived by sample n + L
     is applied there, one that arrives later is applied on arrival (counted,
     ``estimates_late``). A controller more than the lead behind the driver's clock replans
-    only on its own decisions (``behind_samples`` in the status's ``plan``).
+    only on its own decisions (``behind_samples`` in the status's ``plan``). A revision
+    that reached the driver late shows in the applied torque the measurements carry; once
+    the driver is back on the plan, ADL re-times its hold for the first coast the driver
+    really executed (``first_half_retimed``).
 
 The status (``controller/status``, latched) is published when it changes (checked every
 ``STATUS_CHECK_SAMPLES`` samples, at every revision and every change of state): state
@@ -454,18 +457,17 @@ class AdlControllerNode(TestbedNode):
                     run.applied_windows.add(n)
                     run.apply(run.arrived[n])
             exceeded = run.limit.exceeded
-            # Real time: more than the lead behind the driver's clock, a revision would be
-            # late anyway; only the generator's own decisions are replanned then.
-            behind = not self.lockstep and (
-                self.get_clock().now().nanoseconds - contract.sample_time_ns(
-                    run.start_ns, run.k_observed, run.rate_hz) > run.lead_ns)
+            # Real time: the next sample the driver executes, by this node's clock (the
+            # driver stamps its samples on the same clock).
+            clock = None if self.lockstep else math.floor(
+                (self.get_clock().now().nanoseconds - run.start_ns) * run.rate_hz
+                / contract.NS_PER_S) + 1
             if self.timing is not None and run.k_observed % 10 == 0:
                 # Benchmark timing: when every 10th sample was observed (lag behind the driver).
                 self.timing.setdefault('observed', []).append(
                     [run.start_ns, run.k_observed, time.monotonic_ns()])
             measurement, applied = run.pending.pop(run.k_observed)
-            revision = run.step(measurement, behind, applied)
-            run.behind_samples += behind
+            revision = run.step(measurement, applied, clock)
             if revision is not None:
                 self._publish_plan(revision)
             if run.limit.exceeded and not exceeded:
@@ -590,8 +592,6 @@ class _Run(PlanningSession):
         self.jumps: dict = {}
         self.jumps_at_start = 0
         self.final_published = 0
-        self.lead_ns = int(round(self.lead * contract.NS_PER_S / self.rate_hz))
-        self.behind_samples = 0
         # Lockstep: final_until goes out every half lead while the generator decides (at
         # least every sample), else every quarter of the look-ahead.
         self.final_step = max(1, self.lead // 2)
