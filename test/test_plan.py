@@ -172,8 +172,9 @@ def test_after_a_late_t2_the_hold_is_re_timed_for_the_coast_the_driver_executed(
     """EI x0.6, the controller 35 samples behind the driver (a busy core), revisions 3
     samples in transit: the t2 commit reaches the driver 20 samples late, which applies it
     from its arrival. Told the torque the driver applied, the generator re-times its hold
-    for the first coast that really happened (``first_half_retimed``): max 0.86x. Left with
-    the hold designed for its own t2, the same run exceeds the allowable moment (1.06x)."""
+    for the first coast that really happened (``first_half_retimed``): max 0.86x, the hub
+    at rest 0.7 mrad from theta_f. Left with the hold designed for its own t2, the same run
+    exceeds the allowable moment (1.06x) and stops 61 mrad short."""
     allowable = CFG.controller.allowable_root_moment_n_m
     plant = CFG.plant.with_changes(ei_scale=0.6)
     dt = CFG.maneuver.dt_s
@@ -184,11 +185,16 @@ def test_after_a_late_t2_the_hold_is_re_timed_for_the_coast_the_driver_executed(
     assert np.max(np.abs(moment)) < 0.95 * allowable
     end = int(round(session.status().end_time_s / dt))
     assert torque[-1] == 0.0 and np.max(np.abs(moment[end:])) < 0.05 * allowable
+    # The second half mirrors the executed first half: the hub comes to rest at theta_f.
+    true_cfg = dataclasses.replace(CFG, plant=plant)
+    theta_f = CFG.maneuver.slew_angle_rad
+    assert abs(_final_angle(true_cfg, executor) - theta_f) < 0.005
     monkeypatch.setattr(AdlController, 'adopt_executed', lambda self, steps, k: None)
-    _, moment, session, _ = fly(CFG, 'adl', 2, seed=1, plant=plant, lag_samples=35,
-                                applied=True)
+    _, moment, session, executor = fly(CFG, 'adl', 2, seed=1, plant=plant, lag_samples=35,
+                                       applied=True)
     assert np.max(np.abs(moment)) > allowable
     assert 'first_half_retimed' not in session.status().flags
+    assert abs(_final_angle(true_cfg, executor) - theta_f) > 0.02
 
 
 def test_revisions_later_than_the_lead_are_counted_and_still_finish_the_slew(lead_cfg):
