@@ -122,3 +122,55 @@ def test_fifo_priority_is_given_to_every_thread_or_refused_with_the_reason():
     else:
         assert 'PermissionError' in why or 'Operation not permitted' in why, why
         assert str(os.SCHED_FIFO) not in policies
+
+
+HANGING_TEARDOWN = '''
+import sys, threading
+import adl_slew.nodes.base as base
+from adl_slew.nodes.recorder import Recorder
+real = base.make_executor
+
+
+class Hanging:
+    """The executor, whose shutdown never returns (the rclpy hang, made certain)."""
+
+    def __init__(self, executor):
+        self._executor = executor
+
+    def __getattr__(self, name):
+        return getattr(self._executor, name)
+
+    def shutdown(self, *args, **kwargs):
+        threading.Event().wait()
+
+
+base.make_executor = lambda name=None: Hanging(real(name))
+sys.exit(base.run(Recorder, ['recorder'] + sys.argv[1:]))
+'''
+
+
+def test_a_teardown_that_hangs_in_rclpy_exits_with_its_status_and_the_file_finished(
+        tmp_path):
+    """The recorder's rclpy teardown made to hang: after SIGINT it finishes its MCAP file
+    first, then exits by itself with TEARDOWN_HUNG_EXIT and says why, instead of waiting
+    for the bringup's SIGKILL (the hang seen about once in 60 bringups)."""
+    from mcap.reader import make_reader
+
+    from adl_slew.graph.bringup import NodeProcess
+    from adl_slew.nodes.gate import TEARDOWN_HUNG_EXIT
+
+    out = tmp_path / 'run.mcap'
+    proc = NodeProcess('recorder', [sys.executable, '-c', HANGING_TEARDOWN, '--ros-args',
+                                    '--params-file', str(CONFIG),
+                                    '-p', f'output_path:={out}'], tmp_path / 'recorder.log')
+    proc.start(ros_environment(domain_id=DOMAIN_ID))
+    deadline = time.monotonic() + 60.0
+    while 'recording' not in proc.log_tail():
+        assert proc.exit_code() is None and time.monotonic() < deadline, proc.log_tail()
+        time.sleep(0.1)
+    proc.popen.send_signal(signal.SIGINT)
+    code = proc.popen.wait(timeout=60)
+    assert code == TEARDOWN_HUNG_EXIT, proc.log_tail()
+    assert 'rclpy teardown still running' in proc.log_tail()
+    with out.open('rb') as f:
+        assert make_reader(f).get_summary() is not None

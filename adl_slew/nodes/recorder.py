@@ -188,8 +188,11 @@ class Recorder(TestbedNode):
         self.node_status['last_status_state'] = values.get('state')
         self.node_status['last_status_samples'] = values.get('samples')
 
-    def destroy_node(self):
-        """Write what is left, finish the MCAP file (summary, footer), destroy the node."""
+    def close_outputs(self):
+        """Write what is left and finish the MCAP file (summary, footer); once."""
+        if getattr(self, 'writer', None) is None or getattr(self, '_closed', False):
+            return
+        self._closed = True
         try:
             self._drain()
         except Exception as exc:  # noqa: BLE001 - the context may already be shut down
@@ -197,6 +200,10 @@ class Recorder(TestbedNode):
         self.writer.close()
         print(f'recorder: wrote {sum(self.writer.counts.values())} messages to '
               f'{self.writer.path}', file=sys.stderr)
+
+    def destroy_node(self):
+        """Finish the MCAP file (:meth:`close_outputs`, if not done yet), destroy the node."""
+        self.close_outputs()
         self._subscriptions.extend(sub for _, _, sub in self._inputs)
         return super().destroy_node()
 
