@@ -256,8 +256,11 @@ def _kernels(omega_1_rad_s: np.ndarray, n_samples: int, dt_s: float, structure: 
     root = math.sqrt(1.0 - zeta ** 2)
     wt = omega_1_rad_s[:, None, None] * structure.ratios * t[:, None]  # (M, N, R)
     cos = np.cos(root * wt)
-    if zeta == 0.0 and not derivative:  # the Table 1 search: skip what is identically 0 or 1
-        return (1.0 - cos) @ structure.shares, None
+    if zeta == 0.0:  # Table 1: skip what is identically 0 or 1 (the same values, exactly)
+        kernel = (1.0 - cos) @ structure.shares
+        if not derivative:
+            return kernel, None
+        return kernel, ((t[:, None] * structure.ratios) * np.sin(wt)) @ structure.shares
     decay = np.exp(-zeta * wt)
     sin = np.sin(root * wt)
     kernel = (1.0 - decay * (cos + zeta / root * sin)) @ structure.shares
@@ -303,40 +306,70 @@ def _response(omega_1_rad_s: np.ndarray, steps: np.ndarray, dt_s: float,
 
 def _grid_kernels(grid: np.ndarray, n_samples: int, dt_s: float, structure: _Structure
                   ) -> np.ndarray:
-    """:func:`_kernels` on model_fit's grid, from a cache (they do not depend on the data).
+    """:func:`_kernels` on model_fit's grid, transposed (shape (N, M), C order), from a cache
+    (they do not depend on the data).
 
     The kernels are computed for the window's length rounded up to ``_GRID_KERNELS_BUCKET``
     samples, which the key holds, and cut: a product's last bits may depend on the shape of
     the arrays (BLAS blocking), so a window always gets the values of the same shape,
-    whatever ran before (the rows of a sweep are the same on every backend).
+    whatever ran before (the rows of a sweep are the same on every backend). They are kept
+    one column per grid point, so that the window's first N samples are one contiguous
+    block for :func:`_superpose_columns`.
     """
     length = -(-n_samples // _GRID_KERNELS_BUCKET) * _GRID_KERNELS_BUCKET
     key = (structure.key, dt_s, float(grid[0]), float(grid[-1]), grid.size, length)
     cached = _GRID_KERNELS.get(key)
     if cached is None:
-        cached = _kernels(grid, length, dt_s, structure)[0]
+        cached = np.ascontiguousarray(_kernels(grid, length, dt_s, structure)[0].T)
         cached.setflags(write=False)
         if cached.nbytes <= _GRID_KERNELS_MAX_BYTES:
             while len(_GRID_KERNELS) >= _GRID_KERNELS_SIZE:
                 del _GRID_KERNELS[next(iter(_GRID_KERNELS))]
             _GRID_KERNELS[key] = cached
-    return cached[:, :n_samples]
+    return cached[:n_samples]
 
 
 def _superpose(kernels: np.ndarray, steps: np.ndarray) -> np.ndarray:
-    """``sum_j steps_j kernel_(k-j)`` for each row: the held torque as a sum of steps."""
+    """``sum_j steps_j kernel_(k-j)`` for each row: the held torque as a sum of steps.
+
+    ``kernels`` has shape (M, N); the result is C-ordered, shape (M, N).
+    """
     jumps = np.flatnonzero(steps)
-    if jumps.size > _DIRECT_MAX_STEPS:
-        # numpy's FFT rather than scipy.signal, whose import costs more than a maneuver.
-        size = 1 << int(2 * steps.size - 1).bit_length()
-        product = np.fft.rfft(kernels, size, axis=-1) * np.fft.rfft(steps, size)
-        return np.fft.irfft(product, size, axis=-1)[:, :steps.size]
-    # Few steps (a constant or bang-bang torque): shifted copies are exact and cheaper than
-    # an FFT or a BLAS product, whose thread pool adds millisecond outliers on small arrays.
+    if jumps.size > _DIRECT_MAX_STEPS or kernels.shape[0] > 1:
+        return _superpose_columns(np.ascontiguousarray(kernels.T), steps, jumps)
+    # One row and few steps (a constant or bang-bang torque): shifted copies are exact and
+    # cheaper than an FFT or a BLAS product, whose thread pool adds millisecond outliers on
+    # small arrays.
     out = np.zeros_like(kernels)
-    for j in jumps:
+    for j in jumps.tolist():
         out[:, j:] += steps[j] * kernels[:, :steps.size - j]
     return out
+
+
+def _superpose_columns(columns: np.ndarray, steps: np.ndarray,
+                       jumps: np.ndarray | None = None) -> np.ndarray:
+    """:func:`_superpose` of the kernels ``columns.T``: ``columns`` has shape (N, M), C order
+    (one kernel per column); the result has shape (M, N), C order.
+
+    With few steps each shifted copy is then one contiguous block, whatever M: the same
+    products and sums, in the same order, as row by row, at a fraction of the cost.
+    """
+    if jumps is None:
+        jumps = np.flatnonzero(steps)
+    n = steps.size
+    if jumps.size > _DIRECT_MAX_STEPS:
+        # numpy's FFT rather than scipy.signal, whose import costs more than a maneuver.
+        kernels = np.ascontiguousarray(columns.T)
+        size = 1 << int(2 * n - 1).bit_length()
+        product = np.fft.rfft(kernels, size, axis=-1) * np.fft.rfft(steps, size)
+        return np.fft.irfft(product, size, axis=-1)[:, :n]
+    out = np.zeros(columns.shape)
+    if jumps.size:
+        scaled = np.empty(columns.shape)
+        for j in jumps.tolist():
+            np.multiply(columns[:n - j], steps[j], out=scaled[:n - j])
+            np.add(out[j:], scaled[:n - j], out=out[j:])
+    return np.ascontiguousarray(out.T)
 
 
 def _gain_weight(noise_std_n_m: float, gain_prior_ratio: float, gain_n_m_per_n_m: float
@@ -489,7 +522,7 @@ def model_fit(window: EstimationWindow, model: ModalModel, params: EstimatorPara
     step_rad_s = _GRID_PHASE_RAD / (ratio_max * window.duration_s)
     n_grid = max(_GRID_MIN_POINTS, int(math.ceil((high - low) / step_rad_s)) + 1)
     grid = np.linspace(low, high, n_grid)
-    z_grid = _superpose(_grid_kernels(grid, steps.size, window.dt_s, structure), steps)
+    z_grid = _superpose_columns(_grid_kernels(grid, steps.size, window.dt_s, structure), steps)
     _, cost_grid = _profile(z_grid, moment, weight, gain_0)
     best = int(np.argmin(cost_grid))
 
@@ -538,15 +571,22 @@ def _mode_responses(omega_1_rad_s: float, steps: np.ndarray, dt_s: float,
                     structure: _Structure) -> tuple[np.ndarray, np.ndarray]:
     """Unit step responses of each mode under the held torque and their derivatives in the
     mode's own frequency, shape (R, N) each (see :func:`_response`)."""
-    t = np.arange(steps.size) * dt_s
+    t = (np.arange(steps.size) * dt_s)[:, None]
     zeta = structure.damping_ratio
-    root = math.sqrt(1.0 - zeta ** 2)
-    wt = (omega_1_rad_s * structure.ratios)[:, None] * t  # (R, N)
-    decay = np.exp(-zeta * wt) if zeta > 0.0 else 1.0
-    cos, sin = np.cos(root * wt), np.sin(root * wt)
-    kernels = np.vstack([1.0 - decay * (cos + zeta / root * sin), t / root * decay * sin])
-    both = _superpose(kernels, steps)
-    return both[:structure.ratios.size], both[structure.ratios.size:]
+    n_modes = structure.ratios.size
+    wt = t * (omega_1_rad_s * structure.ratios)  # (N, R): one mode per column
+    kernels = np.empty((steps.size, 2 * n_modes))
+    if zeta != 0.0:
+        root = math.sqrt(1.0 - zeta ** 2)
+        decay = np.exp(-zeta * wt) if zeta > 0.0 else 1.0
+        cos, sin = np.cos(root * wt), np.sin(root * wt)
+        kernels[:, :n_modes] = 1.0 - decay * (cos + zeta / root * sin)
+        kernels[:, n_modes:] = t / root * decay * sin
+    else:  # the same values: the decay and the root are exactly 1, the sine term 0
+        np.subtract(1.0, np.cos(wt), out=kernels[:, :n_modes])
+        np.multiply(t, np.sin(wt), out=kernels[:, n_modes:])
+    both = _superpose_columns(kernels, steps)
+    return both[:n_modes], both[n_modes:]
 
 
 def _free_fit(omega_1_rad_s: float, ratio_2: float, gain: float, moment: np.ndarray,
