@@ -6,7 +6,6 @@ shaper of eq (5) acts on a bang-bang torque of amplitude T_max, so the torque le
 """
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass
 
@@ -94,7 +93,14 @@ def mode_phasor(omega_rad_s: float, steps: list[tuple[float, float]]) -> complex
     oscillates about its static level as -Re(Z exp(i w t)), in units of its static
     deflection per unit step: |Z| is the vibration amplitude, zero when cancelled.
     """
-    return complex(sum(a * cmath.exp(-1j * omega_rad_s * t) for t, a in steps))
+    # The parts of sum(a * cmath.exp(-1j * w * t)), term by term and in order (the same
+    # floats: exp(i y) is cos y + i sin y with y = -(w t)), without the complex objects.
+    real = imag = 0.0
+    for t, a in steps:
+        phase = -(omega_rad_s * t)
+        real += a * math.cos(phase)
+        imag += a * math.sin(phase)
+    return complex(real, imag)
 
 
 def hold_from_phasor(omega_1_rad_s: float, phasor: complex, t_after_s: float,

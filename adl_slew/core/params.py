@@ -35,15 +35,18 @@ def check_range(name: str, value: Any, low: float | None = None, high: float | N
         Whether the corresponding bound is excluded.
     """
     # The message is built only when it is needed (the core checks ~400 values a maneuver).
-    try:
-        # A boolean (``yes``, ``on``: booleans to rcl) or a string (``'1e-400'``, a string to
-        # rcl) is not a number, though float() takes it.
-        if isinstance(value, (bool, str)):
-            raise TypeError
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} = {value!r} is not a number; allowed range '
-                         f'{_interval(low, high, low_open, high_open)}') from None
+    if type(value) is float:  # the core's own values: nothing to convert
+        number = value
+    else:
+        try:
+            # A boolean (``yes``, ``on``: booleans to rcl) or a string (``'1e-400'``, a string
+            # to rcl) is not a number, though float() takes it.
+            if isinstance(value, (bool, str)):
+                raise TypeError
+            number = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f'{name} = {value!r} is not a number; allowed range '
+                             f'{_interval(low, high, low_open, high_open)}') from None
     bad = not math.isfinite(number)
     if low is not None:
         bad = bad or number < low or (low_open and number == low)
