@@ -240,6 +240,12 @@ class Plant:
         self.model = modal_model(params)
         self.dt_s = float(dt_s)
         self.state = np.zeros((2, self.model.omega_rad_s.size))
+        m = self.model
+        w = m.omega_rad_s[1:]
+        # The flexible modes' constants of trajectory(), computed once (the same values).
+        self._flexible = (w, w * np.sqrt(1.0 - m.damping_ratio ** 2), w ** 2,
+                          m.damping_ratio * w, m.input_gain[1:])
+        self._basis_arrays = None
 
     def reset(self) -> None:
         """Return to rest at theta = 0."""
@@ -258,53 +264,54 @@ class Plant:
                            root_moment_n_m=states[0] @ m.moment_gain)
 
     def _basis(self, n_samples: int):
-        """cos, sin and decay of every flexible mode at t = k dt, k = 0..n.
+        """cos, sin and decay of every flexible mode at t = k dt, and t and t**2, k = 0..n.
 
         The sample grid is the same for every call, so the transcendental functions are
         evaluated once per plant and sample period (shared by all instances) and sliced.
         """
-        key = (self.params, self.dt_s)
-        cached = _BASIS_CACHE.get(key)
+        cached = self._basis_arrays
         if cached is None or cached[0].shape[0] <= n_samples:
-            size = max(n_samples + 1, 4096 if cached is None else 2 * cached[0].shape[0])
-            m = self.model
-            t = np.arange(size, dtype=float)[:, None] * self.dt_s
-            w = m.omega_rad_s[1:]
-            wd = w * np.sqrt(1.0 - m.damping_ratio ** 2)
-            cached = (np.cos(wd * t), np.sin(wd * t), np.exp(-m.damping_ratio * w * t), t[:, 0])
-            if len(_BASIS_CACHE) >= 64:
-                _BASIS_CACHE.clear()
-            _BASIS_CACHE[key] = cached
-        cos, sin, decay, t = cached
+            key = (self.params, self.dt_s)
+            cached = _BASIS_CACHE.get(key)
+            if cached is None or cached[0].shape[0] <= n_samples:
+                size = max(n_samples + 1, 4096 if cached is None else 2 * cached[0].shape[0])
+                m = self.model
+                t = np.arange(size, dtype=float)[:, None] * self.dt_s
+                w = m.omega_rad_s[1:]
+                wd = w * np.sqrt(1.0 - m.damping_ratio ** 2)
+                cached = (np.cos(wd * t), np.sin(wd * t), np.exp(-m.damping_ratio * w * t),
+                          t[:, 0], t[:, 0] ** 2)
+                if len(_BASIS_CACHE) >= 64:
+                    _BASIS_CACHE.clear()
+                _BASIS_CACHE[key] = cached
+            self._basis_arrays = cached  # this plant's, without hashing its params again
         n = n_samples + 1
-        return cos[:n], sin[:n], decay[:n], t[:n]
+        return tuple(array[:n] for array in cached)
 
     def trajectory(self, torque_n_m: float, n_samples: int) -> np.ndarray:
         """States at samples 0..n (shape (2, n+1, modes)) under a held torque; no mutation."""
-        m = self.model
         u = self.saturate(torque_n_m)
-        cos, sin, decay, t = self._basis(n_samples)
+        cos, sin, decay, t, t_squared = self._basis(n_samples)
         disp0, vel0 = self.state[0], self.state[1]
-        b = m.input_gain
-        omega = m.omega_rad_s
-        zeta = m.damping_ratio
-        out = np.empty((2, n_samples + 1, omega.size))
+        w, wd, w_squared, zeta_w, b = self._flexible
+        out = np.empty((2, n_samples + 1, w.size + 1))
         # Rigid mode: constant acceleration.
-        acc = b[0] * u
-        out[0, :, 0] = disp0[0] + vel0[0] * t + 0.5 * acc * t ** 2
+        acc = self.model.input_gain[0] * u
+        out[0, :, 0] = disp0[0] + vel0[0] * t + 0.5 * acc * t_squared
         out[1, :, 0] = vel0[0] + acc * t
-        # Flexible modes: closed-form damped oscillation about the static deflection.
-        w = omega[1:]
-        wd = w * np.sqrt(1.0 - zeta ** 2)
-        static = b[1:] * u / w ** 2
+        # Flexible modes: closed-form damped oscillation about the static deflection, written
+        # straight into the output (the same operations, without the temporaries' copies).
+        static = b * u / w_squared
         e0 = disp0[1:] - static
         v0 = vel0[1:]
-        displacement = e0 * cos + (v0 + zeta * w * e0) / wd * sin
-        velocity = v0 * cos - (w ** 2 * e0 + zeta * w * v0) / wd * sin
-        if zeta != 0.0:  # undamped the decay is exactly 1: its products would change nothing
-            displacement *= decay
+        displacement = e0 * cos
+        displacement += (v0 + zeta_w * e0) / wd * sin
+        velocity = v0 * cos
+        velocity -= (w_squared * e0 + zeta_w * v0) / wd * sin
+        if self.model.damping_ratio != 0.0:  # undamped the decay is exactly 1: its products
+            displacement *= decay            # would change nothing
             velocity *= decay
-        out[0, :, 1:] = static + displacement
+        np.add(static, displacement, out=out[0, :, 1:])
         out[1, :, 1:] = velocity
         return out
 
