@@ -346,8 +346,11 @@ class Daq:
         if p.gauge_noise_v > 0.0:
             volts = volts + p.gauge_noise_v * self._rng.standard_normal(moment.shape[0])
         raw_code = np.rint((volts - p.adc_min_v) / self._lsb_v)
-        saturated = (raw_code < 0) | (raw_code > self._max_code)
-        code = np.clip(raw_code, 0, self._max_code).astype(np.int64)
+        # clip(raw, 0, top) as two ufuncs (np.clip's wrapper costs more than both); the code
+        # differs from the rounded input exactly where that is below 0 or above the top.
+        clipped = np.minimum(np.maximum(raw_code, 0.0), float(self._max_code))
+        saturated = clipped != raw_code
+        code = clipped.astype(np.int64)
         counts = np.rint(angle * self._counts_per_rad)
         if counts.size and np.abs(counts).max() > _COUNT_LIMIT:
             raise ValueError(f'hub_angle_rad reaches {np.abs(angle).max()!r} rad, beyond the '
@@ -418,10 +421,13 @@ class SensorProcessor:
         code, counts = _int_vectors(self._limits, adc_code=adc_code, encoder_counts=encoder_counts)
         return self._calibrate(code, counts)
 
-    def _calibrate(self, code: np.ndarray, counts: np.ndarray) -> Measurement:
-        """:meth:`process` on validated int64 arrays."""
+    def _calibrate(self, code: np.ndarray, counts: np.ndarray,
+                   gauge_v: np.ndarray | None = None) -> Measurement:
+        """:meth:`process` on validated int64 arrays (``gauge_v``: ``_code_to_v(code)``, if
+        the caller has it already)."""
         p = self._params
-        gauge_v = _code_to_v(code, p)
+        if gauge_v is None:
+            gauge_v = _code_to_v(code, p)
         moment = (gauge_v - p.gauge_offset_v) / p.gauge_gain_v_per_n_m
         angle = counts * self._rad_per_count
         return Measurement(gauge_v=_readonly(gauge_v), root_moment_n_m=_readonly(moment),
@@ -472,17 +478,22 @@ class SensorProcessor:
         self._history = extended[extended.size - n_history:].tolist()
         # The weights sum to zero, so removing a constant leaves the result unchanged and keeps
         # the int64 products small. If even then the sum could overflow, use Python integers:
-        # both paths give the same exact integer, so the choice (which depends on the block)
+        # all paths give the same exact integer, so the choice (which depends on the block)
         # does not break chunk invariance.
-        base = extended.min()
-        shifted = extended - base
-        if int(shifted.max()) * self._weight_abs_sum <= _INT64_LIMIT:
+        low, high = int(extended.min()), int(extended.max())
+        if max(high, -low) * self._weight_abs_sum <= _INT64_LIMIT:
+            # No partial sum can overflow even without the shift (the common case).
+            numerators = np.correlate(extended, self._weights, 'valid')
+        elif (high - low) * self._weight_abs_sum <= _INT64_LIMIT:
             # The integer sums of products over each window (exact, as the object path).
-            numerators = np.correlate(shifted, self._weights, 'valid')
+            numerators = np.correlate(extended - low, self._weights, 'valid')
         else:
-            windows = np.lib.stride_tricks.sliding_window_view(shifted, self._weights.size)
+            windows = np.lib.stride_tricks.sliding_window_view(extended - low,
+                                                               self._weights.size)
             numerators = windows.astype(object) @ self._weights.astype(object)
-        return numerators.astype(np.float64) * self._rate_scale
+            return numerators.astype(np.float64) * self._rate_scale
+        # int64 to float64 and scaled in one ufunc: the same casts and products as astype, *.
+        return np.multiply(numerators, self._rate_scale, dtype=np.float64)
 
 
 class SensorChain:
@@ -515,8 +526,9 @@ class SensorChain:
         See :meth:`Daq.sample` for the inputs and errors.
         """
         raw = self.daq.sample(root_moment_n_m, hub_angle_rad)
-        # The DAQ's codes and counts are in range by construction: no second validation.
-        return self.processor._calibrate(raw.adc_code, raw.encoder_counts)
+        # The DAQ's codes and counts are in range by construction: no second validation, and
+        # its gauge_v is what the processor computes from the codes (the same formula).
+        return self.processor._calibrate(raw.adc_code, raw.encoder_counts, raw.gauge_v)
 
     def reset(self) -> None:
         """Start a new maneuver: reset the rate history; the gauge noise stream continues."""
