@@ -70,13 +70,16 @@ class LimitMonitor:
         n = x.size - self.window + 1
         first = False
         if n > 0:
-            total = x[:n].copy()
-            for i in range(1, self.window):
+            total = x[:n] + x[1:1 + n] if self.window > 1 else x[:n].copy()
+            for i in range(2, self.window):
                 total += x[i:i + n]
             mean = np.abs(total / self.window)
-            over = np.flatnonzero(mean > self.threshold_n_m)
-            self.peak_ratio = max(self.peak_ratio, float(mean.max()) / self.allowable_n_m)
-            if over.size and self.exceeded_at is None:
+            peak = float(mean.max())
+            self.peak_ratio = max(self.peak_ratio, peak / self.allowable_n_m)
+            # No mean above the threshold when the largest is not (nan: look at each).
+            over = (np.flatnonzero(mean > self.threshold_n_m)
+                    if not peak <= self.threshold_n_m else ())
+            if len(over) and self.exceeded_at is None:
                 # Sample index (from the first observed) of the last sample of that window.
                 self.exceeded_at = self._seen - tail.size + int(over[0]) + self.window - 1
                 first = True

@@ -119,6 +119,7 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
     torques: list[np.ndarray] = []
     truth: list = []
     measured: list[Measurement] = []
+    angle_gain, moment_gain = sim.model.angle_gain, sim.model.moment_gain
     while not session.done:
         k = session.k_commanded
         for _ in session.due_windows(k):
@@ -129,17 +130,18 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
             session.apply(result.estimate)
         torque, n = session.command_run(max_chunk_samples)
         states = sim.trajectory(torque, n)
-        out = sim.outputs(states[:, :-1])
+        # Plant.outputs' angle and moment (the hub rate is not used here).
+        hub_angle, root_moment = states[0, :-1] @ angle_gain, states[0, :-1] @ moment_gain
         snapshot = sensors.snapshot()
-        meas = sensors.measure(out.root_moment_n_m, out.hub_angle_rad)
+        meas = sensors.measure(root_moment, hub_angle)
         used = session.observe(meas)
         if used < n:
             sensors.restore(snapshot)
-            meas = sensors.measure(out.root_moment_n_m[:used], out.hub_angle_rad[:used])
+            meas = sensors.measure(root_moment[:used], hub_angle[:used])
         session.commanded(used)
         sim.state = states[:, used].copy()
         torques.append(np.full(used, torque))
-        truth.append((out.hub_angle_rad[:used], out.root_moment_n_m[:used]))
+        truth.append((hub_angle[:used], root_moment[:used]))
         measured.append(meas)
     torque_all = np.concatenate(torques)
     angle = np.concatenate([a for a, _ in truth])
