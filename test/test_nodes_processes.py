@@ -132,7 +132,7 @@ real = base.make_executor
 
 
 class Hanging:
-    """The executor, whose shutdown never returns (the rclpy hang, made certain)."""
+    """The executor, whose remove_node never returns (the rclpy hang, made certain)."""
 
     def __init__(self, executor):
         self._executor = executor
@@ -140,7 +140,7 @@ class Hanging:
     def __getattr__(self, name):
         return getattr(self._executor, name)
 
-    def shutdown(self, *args, **kwargs):
+    def remove_node(self, *args, **kwargs):
         threading.Event().wait()
 
 
@@ -149,28 +149,33 @@ sys.exit(base.run(Recorder, ['recorder'] + sys.argv[1:]))
 '''
 
 
-def test_a_teardown_that_hangs_in_rclpy_exits_with_its_status_and_the_file_finished(
-        tmp_path):
-    """The recorder's rclpy teardown made to hang: after SIGINT it finishes its MCAP file
-    first, then exits by itself with TEARDOWN_HUNG_EXIT and says why, instead of waiting
-    for the bringup's SIGKILL (the hang seen about once in 60 bringups)."""
+def test_the_recording_is_finished_before_rclpys_teardown_which_can_hang(tmp_path):
+    """rclpy's teardown hung about once in 60 bringups (the EventsExecutor's remove_node or
+    shutdown, in an event handler's __exit__); here the recorder's remove_node is made to
+    hang. After SIGINT the MCAP file is finished (summary, footer) all the same: the node's
+    outputs are closed before rclpy's part of the shutdown begins."""
     from mcap.reader import make_reader
 
     from adl_slew.graph.bringup import NodeProcess
-    from adl_slew.nodes.gate import TEARDOWN_HUNG_EXIT
 
     out = tmp_path / 'run.mcap'
     proc = NodeProcess('recorder', [sys.executable, '-c', HANGING_TEARDOWN, '--ros-args',
                                     '--params-file', str(CONFIG),
                                     '-p', f'output_path:={out}'], tmp_path / 'recorder.log')
     proc.start(ros_environment(domain_id=DOMAIN_ID))
-    deadline = time.monotonic() + 60.0
-    while 'recording' not in proc.log_tail():
-        assert proc.exit_code() is None and time.monotonic() < deadline, proc.log_tail()
-        time.sleep(0.1)
-    proc.popen.send_signal(signal.SIGINT)
-    code = proc.popen.wait(timeout=60)
-    assert code == TEARDOWN_HUNG_EXIT, proc.log_tail()
-    assert 'rclpy teardown still running' in proc.log_tail()
-    with out.open('rb') as f:
-        assert make_reader(f).get_summary() is not None
+    try:
+        deadline = time.monotonic() + 60.0
+        while 'recording' not in proc.log_tail():
+            assert proc.exit_code() is None and time.monotonic() < deadline, proc.log_tail()
+            time.sleep(0.1)
+        proc.popen.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 60.0
+        while 'recorder: wrote' not in proc.log_tail():
+            assert time.monotonic() < deadline, proc.log_tail()
+            time.sleep(0.1)
+        assert proc.exit_code() is None  # still in the hung teardown
+        with out.open('rb') as f:
+            assert make_reader(f).get_summary() is not None
+    finally:
+        proc.popen.kill()
+        proc.popen.wait(timeout=30)

@@ -39,7 +39,7 @@ from adl_slew.core.controllers import CONTROLLERS
 from adl_slew.core.params import check_estimator_used, default_config_path, load_config
 from adl_slew.graph.launch_args import check_namespace, clock_topic
 from adl_slew.graph.workdir import make_work_dir, remove_work_dir
-from adl_slew.nodes.gate import START_GATE_ENV, TEARDOWN_HUNG_EXIT
+from adl_slew.nodes.gate import START_GATE_ENV
 
 MODES = ('lockstep', 'realtime')
 #: Deadlines [s] (wall clock).
@@ -661,13 +661,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
         codes = stop_all(processes)
         monitor.close()
         monitor = None
-        hung = [p.name for p in processes if codes[p.name] == TEARDOWN_HUNG_EXIT]
-        if hung and err is not None:
-            print(f'adl-slew bringup: warning: {", ".join(hung)} finished but hung in rclpy\'s '
-                  f'teardown and exited with status {TEARDOWN_HUNG_EXIT} (its outputs were '
-                  'closed first)', file=err)
-        bad = [p for p in processes if codes[p.name] not in (0, TEARDOWN_HUNG_EXIT)
-               and not hooks.may_exit(p.name)]
+        bad = [p for p in processes if codes[p.name] != 0 and not hooks.may_exit(p.name)]
         if bad:
             raise BringupError('; '.join(f'{p.name} exited with code {codes[p.name]} on '
                                          f'shutdown:\n{p.log_tail()}' for p in bad))

@@ -33,7 +33,6 @@ import os
 import re
 import signal
 import sys
-import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -56,7 +55,7 @@ from adl_slew.core.injection import FaultParams
 from adl_slew.core.params import Rule, TestbedConfig, config_from_dict, required_names
 
 from . import conversions, ros_qos
-from .gate import TEARDOWN_HUNG_EXIT, wait_at_gate
+from .gate import wait_at_gate
 
 _PARAMETER_TYPES = {'float': ParameterType.PARAMETER_DOUBLE,
                     'int': ParameterType.PARAMETER_INTEGER,
@@ -75,11 +74,6 @@ LIVE_PARAMETERS = ('maneuver.slew_angle_deg', 'maneuver.residual_window_s')
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 #: A node shutdown still running after this long writes every thread's stack to stderr [s].
 SHUTDOWN_TRACE_S = 8.0
-#: rclpy's part of the shutdown (the executor's removal of the node, the node, the executor
-#: and the context) still running after this long is a hang inside rclpy: the process
-#: writes every thread's stack and exits with :data:`TEARDOWN_HUNG_EXIT` (its outputs are
-#: closed before that part begins) [s]. Shorter than the bringup's wait after SIGINT.
-TEARDOWN_EXIT_S = 6.0
 
 #: Benchmark switches, read from the environment (``adl-slew bench`` sets them; a node started
 #: with a bad value exits with status 2 and the message naming it):
@@ -731,11 +725,12 @@ def run(node_class: type, args=None) -> int:
     then destroys, in order, the node, the executor and the context, then the interpreter's
     teardown runs as usual; a shutdown or teardown still running after
     :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr. rclpy's part hung about
-    once in 60 benchmark bringups (in the EventsExecutor's ``remove_node`` or ``shutdown``,
-    inside an event handler's ``__exit__``); still running after :data:`TEARDOWN_EXIT_S` it
-    writes the stacks and exits with :data:`~adl_slew.nodes.gate.TEARDOWN_HUNG_EXIT` (the
-    bringup warns), its outputs already closed, rather than waiting for a SIGKILL. Skipping
-    the teardown with ``os._exit`` unconditionally was tried and taken back: it was first
+    once in 60 benchmark bringups, in the EventsExecutor's ``remove_node`` or ``shutdown``
+    inside an event handler's ``__exit__``, with the GIL held: a Python timer thread armed
+    to exit the process then never ran (its stack shows it waiting), and with that thread
+    the hang came 3 times in 27 bringups, so it was taken out; the outputs closed first
+    are what remains of that attempt. Skipping the teardown with ``os._exit``
+    unconditionally was tried and taken back: it was first
     blamed for a bringup refused as another rig's, which turned out to be a readiness race
     in the bringup, but the teardown is what releases the DDS participant when
     ``context.destroy()`` has to wait, so it stays.
@@ -785,31 +780,16 @@ def run(node_class: type, args=None) -> int:
         close_outputs = getattr(node, 'close_outputs', None)
         if close_outputs is not None:
             close_outputs()
-        watchdog = threading.Timer(TEARDOWN_EXIT_S, _teardown_hung,
-                                   (node.get_name(), code or TEARDOWN_HUNG_EXIT))
-        watchdog.daemon = True
-        watchdog.start()
         executor.remove_node(node)
         node.destroy_node()
         executor.shutdown()
         _close_context()
-        watchdog.cancel()
         # The node is down; what follows is the interpreter's teardown, at whose end Python
         # puts the default action back for signals it handles (not for ignored ones): a
         # SIGTERM then would still end a clean exit with -15. Ignore them from here on.
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)
     return code
-
-
-def _teardown_hung(name: str, code: int) -> None:
-    """Exit a process whose rclpy teardown hangs (see :data:`TEARDOWN_EXIT_S`)."""
-    print(f'[{name}] rclpy teardown still running after {TEARDOWN_EXIT_S:g} s (a hang inside '
-          f'rclpy; the node had finished, its outputs closed): exiting with status {code}; '
-          'stacks:', file=sys.stderr, flush=True)
-    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
-    sys.stderr.flush()
-    os._exit(code)
 
 
 def _close_context() -> None:

@@ -1,5 +1,4 @@
-"""The start gate: a node process that imports first and joins the graph when told (and
-the exit status a node process tells the bringup a hung teardown with).
+"""The start gate: a node process that imports first and joins the graph when told.
 
 ``adl-slew bringup`` starts its node processes while it listens for another rig on the domain
 (see :mod:`adl_slew.graph.bringup`, "One rig per graph"), so that their imports, about 0.5 s of
@@ -17,9 +16,6 @@ import sys
 
 #: Set to ``1`` in the environment of a node process that must wait at its gate.
 START_GATE_ENV = 'ADL_SLEW_START_GATE'
-#: Exit status of a node process whose work ended cleanly but whose rclpy teardown hung
-#: (:data:`adl_slew.nodes.base.TEARDOWN_EXIT_S`); the bringup reports it as a warning.
-TEARDOWN_HUNG_EXIT = 75
 
 
 def wait_at_gate(stream=None) -> bool:
