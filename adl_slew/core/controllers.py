@@ -410,13 +410,16 @@ class AdlController:
         k3_new = max(self._pulse_end(self.coast_steps) + h + 1, k3_new)
         if k3_new - h <= earliest:
             return
-        # Replace the pending hold switch (the last one added) by the re-timed one.
+        self.omega = omega
+        self._replace_hold(a3, k3_new)
+
+    def _replace_hold(self, a3: float, k3: int) -> None:
+        """Replace the pending hold switch (the last one added) by A3 at sample ``k3``."""
         self.schedule.pop()
-        del self.edges[-(2 if h > 0 else 1):]
+        del self.edges[-(2 if self.half_split_samples > 0 else 1):]
         self.a3 = a3
         self.dl_ratio = 0.5 * a3
-        self.omega = omega
-        self._add(k3_new, 'hold', 'split')
+        self._add(k3, 'hold', 'split')
 
     def adopt_executed(self, steps: list[tuple[int, float]], k: int) -> None:
         """Re-time the hold for the first coast the driver executed up to sample ``k``.
@@ -446,12 +449,13 @@ class AdlController:
         if k3_new - h <= self.sample + self.lead:
             return
         self._flag('first_half_retimed')
+        # The output: t1, the executed first coast, then the pending hold (replaced below).
+        hold_edges = self.edges[-(2 if h > 0 else 1):]
         self.coast_steps = effective
-        self.edges = [(0, self.torque_n_m)] + [(j, a * self.torque_n_m) for j, a in effective]
-        self.schedule = [(0, 'accel'), (effective[0][0], 'coast_1')]
-        self.a3 = a3
-        self.dl_ratio = 0.5 * a3
-        self._add(k3_new, 'hold', 'split')
+        self.edges = ([(0, self.torque_n_m)]
+                      + [(j, a * self.torque_n_m) for j, a in effective] + hold_edges)
+        self.schedule[1] = (effective[0][0], 'coast_1')
+        self._replace_hold(a3, k3_new)
 
     def _fallback_omega(self) -> float:
         return self.omega_model * self.cfg.controller.fallback_margin_ratio

@@ -119,7 +119,6 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
     torques: list[np.ndarray] = []
     truth: list = []
     measured: list[Measurement] = []
-    angle_gain, moment_gain = sim.model.angle_gain, sim.model.moment_gain
     while not session.done:
         k = session.k_commanded
         for _ in session.due_windows(k):
@@ -130,8 +129,8 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
             session.apply(result.estimate)
         torque, n = session.command_run(max_chunk_samples)
         states = sim.trajectory(torque, n)
-        # Plant.outputs' angle and moment (the hub rate is not used here).
-        hub_angle, root_moment = states[0, :-1] @ angle_gain, states[0, :-1] @ moment_gain
+        out = sim.outputs(states[:, :-1])
+        hub_angle, root_moment = out.hub_angle_rad, out.root_moment_n_m
         snapshot = sensors.snapshot()
         meas = sensors.measure(root_moment, hub_angle)
         used = session.observe(meas)

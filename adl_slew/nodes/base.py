@@ -730,10 +730,10 @@ def run(node_class: type, args=None) -> int:
     to exit the process then never ran (its stack shows it waiting), and with that thread
     the hang came 3 times in 27 bringups, so it was taken out; the outputs closed first
     are what remains of that attempt. Skipping the teardown with ``os._exit``
-    unconditionally was tried and taken back: it was first
-    blamed for a bringup refused as another rig's, which turned out to be a readiness race
-    in the bringup, but the teardown is what releases the DDS participant when
-    ``context.destroy()`` has to wait, so it stays.
+    unconditionally was tried and taken back: it was first blamed for a bringup refused as
+    another rig's, which turned out to be a readiness race in the bringup, but the teardown
+    is what releases the DDS participant when ``context.destroy()`` has to wait, so it
+    stays.
     """
     from rclpy.signals import SignalHandlerOptions
 
