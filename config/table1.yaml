@@ -42,6 +42,8 @@
       adl_dl_rule: estimator          # 'eq11' is the paper's rule
       adl_mode2_shaping: true         # false is the paper's shaper
       adl_mid_coast_correction: true  # t5 - t4 cancels the first half's first-mode residual
+      adl_hold_correction: true       # the hold re-levelled for the gain identified in it
+      adl_hold_gain_margin_ratio: 0.35  # until then, safe for a gain 35 % above the estimate
       plausible_omega_min_ratio: 0.5
       plausible_omega_max_ratio: 2.0
       fallback_margin_ratio: 1.0
@@ -57,6 +59,7 @@
       search_max_ratio: 2.0
       gain_prior_ratio: 0.01          # mass properties and gauge calibration known to ~1 %
       refine_delay_s: 0.1             # second estimate 100 ms after t* (0: paper, none)
+      refine_hold_delay_s: 0.25       # an estimate in the hold, for its correction (0: none)
       refine_late_delay_s: 0.45       # last estimate, for t4..t8 (0: none)
       free_fit_min_samples: 180       # refinements also fit gain and omega_2/omega_1 (0: never)
       mismatch_chi2: 30.0             # model_mismatch when the free fit is this much better

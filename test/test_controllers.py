@@ -16,10 +16,13 @@ from adl_slew.core.sensors import Measurement
 from adl_slew.core.simulate import simulate
 
 #: The sample-synchronous timing these tests were written for (no plan lead, estimates at
-#: once, t* at 35 %); the plan lead's own behaviour is tested in test_plan.py.
+#: once, t* at 35 %); the plan lead's own behaviour is tested in test_plan.py. The hold
+#: correction (which needs an estimate inside the hold, which these tests do not give) is
+#: off: it is tested in test_mismatch.py.
 CFG = load_config()
 CFG = dataclasses.replace(CFG, controller=dataclasses.replace(
-    CFG.controller, plan_lead_s=0.0, estimate_latency_s=0.0, trigger_fraction=0.35))
+    CFG.controller, plan_lead_s=0.0, estimate_latency_s=0.0, trigger_fraction=0.35,
+    adl_hold_correction=False))
 MODEL = modal_model(CFG.plant)
 DT_S = CFG.maneuver.dt_s
 T_MAX = CFG.plant.max_torque_n_m

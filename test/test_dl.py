@@ -287,3 +287,47 @@ def test_the_feasibility_command_defaults_to_the_configured_trigger(capsys):
                  repr(trigger)]) == 0
     assert json.loads(capsys.readouterr().out) == default
     assert default['dl_min_ratio'] == dl.feasible_dl_band(5.88, trigger)[0]
+
+
+def _after(phasor, steps, omega, weight):
+    """The phasor after split steps (t, a) of weight ``weight`` on top of ``phasor``."""
+    return phasor + weight * sum(a * np.exp(-1j * omega * t) for t, a in steps)
+
+
+@pytest.mark.parametrize('z', [0.1 - 0.2j, -0.15 + 0.05j, 0.22j, 0.05])
+@pytest.mark.parametrize('target', [0.6, 0.9])
+def test_level_change_ends_at_rest_on_the_target(z, target):
+    omega, weight, level = 7.27, 0.96, 0.7
+    pair = dl.level_change(omega, z, level, target, 0.4, weight, 0.45)
+    assert pair is not None
+    a1, a2, t_b = pair
+    assert level + a1 + a2 == pytest.approx(target, abs=1e-12)
+    assert t_b >= 0.45
+    assert abs(_after(z, [(0.4, a1), (t_b, a2)], omega, weight)) < 1e-12
+
+
+@pytest.mark.parametrize('z', [0.1 - 0.2j, -0.15 + 0.05j, 0.22j])
+@pytest.mark.parametrize('levels', [(1.0, 0.0), (0.0, 1.0)])
+def test_three_step_change_ends_at_rest_on_the_target(z, levels):
+    omega, weight, level, target = 7.27, 0.96, 0.65, 0.9
+    steps = dl.three_step_change(omega, z, (level,) + levels + (target,), 0.4, weight, 0.001)
+    if steps is None:  # the triangle does not close: then it cannot, by the inequality
+        rest = abs(z + weight * (levels[0] - level) * np.exp(-1j * omega * 0.4))
+        r2, r3 = weight * abs(levels[1] - levels[0]), weight * abs(target - levels[1])
+        assert not abs(r2 - r3) <= rest <= r2 + r3
+        return
+    (t_a, b1), (t_b, b2), (t_c, b3) = steps
+    assert t_a == 0.4 < t_b < t_c
+    assert level + b1 + b2 + b3 == pytest.approx(target, abs=1e-12)
+    assert abs(_after(z, steps, omega, weight)) < 1e-12
+
+
+def test_first_mode_level_is_the_sum_of_step_responses():
+    omega = 7.0
+    steps = [(0.0, 1.0), (0.1, -1.0), (0.3, 0.8)]
+    t = np.array([0.05, 0.2, 0.5])
+    expected = [1 - math.cos(omega * 0.05),
+                (1 - math.cos(omega * 0.2)) - (1 - math.cos(omega * 0.1)),
+                (1 - math.cos(omega * 0.5)) - (1 - math.cos(omega * 0.4))
+                + 0.8 * (1 - math.cos(omega * 0.2))]
+    np.testing.assert_allclose(dl.first_mode_level(omega, steps, t), expected, atol=1e-14)

@@ -42,7 +42,7 @@ def rows(tmp_path_factory):
 def test_baseline_has_no_fault_flags(rows):
     row = rows['baseline_lockstep']
     assert row['state'] == 'done', row
-    assert row['flags'] == ['estimate_refined']
+    assert row['flags'] == ['estimate_refined', 'hold_corrected']
     assert row['recorded']['ground_truth'] == row['samples']
     assert not any(row['inputs'].values())
 

@@ -239,11 +239,50 @@ def test_mid_coast_cancels_the_first_mode_left_by_an_early_omega_error(error):
 
     residual = {}
     for on in (False, True):
+        # The hold correction off: it would cancel the mode before t4 as well.
         cfg = dataclasses.replace(CFG, controller=dataclasses.replace(
-            CFG.controller, adl_mid_coast_correction=on))
+            CFG.controller, adl_mid_coast_correction=on, adl_hold_correction=False))
         torque = drive_adl(cfg, TABLE1, hooks())
         assert torque.sum() == pytest.approx(0.0, abs=1e-12)
         np.testing.assert_array_equal(torque[::-1], -torque)  # still antisymmetric
         residual[on] = first_mode_residual_ratio(torque, omega, MODEL)
     assert residual[False] > 0.02
     assert residual[True] < 0.005
+
+
+@pytest.mark.parametrize('changes', [{'tip_mass_kg': 0.002}, {'hub_inertia_scale': 0.9}])
+def test_the_hold_correction_holds_the_limit_where_the_gain_is_not_the_models(changes):
+    """A 2 g tip mass (gain +6 %) or a hub 10 % lighter (+9 %): the hold designed on the
+    model's gain exceeds the allowable moment (1.10x, 1.16x, 20 seeds, README); corrected
+    for the gain identified in the hold it stays within it, and the command is still exactly
+    antisymmetric with zero net impulse. (The residual is not within 5 % on every such
+    plant: hub x0.9 reaches 6.5 % at seed 2.)"""
+    plant = CFG.plant.with_changes(**changes)
+    off = dataclasses.replace(CFG, controller=dataclasses.replace(
+        CFG.controller, adl_hold_correction=False))
+    for seed in range(3):
+        r = simulate(CFG, 'adl', plant=plant, seed=seed)
+        assert 'hold_corrected' in r.status.flags
+        assert r.metrics.max_root_moment_ratio < 1.0
+        assert r.metrics.residual_ratio < 0.07
+        assert math.fsum(r.torque_n_m) == 0.0 and r.torque_n_m[-1] == 0.0
+        end = int(round(r.status.end_time_s / CFG.maneuver.dt_s))
+        np.testing.assert_array_equal(r.torque_n_m[:end][::-1], -r.torque_n_m[:end])
+        before = simulate(off, 'adl', plant=plant, seed=seed)
+        assert 'hold_corrected' not in before.status.flags
+        assert before.metrics.max_root_moment_ratio > 1.04
+
+
+def test_without_an_estimate_in_the_hold_the_first_hold_is_not_lowered():
+    """The first hold is lowered only when the hold's own estimate will come to correct it
+    (the last refinement, at t* + 0.45 s, may still correct it later)."""
+    no_window = dataclasses.replace(CFG, estimator=dataclasses.replace(
+        CFG.estimator, refine_hold_delay_s=0.0))
+    plain = dataclasses.replace(CFG, controller=dataclasses.replace(
+        CFG.controller, adl_hold_correction=False))
+    on = simulate(CFG, 'adl', seed=0)
+    a = simulate(no_window, 'adl', seed=0)
+    b = simulate(plain, 'adl', seed=0)
+    k = int(round((a.status.t_star_s + 0.45) / CFG.maneuver.dt_s))
+    np.testing.assert_array_equal(a.torque_n_m[:k], b.torque_n_m[:k])
+    assert np.any(on.torque_n_m[:k] != b.torque_n_m[:k])

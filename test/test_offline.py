@@ -15,7 +15,7 @@ pytest.importorskip('mcap_ros2')
 from adl_slew import contract  # noqa: E402
 from adl_slew.recording import bag, offline  # noqa: E402
 from adl_slew.tools.sweep import sweep, sweep_bag_name  # noqa: E402
-from adl_slew.core.params import load_config  # noqa: E402
+from adl_slew.core.params import estimation_window_ends, load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
 from adl_slew.recording.mcap_files import (RUN_METADATA_NAME, maneuver_result,  # noqa: E402
                                            read_recording, read_run_info, recover_file)
@@ -116,7 +116,9 @@ def test_rosbags_reads_every_topic_with_its_type(runs):
     values = {kv.key: json.loads(kv.value)
               for kv in decoded['/controller/status'][-1].status[0].values}
     assert values['state'] == 'done' and values['samples'] == n
-    assert len(decoded['/estimate']) == len(decoded['/estimate/diagnostics']) == 3
+    windows = len(estimation_window_ends(0, CFG.estimator, CFG.maneuver.dt_s))
+    assert windows == 4  # t*, and the refinements for t3, the hold and t4..t8
+    assert len(decoded['/estimate']) == len(decoded['/estimate/diagnostics']) == windows
 
 
 def test_layout_is_the_contract_with_its_qos_metadata(runs):
@@ -145,7 +147,7 @@ def test_estimate_from_the_bag_equals_the_recorded_and_simulated_estimates(runs)
     assert out['estimator'] == CFG.estimator.name
     assert out['t_star_s'] == result.status.t_star_s
     windows = out['windows']
-    assert [w['window'] for w in windows] == ['initial', 'refined_1', 'refined_2']
+    assert [w['window'] for w in windows] == ['initial', 'refined_1', 'refined_2', 'refined_3']
     assert all(w['equal_to_live'] for w in windows)
     assert windows[0]['omega_1_rad_s'] == result.estimate.omega_1_rad_s
     assert windows[-1]['omega_1_rad_s'] == result.refined_estimate.omega_1_rad_s

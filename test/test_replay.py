@@ -140,7 +140,7 @@ def _estimator_process(tmp_path) -> NodeProcess:
 def test_replay_into_a_live_estimator_gives_the_live_estimate(live, tmp_path):
     path, summary = live
     recorded = [e for e in read_recording(path).estimates if e['level'] == 0]
-    assert [e['window'] for e in recorded] == ['initial', 'refined_1', 'refined_2']
+    assert [e['window'] for e in recorded] == ['initial', 'refined_1', 'refined_2', 'refined_3']
     listener = _EstimateListener()
     estimator = _estimator_process(tmp_path)
     player = None

@@ -41,6 +41,16 @@ NO_TRIGGER_DECEL = 'no_trigger_decel'
 # First-mode residual of the first half, relative to the hold, below which the mid coast stays
 # pi / w: grid rounding leaves ~0.3 %.
 _MID_CORRECTION_MIN = 0.01
+#: A hold within this fraction of its target level, with a first-mode residual as small, is
+#: left as it is (the gain's own uncertainty is larger).
+_HOLD_CORRECTION_MIN = 0.005
+#: Step of the search for the first correction step's sample [samples].
+_HOLD_SEARCH_STEP = 40
+#: Spacing of the samples on which a correction's first-mode peak is evaluated [samples]; the
+#: mode's period is ~860 samples, so the peak is missed by < 1e-4 of its amplitude.
+_PEAK_GRID = 4
+#: How far ahead a hold correction predicts t4 [samples at 1 kHz: 3 s].
+_T4_HORIZON = 3000
 
 
 @dataclass(frozen=True)
@@ -255,7 +265,11 @@ class AdlController:
       t2 and the pulse edges are split at the mode-3 ZV spacing (:meth:`_co_design`). The
       second half is the mirror image of the first. The t4 rule accounts for the split;
     - the t4 rule uses the rigid-body angle: the hub angle minus the quasi-static flexible
-      offset the model predicts for the hold torque (scaled by the estimated stiffness).
+      offset the model predicts for the hold torque (scaled by the estimated stiffness);
+    - ``adl_hold_correction``: the hold step at t3 is lowered by the gain margin, and an
+      estimate inside the hold (where the static gain and omega_1 are told apart) brings
+      it to the target for the gain identified, the first mode cancelled, with two or three
+      steps that the deceleration hold mirrors (:meth:`_correct_hold`).
     """
 
     name = 'adl'
@@ -290,6 +304,13 @@ class AdlController:
         self.half_split_3_samples = 0
         # Steps from t2 to the first-coast pulse (sample, step in units of T_max).
         self.coast_steps: list[tuple[int, float]] = []
+        # The hold corrections' steps (centre sample, amplitude [N m]), each split as the
+        # hold's own switch, a step of `a3_switch` (units T_max); mirrored in the
+        # deceleration hold.
+        self.hold_steps: list[tuple[int, float]] = []
+        self.a3_switch = None
+        # Hub angle and rate of the last observed sample once t2 is committed (t4's bound).
+        self.last_rigid: tuple[float, float] | None = None
         self.flags: list[str] = []
         self.a3 = None
         self.dl_ratio = None
@@ -328,14 +349,25 @@ class AdlController:
         """
         step = self._level(phase) - self._level(self.schedule[-1][1])
         self.schedule.append((k, phase))
-        h = self.half_split_samples
-        if how == 'none':
-            pass
-        elif how == 'split' and h > 0:
-            self.edges += [(k - h, 0.5 * step), (k + h, 0.5 * step)]
-        else:
-            self.edges.append((k, step))
+        if how != 'none':
+            self.edges += self._step_edges(k, step, how == 'split')
         self.end_sample = max(s for s, _ in self.edges) if phase == 'done' else None
+
+    def _step_edges(self, k: int, step: float, split: bool = True) -> list[tuple[int, float]]:
+        """A step at sample k: two half steps at k -/+ the mode-2 half split (``split``
+        and a split in use), else one."""
+        h = self.half_split_samples
+        if split and h > 0:
+            return [(k - h, 0.5 * step), (k + h, 0.5 * step)]
+        return [(k, step)]
+
+    def _correction_edges(self, k: int, step: float) -> list[tuple[int, float]]:
+        """A hold correction's step centred at sample k: split at the mode-2 and the mode-3
+        ZV spacings (four quarter steps; two halves or one without those splits)."""
+        h3 = self.half_split_3_samples
+        if h3 == 0 or self.half_split_samples == 0:
+            return self._step_edges(k, step)
+        return [(j + d, 0.25 * step) for j, _ in self._step_edges(k, step) for d in (-h3, h3)]
 
     def _flag(self, flag: str) -> None:
         if flag not in self.flags:
@@ -384,14 +416,15 @@ class AdlController:
             else:
                 if model_mismatch(estimate, self.model):
                     self._flag('model_mismatch')
-                self._refine(omega)
+                self._refine(omega, estimate.static_gain_n_m_per_n_m)
         if (self.omega is None and self.k2_deadline is not None
                 and self.sample >= self.k2_deadline - self.lead):
             self._flag('fallback_model')
             self._commit_fallback()
 
-    def _refine(self, omega: float) -> None:
-        """Use a later estimate: re-time t3 and A3 if still in time, else the second half.
+    def _refine(self, omega: float, gain: float | None = None) -> None:
+        """Use a later estimate: re-time t3 and A3 if still in time, else correct the hold
+        (:meth:`_correct_hold`, from the estimate's static ``gain``) and the second half.
 
         With t2 already executed, ``first_half_from_t2`` gives the A3 and t3 that cancel the
         first-mode vibration for the refined omega_1 exactly.
@@ -404,7 +437,10 @@ class AdlController:
         k2, k3 = self._start_of('coast_1'), self._start_of('hold')
         h = self.half_split_samples
         earliest = self.sample + self.lead
-        if k3 is None or k3 - h <= earliest or omega * k2 * self.dt_s >= math.pi:
+        if k3 is not None and k3 - h <= earliest:
+            self._correct_hold(omega, gain)
+            return
+        if k3 is None or omega * k2 * self.dt_s >= math.pi:
             return
         a3, k3_new = self._hold(omega, self.coast_steps)
         k3_new = max(self._pulse_end(self.coast_steps) + h + 1, k3_new)
@@ -417,9 +453,147 @@ class AdlController:
         """Replace the pending hold switch (the last one added) by A3 at sample ``k3``."""
         self.schedule.pop()
         del self.edges[-(2 if self.half_split_samples > 0 else 1):]
-        self.a3 = a3
-        self.dl_ratio = 0.5 * a3
+        self.a3 = self.a3_switch = self._first_hold(a3)
+        self.dl_ratio = 0.5 * self.a3
         self._add(k3, 'hold', 'split')
+
+    def _first_hold(self, a3: float) -> float:
+        """The hold step at t3: A3, or with the hold correction on, A3 / (1 + m) (m =
+        ``controller.adl_hold_gain_margin_ratio``), so that a plant whose gain is up to m
+        above the estimate's stays below the target until the correction re-levels it; not
+        after the fallback, which no estimate corrects."""
+        if self._correcting():
+            return a3 / (1.0 + self.cfg.controller.adl_hold_gain_margin_ratio)
+        return a3
+
+    def _correcting(self) -> bool:
+        """Whether the hold will be corrected: the correction on, with its estimate."""
+        return (self.cfg.controller.adl_hold_correction
+                and self.cfg.estimator.refine_hold_delay_s > 0.0
+                and 'fallback_model' not in self.flags)
+
+    def _correct_hold(self, omega: float, gain: float | None) -> None:
+        """Bring the hold, already fixed, to the level for the identified gain (see
+        ``controller.adl_hold_correction``).
+
+        The target level A is (1 - ``limit_margin_ratio``) x the allowable moment for the
+        identified gain g, the first mode to be cancelled there. The candidates: two steps,
+        a1 centred at ta and a2 at tb (:func:`~adl_slew.core.dl.level_change`, ta searched
+        over half a period from the t4 lead on), and three steps through full torque and
+        none, or none and full torque (:func:`~adl_slew.core.dl.three_step_change`, the
+        moment's fastest ways to its target). The one whose first-mode moment (identified
+        gain and omega_1) stays lowest from now until its end, at most A (or as low as any
+        keeps it where the moment is above A already), ending first, is taken; the torque
+        stays within [0, T_max] and every step ends before t4 could be due. Corrections of
+        an earlier estimate not yet begun are replaced. Nothing is done when the hold is
+        within 0.5 % of A with as small a residual, or when no candidate keeps the moment
+        lower than leaving the hold alone (flags ``hold_corrected``,
+        ``hold_correction_refused``).
+        """
+        ctl = self.cfg.controller
+        if (not ctl.adl_hold_correction or gain is None or not gain > 0.0
+                or self._start_of('coast_mid') is not None or 'fallback_model' in self.flags):
+            return
+        dt, torque = self.dt_s, self.torque_n_m
+        h = self.half_split_samples
+        h3 = self.half_split_3_samples if h else 0
+        reach = h + h3  # a correction step's edges span its centre -/+ this
+        # Decided the t4 lead ahead (at least the lead), as t4: not urgent to the sample, it
+        # rides out a longer transport.
+        earliest = self.sample + self.t4_lead + 1
+        # Corrections of an earlier estimate not yet begun are replaced.
+        kept = [(k, a) for k, a in self.hold_steps if k - reach < earliest]
+        dropped = sum(len(self._correction_edges(k, a)) for k, a in self.hold_steps[len(kept):])
+        edges = self.edges[:len(self.edges) - dropped]
+        steps = [(k * dt, a / torque) for k, a in edges]
+        level = math.fsum(a for _, a in edges) / torque
+        phasor = dl.mode_phasor(omega, steps)
+        target = min((1.0 - ctl.limit_margin_ratio) * ctl.allowable_root_moment_n_m
+                     / (gain * torque), 1.0)
+        tol = _HOLD_CORRECTION_MIN * target
+        if abs(phasor) <= tol and abs(target - level) <= tol:
+            return
+        c = math.cos(omega * h * dt) * math.cos(omega * h3 * dt)
+        half_period = math.pi / (omega * dt)
+        candidates = []
+        for ka in range(earliest + reach, earliest + reach + int(half_period) + 1,
+                        _HOLD_SEARCH_STEP):
+            pair = dl.level_change(omega, phasor, level, target, ka * dt, c,
+                                   (ka + 2 * reach + 1) * dt)
+            if pair is not None:
+                candidates.append([(ka * dt, pair[0]), (pair[2], pair[1])])
+        # Faster, through full torque or none: the moment's fastest way to its target.
+        for l1, l2 in ((1.0, 0.0), (0.0, 1.0)):
+            triple = dl.three_step_change(omega, phasor, (level, l1, l2, target),
+                                          (earliest + reach) * dt, c, dt)
+            if triple is not None:
+                candidates.append(triple)
+        # The first-mode moment of the steps so far, on the grid up to the last candidate's
+        # end; each candidate adds its own steps' response to it.
+        timed = [([int(round(t / dt)) for t, _ in c], [b for _, b in c]) for c in candidates]
+        horizon = max((max(ks) + reach for ks, _ in timed), default=earliest)
+        grid = np.arange(earliest, horizon + 1, _PEAK_GRID)
+        base = dl.first_mode_level(omega, steps, grid * dt)
+        scored = []
+        for ks, bs in timed:
+            end = max(ks) + reach
+            steps_k = list(zip(ks, bs))
+            added = sorted(e for k, b in steps_k for e in self._correction_edges(k, b))
+            # The torque stays within the motor's range (the steps' parts may interleave).
+            levels = level + np.cumsum([b for _, b in added])
+            if levels.min() < -1e-12 or levels.max() > 1.0 + 1e-12:
+                continue
+            n = int(np.searchsorted(grid, end, side='right'))
+            peak = float(np.max(base[:n] + dl.first_mode_level(
+                omega, [(j * dt, b) for j, b in added], grid[:n] * dt)))
+            scored.append(((max(peak, target + tol), end), steps_k, added))
+        # The best whose last step ends before t4's first half step, t4 predicted for it and
+        # without it (a correction that would only delay t4 past itself is not one).
+        plain_t4 = self._t4_due(edges)
+        best = next((entry for entry in sorted(scored, key=lambda e: e[0])
+                     if entry[0][1] < min(plain_t4, self._t4_due(
+                         edges + [(j, b * torque) for j, b in entry[2]]))), None)
+        # Refused when even the best would keep the moment above the target and no lower
+        # than the crest the hold reaches if left alone.
+        if best is None or best[0][0] > max(target + tol, level + abs(phasor)):
+            self._flag('hold_correction_refused')
+            return
+        self.hold_steps = kept + [(k, b * torque) for k, b in best[1]]
+        self.edges = edges + [e for k, a in self.hold_steps[len(kept):]
+                              for e in self._correction_edges(k, a)]
+        self.a3 = math.fsum(a for _, a in self.edges) / torque
+        self.dl_ratio = 0.5 * self.a3
+        self.omega = omega
+        self._flag('hold_corrected')
+
+    def _t4_due(self, edges: list[tuple[int, float]]) -> float:
+        """The sample of t4's first half step if the torque were ``edges`` from now on: the
+        rigid state of the last observed sample (the t4 rule's, less the quasi-static beam
+        offset) flown under them until the mid-coast angle predicted reaches theta_f / 2
+        (inf before t2's data or beyond :data:`_T4_HORIZON`)."""
+        if self.last_rigid is None:
+            return math.inf
+        angle, rate = self.last_rigid
+        dt = self.dt_s
+        starts = np.array([k for k, _ in edges])
+        order = np.argsort(starts, kind='stable')
+        levels = np.cumsum(np.array([a for _, a in edges])[order])
+        ks = np.arange(self.sample - 1, self.sample + _T4_HORIZON)
+        index = np.searchsorted(starts[order], ks, side='right') - 1
+        torque = np.where(index >= 0, levels[np.maximum(index, 0)], 0.0)
+        scale = (self.omega_model / self.omega_second) ** 2
+        angle -= self.hub_offset_rad_per_n_m * torque[0] * scale
+        accel = torque[1:] * (self.accel_rad_s2 / self.torque_n_m)
+        rates = rate + np.cumsum(accel) * dt
+        angles = angle + np.cumsum(rates) * dt
+        # The t4 rule's prediction (:meth:`_observe_hold`) with the mid coast pi / w; t4 is
+        # then one sample and half the split after the crossing.
+        coast = math.pi / self.omega_second
+        delay = 2 * self.half_split_samples * dt
+        centre = (angles + rates * (0.5 * coast + 0.5 * delay + 1.5 * dt)
+                  + torque[1:] * (self.accel_rad_s2 / self.torque_n_m) * delay * coast / 4.0)
+        hits = np.flatnonzero(centre >= 0.5 * self.cfg.maneuver.slew_angle_rad)
+        return math.inf if hits.size == 0 else self.sample + int(hits[0]) + 1
 
     def adopt_executed(self, steps: list[tuple[int, float]], k: int) -> None:
         """Re-time the hold for the first coast the driver executed up to sample ``k``.
@@ -478,8 +652,8 @@ class AdlController:
         a3, k3 = self._hold(omega, self.coast_steps)
         k3 = max(self._pulse_end(self.coast_steps) + self.half_split_samples + 1, k3)
         self.omega = self.omega_second = omega
-        self.dl_ratio = 0.5 * a3
-        self.a3 = a3
+        self.a3 = self.a3_switch = self._first_hold(a3)
+        self.dl_ratio = 0.5 * self.a3
         self._add(self.coast_steps[0][0], 'coast_1', 'none')
         self.edges += [(k, step * self.torque_n_m) for k, step in self.coast_steps]
         self._add(k3, 'hold', 'split')
@@ -635,6 +809,9 @@ class AdlController:
             hold = self._start_of('hold')
             if hold is not None and self._start_of('coast_mid') is None and k + n >= hold:
                 consumed = self._observe_hold(measurement, k, hold)
+            if consumed and self.omega is not None:
+                self.last_rigid = (float(measurement.hub_angle_rad[consumed - 1]),
+                                   float(measurement.hub_rate_rad_s[consumed - 1]))
         self.sample = k + consumed
         return consumed
 
@@ -686,7 +863,11 @@ class AdlController:
             angle = angle + rate * ahead + 0.5 * accel * ahead ** 2
             rate = rate + accel * ahead
         predicted = angle + rate * lead + extra
-        hits = np.flatnonzero((index >= hold - 1)
+        # t4's first half step comes after the last hold correction's steps.
+        reach = self.half_split_samples + (self.half_split_3_samples
+                                           if self.half_split_samples else 0)
+        first = max([hold - 1] + [j + reach - self.t4_lead for j, _ in self.hold_steps])
+        hits = np.flatnonzero((index >= first)
                               & (predicted >= 0.5 * self.cfg.maneuver.slew_angle_rad))
         if hits.size == 0:
             return predicted.size
@@ -735,9 +916,16 @@ class AdlController:
         k3 = self._start_of('hold')
         k5 = k4 + coast_samples
         k8 = k5 + k4
-        self._add(k4, 'coast_mid', 'split')
-        self._add(k5, 'decel_hold', 'split')
-        self._add(k8 - k3, 'coast_2', 'split')
+        # The t4/t5 pair: each the hold's switch and its corrections undone (the same steps,
+        # so that the command is exactly antisymmetric and its sum exactly zero).
+        hold = [self.a3_switch * self.torque_n_m] + [a for _, a in self.hold_steps]
+        for k, phase in ((k4, 'coast_mid'), (k5, 'decel_hold')):
+            self._add(k, phase, 'none')
+            self.edges += [e for a in hold for e in self._step_edges(k, -a)]
+        self.edges += [e for k, a in self.hold_steps
+                       for e in self._correction_edges(k8 - k, a)]
+        self._add(k8 - k3, 'coast_2', 'none')
+        self.edges += self._step_edges(k8 - k3, hold[0])
         self._add(k8 - self.coast_steps[-1][0], 'decel', 'none')
         self.edges += [(k8 - k, step * self.torque_n_m) for k, step in self.coast_steps]
         self._add(k8, 'done', 'sharp')

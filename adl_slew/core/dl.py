@@ -6,8 +6,11 @@ shaper of eq (5) acts on a bang-bang torque of amplitude T_max, so the torque le
 """
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from .params import check_range
 
@@ -119,6 +122,105 @@ def hold_from_phasor(omega_1_rad_s: float, phasor: complex, t_after_s: float,
     t3 = (-math.atan2((-phasor).imag, (-phasor).real) / omega_1_rad_s) % period
     t3 += period * math.ceil((t_after_s - t3) / period)
     return a3, t3
+
+
+def level_change(omega_1_rad_s: float, phasor: complex, level: float, target: float,
+                 t_a_s: float, weight: float, t_after_s: float
+                 ) -> tuple[float, float, float] | None:
+    """Two steps that take a held level to ``target`` with the first mode cancelled.
+
+    A mode oscillating as -Re(Z exp(i w t)) about ``level`` (``phasor`` Z, units of the
+    static deflection per unit step) ends at rest about ``target`` after steps a1 centred
+    at ``t_a_s`` and a2 at tb when a1 + a2 = D = target - level and
+    c a1 exp(-i w ta) + c a2 exp(-i w tb) = -Z (c = ``weight``, cos(w h) of a step split
+    into halves h either side): |c a2| = |Z + c a1 exp(-i w ta)| gives
+    a1 = (c^2 D^2 - |Z|^2) / (2 c (c D + R)), R = Re(Z exp(i w ta)), and tb is the first
+    time after ``t_after_s`` that cancels the rest.
+
+    Returns
+    -------
+    tuple or None
+        ``(a1, a2, tb [s])``; None when c D + R = 0 (no pair) or a2 = 0.
+    """
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    diff = target - level
+    rotated = (phasor * cmath.exp(1j * omega_1_rad_s * t_a_s)).real
+    denom = 2.0 * weight * (weight * diff + rotated)
+    if denom == 0.0:
+        return None
+    a1 = (weight * weight * diff * diff - abs(phasor) ** 2) / denom
+    a2 = diff - a1
+    if a2 == 0.0:
+        return None
+    rest = phasor + weight * a1 * cmath.exp(-1j * omega_1_rad_s * t_a_s)
+    # c a2 exp(-i w tb) = -rest
+    period = 2.0 * math.pi / omega_1_rad_s
+    goal = -rest / (weight * a2)
+    t_b = (-math.atan2(goal.imag, goal.real) / omega_1_rad_s) % period
+    t_b += period * math.ceil((t_after_s - t_b) / period)
+    return a1, a2, t_b
+
+
+def three_step_change(omega_1_rad_s: float, phasor: complex, levels: tuple[float, float, float,
+                      float], t_a_s: float, weight: float, gap_s: float
+                      ) -> list[tuple[float, float]] | None:
+    """Three steps through two intermediate levels that end at rest about a target level.
+
+    ``levels`` = (S, L1, L2, A): from the held level S, step to L1 centred at ``t_a_s``, to L2
+    at tb and to A at tc, with c (b2 exp(-i w tb) + b3 exp(-i w tc)) = -(Z + c b1
+    exp(-i w ta)) (b the three steps, c = ``weight``, Z = ``phasor``, see
+    :func:`level_change`): two sides of fixed length closing a triangle, so tb and tc follow
+    from its angles: of the two mirror solutions, with tb the first such time at least
+    ``gap_s`` after ta and tc the first at least ``gap_s`` after tb, the one that ends
+    first.
+
+    Returns
+    -------
+    list or None
+        ``[(ta, b1), (tb, b2), (tc, b3)]`` [s, units of the static step]; None when the
+        triangle does not close or a step is zero.
+    """
+    check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
+    level, l1, l2, target = levels
+    b1, b2, b3 = l1 - level, l2 - l1, target - l2
+    if 0.0 in (b2, b3):
+        return None
+    w = omega_1_rad_s
+    rest = -(phasor + weight * b1 * cmath.exp(-1j * w * t_a_s))
+    r2, r3, d = weight * abs(b2), weight * abs(b3), abs(rest)
+    if d == 0.0 or not abs(r2 - r3) <= d <= r2 + r3:
+        return None
+    # Angle at the origin between `rest` and the side c b2 exp(-i w tb).
+    spread = math.acos(max(-1.0, min(1.0, (r2 * r2 + d * d - r3 * r3) / (2.0 * r2 * d))))
+    base = math.atan2(rest.imag, rest.real)
+    period = 2.0 * math.pi / w
+    best = None
+    for sign in (1.0, -1.0):
+        side = r2 * cmath.exp(1j * (base + sign * spread))
+        third = rest - side
+        # c b exp(-i w t) = side: -w t = arg(side / b) (mod 2 pi)
+        times = []
+        after = t_a_s
+        for vec, b in ((side, b2), (third, b3)):
+            goal = vec / b
+            t = (-math.atan2(goal.imag, goal.real) / w) % period
+            t += period * math.ceil((after + gap_s - t) / period)
+            times.append(t)
+            after = t
+        if best is None or times[-1] < best[-1]:
+            best = times
+    return [(t_a_s, b1), (best[0], b2), (best[1], b3)]
+
+
+def first_mode_level(omega_1_rad_s: float, steps: list[tuple[float, float]], t_s: np.ndarray
+                     ) -> np.ndarray:
+    """Undamped mode response to torque steps ``(t [s], a)`` at times ``t_s``, in units of its
+    static deflection per unit step: sum of a (1 - cos w (t - t_a)) over the steps before t."""
+    t = np.asarray(t_s, dtype=float)[:, None]
+    times = np.array([s for s, _ in steps])[None, :]
+    amps = np.array([a for _, a in steps])[None, :]
+    on = t >= times
+    return np.sum(np.where(on, amps * (1.0 - np.cos(omega_1_rad_s * (t - times))), 0.0), axis=1)
 
 
 def cancelling_pulse(omega_rad_s: float, phasor: complex, level: float, t_after_s: float

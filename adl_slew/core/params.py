@@ -376,6 +376,17 @@ class ControllerParams:
         Lengthen or shorten the mid coast t5 - t4 so that the t4/t5 pair cancels the
         first-mode vibration the first half left (t3 timed on an omega_1 less accurate than
         the last refinement's); the command stays antisymmetric (not in the paper).
+    adl_hold_correction : bool
+        Once the hold has begun, correct it from each later estimate's static gain and
+        omega_1: two or three steps bring it to (1 - limit_margin_ratio) x the allowable
+        moment for the identified gain with the first mode cancelled, the first-mode moment
+        never above that level in between (or, where it already is, as little as such steps
+        allow); for a plant whose gain is not the model's (a tip mass, the hub's inertia,
+        the beam's mass); mirrored in the deceleration hold (not in the paper).
+    adl_hold_gain_margin_ratio : float
+        With the hold correction (and its estimate, ``estimator.refine_hold_delay_s``) on,
+        the hold step at t3 is A3 / (1 + this), so that a plant whose gain is this much above
+        the estimate's stays below the target until the correction [-].
     plausible_omega_min_ratio, plausible_omega_max_ratio : float
         An estimate of omega_1 outside [min, max] x the model's omega_1 is rejected.
     fallback_margin_ratio : float
@@ -412,6 +423,8 @@ class ControllerParams:
     adl_dl_rule: str = 'estimator'
     adl_mode2_shaping: bool = True
     adl_mid_coast_correction: bool = False
+    adl_hold_correction: bool = False
+    adl_hold_gain_margin_ratio: float = 0.0
     plausible_omega_min_ratio: float = 0.5
     plausible_omega_max_ratio: float = 2.0
     fallback_margin_ratio: float = 1.0
@@ -430,6 +443,8 @@ class ControllerParams:
         'adl_dl_rule': Rule.choice(DL_RULES),
         'adl_mode2_shaping': Rule.boolean(),
         'adl_mid_coast_correction': Rule.boolean(),
+        'adl_hold_correction': Rule.boolean(),
+        'adl_hold_gain_margin_ratio': Rule.range(0.0, 10.0),
         'plausible_omega_min_ratio': Rule.range(0.0, 1.0, low_open=True),
         'plausible_omega_max_ratio': Rule.range(1.0, 100.0),
         'fallback_margin_ratio': Rule.range(1.0, 10.0),
@@ -465,6 +480,11 @@ class EstimatorParams:
         the free first-mode oscillation after t2), so the controller can re-time t3 and use
         the refined omega_1 for the second half; 0 disables it (the paper has no refinement)
         [s].
+    refine_hold_delay_s : float
+        Time after t* of an estimate on a window that holds the start of the hold, where the
+        static gain and omega_1 are told apart to 1-2 %: the hold correction
+        (``controller.adl_hold_correction``) uses it; 0 disables it, else between
+        ``refine_delay_s`` and ``refine_late_delay_s`` [s].
     refine_late_delay_s : float
         Time after t* of a last estimate on the window that now holds the whole first coast;
         too late to re-time t3, it sets omega_1 for t4..t8 (where a 1 % error leaves ~4 % of
@@ -486,6 +506,7 @@ class EstimatorParams:
     search_max_ratio: float = 2.0
     gain_prior_ratio: float = 0.01
     refine_delay_s: float = 0.1
+    refine_hold_delay_s: float = 0.0
     refine_late_delay_s: float = 0.0
     free_fit_min_samples: int = 0
     mismatch_chi2: float = 30.0
@@ -497,6 +518,7 @@ class EstimatorParams:
         'search_max_ratio': Rule.range(1.0, 100.0),
         'gain_prior_ratio': Rule.range(0.0, 1e6),
         'refine_delay_s': Rule.range(0.0, 10.0),
+        'refine_hold_delay_s': Rule.range(0.0, 10.0),
         'refine_late_delay_s': Rule.range(0.0, 10.0),
         'free_fit_min_samples': Rule.integer(0, 10 ** 7),
         'mismatch_chi2': Rule.range(0.0, 1e9, low_open=True),
@@ -513,6 +535,15 @@ class EstimatorParams:
             raise ValueError(f'estimator.refine_late_delay_s = {self.refine_late_delay_s!r} '
                              'is not allowed; allowed: 0 (off) or more than '
                              f'estimator.refine_delay_s = {self.refine_delay_s!r}')
+        if 0.0 < self.refine_hold_delay_s and not (
+                self.refine_delay_s < self.refine_hold_delay_s
+                and (self.refine_late_delay_s == 0.0
+                     or self.refine_hold_delay_s < self.refine_late_delay_s)):
+            raise ValueError(f'estimator.refine_hold_delay_s = {self.refine_hold_delay_s!r} '
+                             'is not allowed; allowed: 0 (off) or more than '
+                             f'estimator.refine_delay_s = {self.refine_delay_s!r} and less '
+                             'than estimator.refine_late_delay_s = '
+                             f'{self.refine_late_delay_s!r} (when that is on)')
 
 
 def estimation_window_latencies_s(params: EstimatorParams, controller: ControllerParams
@@ -521,8 +552,9 @@ def estimation_window_latencies_s(params: EstimatorParams, controller: Controlle
     ``controller.estimate_latency_s``, and ``controller.last_estimate_latency_s`` for the
     ``refine_late_delay_s`` window."""
     out = [controller.estimate_latency_s]
-    if params.refine_delay_s > 0.0:
-        out.append(controller.estimate_latency_s)
+    for delay in (params.refine_delay_s, params.refine_hold_delay_s):
+        if delay > 0.0:
+            out.append(controller.estimate_latency_s)
     if params.refine_late_delay_s > 0.0:
         out.append(controller.last_estimate_latency_s)
     return out
@@ -532,11 +564,12 @@ def estimation_window_ends(k_star: int, params: EstimatorParams, dt_s: float) ->
     """Samples (exclusive ends) of the windows the estimator runs on after t* = k_star dt.
 
     The first ends just after t* (step 2 of the paper); the refinements, when enabled, end
-    ``refine_delay_s`` and ``refine_late_delay_s`` later. The offline simulation and the
-    estimator node both use this, so they estimate on the same windows.
+    ``refine_delay_s``, ``refine_hold_delay_s`` and ``refine_late_delay_s`` later. The offline
+    simulation and the estimator node both use this, so they estimate on the same windows.
     """
     ends = [k_star + 1]
-    for delay in (params.refine_delay_s, params.refine_late_delay_s):
+    for delay in (params.refine_delay_s, params.refine_hold_delay_s,
+                  params.refine_late_delay_s):
         if delay > 0.0:
             ends.append(k_star + 1 + int(round(delay / dt_s)))
     return ends
