@@ -52,6 +52,9 @@ NODES = {
     contract.CONTROLLER: ('fuzz_controller', (contract.MEASUREMENT, contract.ESTIMATE)),
     contract.PLANT: ('fuzz_plant', (contract.TORQUE_PLAN,)),
 }
+#: A writer the node's reader cannot match (best effort on a reliable stream): reported as
+#: ``unmatched_publishers`` (what rclpy's default QoS event handler would have logged).
+UNMATCHED = {contract.SENSORS: contract.DAQ_RAW}
 YEAR_NS = 365 * 86400 * NS
 #: The input tracker's counts every stream reader must show after the fuzz.
 INPUT_COUNTS = ('future', 'jumps', 'long_gaps', 'rate_mismatch')
@@ -234,6 +237,10 @@ class Fuzzer:
             self.node.create_subscription(
                 DiagnosticArray, f'/{namespace}/{contract.DIAGNOSTICS.name}',
                 lambda msg, name=name: self._on_diagnostics(name, msg), latched)
+        self.unmatched = [
+            self.node.create_publisher(ros_qos.msg_type(entry), f'/{NODES[name][0]}/{entry.name}',
+                                       ros_qos.qos_profile(entry.qos_profile, reliable=False))
+            for name, entry in UNMATCHED.items()]
 
     def _on_diagnostics(self, name, msg):
         for index, status in enumerate(msg.status):
@@ -296,10 +303,13 @@ def expected(out) -> dict:
     readers = {contract.SENSORS: contract.DAQ_RAW.name,
                contract.ESTIMATOR: contract.MEASUREMENT.name}
     checks = {}
-    for name, (_, topics) in NODES.items():
+    for name, (namespace, topics) in NODES.items():
         single = sorted(e.name for e in topics if e is not contract.DIAGNOSTICS)
         checks[name] = [(f'second_publisher = {single}',
                          lambda v, single=single: v.get('second_publisher') == single)]
+        unmatched = ([f'/{namespace}/{UNMATCHED[name].name}'] if name in UNMATCHED else None)
+        checks[name].append((f'unmatched_publishers = {unmatched}',
+                             lambda v, u=unmatched: v.get('unmatched_publishers') == u))
     for name, stream in readers.items():
         want = out['unreadable'][name]
         checks[name] += [

@@ -42,6 +42,7 @@ from typing import Any, Callable, Iterable
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
@@ -475,6 +476,9 @@ class TestbedNode(Node):
         # Single-source topics this node reads: {topic: (matched publisher count, allowed)}.
         self._sources: dict = {}
         self._second_publisher: list = []
+        # {topic: [matched publisher count, checks in a row with a publisher unmatched]}.
+        self._subscribed: dict = {}
+        self._unmatched: list = []
         self._foreign_clocks: list = []
         self._reported: dict | None = None
         self.node_status: dict = {}
@@ -568,6 +572,26 @@ class TestbedNode(Node):
         self.cfg = self._validate(self._values())
 
     # ------------------------------------------------------------------ endpoints
+    def create_publisher(self, *args, event_callbacks=None, **kwargs):
+        """rclpy's, without its default event handlers (unless ``event_callbacks`` asks).
+
+        rclpy gives every publisher and subscription a QoS event handler by default (it
+        logs an incompatible QoS offer). The EventsExecutor's teardown hung inside such a
+        handler's ``__exit__`` in 3 of 60 bringups (`adl-slew bench`, 2026-12-21, the stack
+        written by ``SHUTDOWN_TRACE_S``), the process then killed on shutdown; without
+        handlers there is nothing there to hang. A publisher this node cannot match is
+        reported by :meth:`_check_unmatched` instead.
+        """
+        return super().create_publisher(
+            *args, event_callbacks=event_callbacks or PublisherEventCallbacks(
+                use_default_callbacks=False), **kwargs)
+
+    def create_subscription(self, *args, event_callbacks=None, **kwargs):
+        """rclpy's, without its default event handlers (see :meth:`create_publisher`)."""
+        return super().create_subscription(
+            *args, event_callbacks=event_callbacks or SubscriptionEventCallbacks(
+                use_default_callbacks=False), **kwargs)
+
     def contract_publisher(self, entry: contract.Topic, msg_type):
         """Publisher of a contract topic with the contract's QoS, tracked for readiness."""
         pub = self.create_publisher(msg_type, entry.name, self._profile(entry, writer=True))
@@ -584,6 +608,7 @@ class TestbedNode(Node):
     def track_subscription(self, entry: contract.Topic, sub) -> None:
         """Report ``sub``'s matched publishers for readiness and watch for a second one."""
         self._endpoints[contract.SUBSCRIPTION_KEY + entry.name] = sub.get_publisher_count
+        self._subscribed[sub.topic_name] = [sub.get_publisher_count, 0]
         if entry is not contract.DIAGNOSTICS:
             self._sources[entry.name] = (sub.get_publisher_count, len(entry.publishers))
 
@@ -650,8 +675,26 @@ class TestbedNode(Node):
                                  '(a rogue publisher, a replay or a second rig on this '
                                  'domain?)')
 
+    def _check_unmatched(self) -> None:
+        """Flag (sticky) and warn about a topic this node reads on which the graph has more
+        publishers than this node's subscription matched for :data:`UNMATCHED_CHECKS` checks
+        in a row (a publisher offering an incompatible QoS, or another type): what rclpy's
+        default QoS event handler would have logged."""
+        for topic, state in self._subscribed.items():
+            if self.count_publishers(topic) > state[0]():
+                state[1] += 1
+            else:
+                state[1] = 0
+            if state[1] == UNMATCHED_CHECKS and topic not in self._unmatched:
+                self._unmatched.append(topic)
+                self._unmatched.sort()
+                self.log.warning(f'{topic}: a publisher on it does not match this node\'s '
+                                 'subscription (an incompatible QoS or another message '
+                                 'type?); see docs/topic_contract.md for the QoS')
+
     def _report_connections(self) -> None:
         self._check_sources()
+        self._check_unmatched()
         self.log.flush()
         report = {key: count() for key, count in self._endpoints.items()}
         report.update(self.node_status)
@@ -661,12 +704,18 @@ class TestbedNode(Node):
             report['second_publisher'] = list(self._second_publisher)
         if self._foreign_clocks:
             report['foreign_clock'] = list(self._foreign_clocks)
+        if self._unmatched:
+            report['unmatched_publishers'] = list(self._unmatched)
         if report != self._reported:
             self._reported = report
             self._diagnostics.publish(conversions.diagnostic_array(
                 self.get_clock().now().nanoseconds, self.get_fully_qualified_name(), report,
                 message='running'))
 
+
+#: Checks (at 20 Hz) in a row with a publisher the subscription did not match before a node
+#: reports it (2 s: discovery matches a compatible one well within that).
+UNMATCHED_CHECKS = 40
 
 #: How many stop signals (SIGINT or SIGTERM, in any mix) end a node at once instead of
 #: asking it to stop.
