@@ -636,6 +636,7 @@ class TestbedNode(Node):
         """Destroy a subscription made by :meth:`contract_subscription`."""
         self._endpoints.pop(contract.SUBSCRIPTION_KEY + entry.name, None)
         self._sources.pop(entry.name, None)
+        self._subscribed.pop(sub.topic_name, None)
         self.destroy_subscription(sub)
 
     def note_stream_clock(self, tracker, what: str) -> None:
