@@ -268,6 +268,10 @@ def test_the_hold_correction_holds_the_limit_where_the_gain_is_not_the_models(ch
         assert math.fsum(r.torque_n_m) == 0.0 and r.torque_n_m[-1] == 0.0
         end = int(round(r.status.end_time_s / CFG.maneuver.dt_s))
         np.testing.assert_array_equal(r.torque_n_m[:end][::-1], -r.torque_n_m[:end])
+        # Through the corrected hold the torque stays within [0, T_max].
+        k3, k4 = (int(round(t / CFG.maneuver.dt_s)) for t in r.status.switch_times_s[2:4])
+        hold = r.torque_n_m[k3:k4]
+        assert hold.min() >= 0.0 and hold.max() <= CFG.plant.max_torque_n_m
         before = simulate(off, 'adl', plant=plant, seed=seed)
         assert 'hold_corrected' not in before.status.flags
         assert before.metrics.max_root_moment_ratio > 1.04

@@ -534,13 +534,18 @@ class AdlController:
         horizon = max((max(ks) + reach for ks, _ in timed), default=earliest)
         grid = np.arange(earliest, horizon + 1, _PEAK_GRID)
         base = dl.first_mode_level(omega, steps, grid * dt)
+        own = [(k, a / torque) for k, a in edges]
+        # Levels from the last edge before the earliest sample on (the ones before are done).
+        first = max(0, sum(1 for k, _ in own if k < earliest) - 1)
         scored = []
         for ks, bs in timed:
             end = max(ks) + reach
             steps_k = list(zip(ks, bs))
             added = sorted(e for k, b in steps_k for e in self._correction_edges(k, b))
-            # The torque stays within the motor's range (the steps' parts may interleave).
-            levels = level + np.cumsum([b for _, b in added])
+            # The torque stays within [0, T_max] (the steps' parts may interleave with each
+            # other and with the hold switch's second half).
+            merged = sorted(own + added)
+            levels = np.cumsum([b for _, b in merged])[first:]
             if levels.min() < -1e-12 or levels.max() > 1.0 + 1e-12:
                 continue
             n = int(np.searchsorted(grid, end, side='right'))
