@@ -253,7 +253,7 @@ def test_mid_coast_cancels_the_first_mode_left_by_an_early_omega_error(error):
 @pytest.mark.parametrize('changes', [{'tip_mass_kg': 0.002}, {'hub_inertia_scale': 0.9}])
 def test_the_hold_correction_holds_the_limit_where_the_gain_is_not_the_models(changes):
     """A 2 g tip mass (gain +6 %) or a hub 10 % lighter (+9 %): the hold designed on the
-    model's gain exceeds the allowable moment (1.10x, 1.16x, 20 seeds, README); corrected
+    model's gain exceeds the allowable moment (seeds 0-2: 1.03-1.07x, 1.07-1.12x); corrected
     for the gain identified in the hold it stays within it, and the command is still exactly
     antisymmetric with zero net impulse. (The residual is not within 5 % on every such
     plant: hub x0.9 reaches 6.5 % at seed 2.)"""
@@ -274,7 +274,7 @@ def test_the_hold_correction_holds_the_limit_where_the_gain_is_not_the_models(ch
         assert hold.min() >= 0.0 and hold.max() <= CFG.plant.max_torque_n_m
         before = simulate(off, 'adl', plant=plant, seed=seed)
         assert 'hold_corrected' not in before.status.flags
-        assert before.metrics.max_root_moment_ratio > 1.04
+        assert before.metrics.max_root_moment_ratio > 1.02
 
 
 def test_without_an_estimate_in_the_hold_the_first_hold_is_not_lowered():

@@ -180,3 +180,23 @@ def test_the_estimator_warm_up_covers_the_windows_of_the_stiffness_band_and_chan
         np.testing.assert_array_equal(after.torque_n_m, before.torque_n_m)
         np.testing.assert_array_equal(after.root_moment_n_m, before.root_moment_n_m)
     assert set(estimators._GRID_KERNELS) == warmed
+
+
+def test_a_run_from_an_estimate_due_stops_at_the_next_one():
+    """A run of samples that starts where an estimate was due (and applied) stops where the
+    next one is due. Taking the due of the sample being commanded as the next one let the
+    run pass it: with the hold correction refused (tip 5 g, seed 0) no switch lay between
+    the hold's estimate (sample 332) and the last refinement's (617), and the offline run
+    never applied the latter, which the node graph does."""
+    from adl_slew.core.maneuver import ManeuverSession
+
+    cfg = load_config()
+    session = ManeuverSession(cfg, 'bang_bang')
+    session._due = {317: 332, 517: 617}
+    session.k_commanded = 332
+    _, n = session.command_run(400)
+    assert n <= 617 - 332
+    plant = cfg.plant.with_changes(tip_mass_kg=0.005)
+    result = simulate(cfg, 'adl', plant=plant, seed=0)
+    late = result.refined_estimate
+    assert late is not None and late.n_samples == 517

@@ -262,8 +262,11 @@ class ManeuverSession:
         return [n for n, due in self._due.items() if due == k]
 
     def next_due(self) -> int | None:
-        """The next sample before whose command an estimate is due (None: none is)."""
-        later = [due for due in self._due.values() if due >= self.k_commanded]
+        """The next sample after the one to command before whose command an estimate is due
+        (None: none is)."""
+        # Strictly after: the estimates due at the sample being commanded were applied
+        # before it; taking one of those would let the run pass the next one.
+        later = [due for due in self._due.values() if due > self.k_commanded]
         return min(later) if later else None
 
     def apply(self, estimate: FrequencyEstimate | None) -> None:
@@ -279,7 +282,7 @@ class ManeuverSession:
         never past an estimate due or the end of the maneuver)."""
         limit = max_samples
         due = self.next_due()
-        if due is not None and due > self.k_commanded:
+        if due is not None:
             limit = min(limit, due - self.k_commanded)
         if self.k_stop is not None:
             limit = min(limit, max(1, self.k_stop - self.k_commanded))
