@@ -591,12 +591,9 @@ class AdlController:
         accel = torque[1:] * (self.accel_rad_s2 / self.torque_n_m)
         rates = rate + np.cumsum(accel) * dt
         angles = angle + np.cumsum(rates) * dt
-        # The t4 rule's prediction (:meth:`_observe_hold`) with the mid coast pi / w; t4 is
-        # then one sample and half the split after the crossing.
-        coast = math.pi / self.omega_second
-        delay = 2 * self.half_split_samples * dt
-        centre = (angles + rates * (0.5 * coast + 0.5 * delay + 1.5 * dt)
-                  + torque[1:] * (self.accel_rad_s2 / self.torque_n_m) * delay * coast / 4.0)
+        # The t4 rule's prediction with the mid coast pi / w; t4 is then one sample and half
+        # the split after the crossing.
+        centre = self._centre_angle(angles, rates, accel, math.pi / self.omega_second)
         hits = np.flatnonzero(centre >= 0.5 * self.cfg.maneuver.slew_angle_rad)
         return math.inf if hits.size == 0 else self.sample + int(hits[0]) + 1
 
@@ -854,20 +851,17 @@ class AdlController:
         """
         omega = self.omega_second
         dt = self.dt_s
-        delay = 2 * self.half_split_samples * dt
         scale = (self.omega_model / omega) ** 2
         offset = self.hub_offset_rad_per_n_m * self.a3 * self.torque_n_m * scale
         index = np.arange(k, k + np.asarray(measurement.hub_angle_rad).size)
         coast_s = self._mid_coast_s(index + 1 + self.t4_lead + self.half_split_samples)
-        lead = 0.5 * coast_s + 0.5 * delay + 1.5 * dt
-        extra = self.accel_rad_s2 * self.a3 * delay * coast_s / 4.0
         angle = np.asarray(measurement.hub_angle_rad) - offset
         rate = np.asarray(measurement.hub_rate_rad_s)
         if self.t4_lead:
             ahead, accel = self.t4_lead * dt, self.accel_rad_s2 * self.a3
             angle = angle + rate * ahead + 0.5 * accel * ahead ** 2
             rate = rate + accel * ahead
-        predicted = angle + rate * lead + extra
+        predicted = self._centre_angle(angle, rate, self.accel_rad_s2 * self.a3, coast_s)
         # t4's first half step comes after the last hold correction's steps.
         reach = self.half_split_samples + (self.half_split_3_samples
                                            if self.half_split_samples else 0)
@@ -879,6 +873,15 @@ class AdlController:
         self._schedule_second_half(k + int(hits[0]) + 1 + self.t4_lead + self.half_split_samples,
                                    int(round(coast_s[hits[0]] / dt)))
         return int(hits[0]) + 1
+
+    def _centre_angle(self, angle, rate, accel, coast_s):
+        """The t4 rule's rigid prediction of the angle at the centre of antisymmetry, from
+        the rigid ``angle`` and ``rate`` at the decision, under the hold's acceleration
+        ``accel`` [rad/s^2], for a mid coast ``coast_s`` (see :meth:`_observe_hold`)."""
+        dt = self.dt_s
+        delay = 2 * self.half_split_samples * dt
+        lead = 0.5 * coast_s + 0.5 * delay + 1.5 * dt
+        return angle + rate * lead + accel * delay * coast_s / 4.0
 
     def _mid_coast_s(self, k4: np.ndarray) -> np.ndarray:
         """Length t5 - t4 of the mid coast for each candidate t4 sample ``k4`` [s].

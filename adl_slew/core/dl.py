@@ -106,6 +106,15 @@ def mode_phasor(omega_rad_s: float, steps: list[tuple[float, float]]) -> complex
     return complex(real, imag)
 
 
+def first_time_along(omega_rad_s: float, direction: complex, t_after_s: float) -> float:
+    """The first time t >= ``t_after_s`` at which exp(-i w t) points along ``direction`` [s]:
+    when a step at t cancels a phasor (the step's own phasor a exp(-i w t) then lies on the
+    given direction)."""
+    period = 2.0 * math.pi / omega_rad_s
+    t = (-math.atan2(direction.imag, direction.real) / omega_rad_s) % period
+    return t + period * math.ceil((t_after_s - t) / period)
+
+
 def hold_from_phasor(omega_1_rad_s: float, phasor: complex, t_after_s: float,
                      split_s: float = 0.0) -> tuple[float, float]:
     """The hold step (A3, t3) that cancels a first-mode residual ``phasor`` (raw A3, t3 [s]).
@@ -118,10 +127,7 @@ def hold_from_phasor(omega_1_rad_s: float, phasor: complex, t_after_s: float,
     check_range('omega_1_rad_s', omega_1_rad_s, 0.0, None, low_open=True)
     check_range('split_s', split_s, 0.0, math.pi / omega_1_rad_s, high_open=True)
     a3 = abs(phasor) / math.cos(0.5 * omega_1_rad_s * split_s)
-    period = 2.0 * math.pi / omega_1_rad_s
-    t3 = (-math.atan2((-phasor).imag, (-phasor).real) / omega_1_rad_s) % period
-    t3 += period * math.ceil((t_after_s - t3) / period)
-    return a3, t3
+    return a3, first_time_along(omega_1_rad_s, -phasor, t_after_s)
 
 
 def level_change(omega_1_rad_s: float, phasor: complex, level: float, target: float,
@@ -154,11 +160,7 @@ def level_change(omega_1_rad_s: float, phasor: complex, level: float, target: fl
         return None
     rest = phasor + weight * a1 * cmath.exp(-1j * omega_1_rad_s * t_a_s)
     # c a2 exp(-i w tb) = -rest
-    period = 2.0 * math.pi / omega_1_rad_s
-    goal = -rest / (weight * a2)
-    t_b = (-math.atan2(goal.imag, goal.real) / omega_1_rad_s) % period
-    t_b += period * math.ceil((t_after_s - t_b) / period)
-    return a1, a2, t_b
+    return a1, a2, first_time_along(omega_1_rad_s, -rest / (weight * a2), t_after_s)
 
 
 def three_step_change(omega_1_rad_s: float, phasor: complex, levels: tuple[float, float, float,
@@ -193,7 +195,6 @@ def three_step_change(omega_1_rad_s: float, phasor: complex, levels: tuple[float
     # Angle at the origin between `rest` and the side c b2 exp(-i w tb).
     spread = math.acos(max(-1.0, min(1.0, (r2 * r2 + d * d - r3 * r3) / (2.0 * r2 * d))))
     base = math.atan2(rest.imag, rest.real)
-    period = 2.0 * math.pi / w
     best = None
     for sign in (1.0, -1.0):
         side = r2 * cmath.exp(1j * (base + sign * spread))
@@ -202,11 +203,8 @@ def three_step_change(omega_1_rad_s: float, phasor: complex, levels: tuple[float
         times = []
         after = t_a_s
         for vec, b in ((side, b2), (third, b3)):
-            goal = vec / b
-            t = (-math.atan2(goal.imag, goal.real) / w) % period
-            t += period * math.ceil((after + gap_s - t) / period)
-            times.append(t)
-            after = t
+            after = first_time_along(w, vec / b, after + gap_s)
+            times.append(after)
         if best is None or times[-1] < best[-1]:
             best = times
     return [(t_a_s, b1), (best[0], b2), (best[1], b3)]
@@ -237,9 +235,7 @@ def cancelling_pulse(omega_rad_s: float, phasor: complex, level: float, t_after_
         return None
     half_width = math.asin(abs(phasor) / (2.0 * abs(level))) / omega_rad_s
     target = 1j * phasor / level  # exp(-i omega m) up to a positive factor
-    period = 2.0 * math.pi / omega_rad_s
-    centre = (-math.atan2(target.imag, target.real) / omega_rad_s) % period
-    centre += period * math.ceil((t_after_s + half_width - centre) / period)
+    centre = first_time_along(omega_rad_s, target, t_after_s + half_width)
     return centre - half_width, centre + half_width
 
 

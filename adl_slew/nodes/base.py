@@ -479,6 +479,7 @@ class TestbedNode(Node):
         # {topic: [matched publisher count, checks in a row with a publisher unmatched]}.
         self._subscribed: dict = {}
         self._unmatched: list = []
+        self._unmatched_tick = 0
         self._foreign_clocks: list = []
         self._reported: dict | None = None
         self.node_status: dict = {}
@@ -578,9 +579,10 @@ class TestbedNode(Node):
         rclpy gives every publisher and subscription a QoS event handler by default (it
         logs an incompatible QoS offer). The EventsExecutor's teardown hung inside such a
         handler's ``__exit__`` in 3 of 60 bringups (`adl-slew bench`, 2026-12-21, the stack
-        written by ``SHUTDOWN_TRACE_S``), the process then killed on shutdown; without
-        handlers there is nothing there to hang. A publisher this node cannot match is
-        reported by :meth:`_check_unmatched` instead.
+        written by ``SHUTDOWN_TRACE_S``). Without the handlers the hang still came (1 of
+        60, in ``executor.shutdown()`` itself), so it is not theirs; what stays of this is
+        that a publisher this node cannot match is reported in its diagnostics
+        (:meth:`_check_unmatched`), where tools read it, not only logged.
         """
         return super().create_publisher(
             *args, event_callbacks=event_callbacks or PublisherEventCallbacks(
@@ -679,8 +681,13 @@ class TestbedNode(Node):
     def _check_unmatched(self) -> None:
         """Flag (sticky) and warn about a topic this node reads on which the graph has more
         publishers than this node's subscription matched for :data:`UNMATCHED_CHECKS` checks
-        in a row (a publisher offering an incompatible QoS, or another type): what rclpy's
-        default QoS event handler would have logged."""
+        in a row, checked every :data:`UNMATCHED_EVERY` reports (a publisher offering an
+        incompatible QoS, or another type): what rclpy's default QoS event handler would
+        have logged."""
+        # Graph queries at 2 Hz, not at the report's 20 Hz: the recorder reads ~15 topics.
+        self._unmatched_tick = (self._unmatched_tick + 1) % UNMATCHED_EVERY
+        if self._unmatched_tick:
+            return
         for topic, state in self._subscribed.items():
             if self.count_publishers(topic) > state[0]():
                 state[1] += 1
@@ -714,9 +721,11 @@ class TestbedNode(Node):
                 message='running'))
 
 
-#: Checks (at 20 Hz) in a row with a publisher the subscription did not match before a node
-#: reports it (2 s: discovery matches a compatible one well within that).
-UNMATCHED_CHECKS = 40
+#: The unmatched-publisher check runs every this many connection reports (20 Hz: 2 Hz).
+UNMATCHED_EVERY = 10
+#: Checks in a row with a publisher the subscription did not match before a node reports
+#: it (2 s: discovery matches a compatible one well within that).
+UNMATCHED_CHECKS = 4
 
 #: How many stop signals (SIGINT or SIGTERM, in any mix) end a node at once instead of
 #: asking it to stop.
@@ -774,9 +783,10 @@ def run(node_class: type, args=None) -> int:
     The shutdown first closes the node's outputs (``close_outputs``: the recorder's file),
     then destroys, in order, the node, the executor and the context, then the interpreter's
     teardown runs as usual; a shutdown or teardown still running after
-    :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr. rclpy's part hung about
-    once in 60 benchmark bringups, in the EventsExecutor's ``remove_node`` or ``shutdown``
-    inside an event handler's ``__exit__``, with the GIL held: a Python timer thread armed
+    :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr. rclpy's part hung in 1-3
+    of 45-60 benchmark bringups, in the EventsExecutor's ``remove_node`` or ``shutdown``
+    (inside an event handler's ``__exit__``, and without event handlers in ``shutdown``
+    itself), with the GIL held: a Python timer thread armed
     to exit the process then never ran (its stack shows it waiting), and with that thread
     the hang came 3 times in 27 bringups, so it was taken out; the outputs closed first
     are what remains of that attempt. Skipping the teardown with ``os._exit``
@@ -825,8 +835,8 @@ def run(node_class: type, args=None) -> int:
             profile.disable()
             profile.dump_stats(str(Path(os.environ[PROFILE_DIR_ENV]) / f'{node.get_name()}.prof'))
         # What the node writes (the recorder's file) is finished before rclpy's teardown,
-        # in which a hang was seen (about once in 60 bringups, in the EventsExecutor's
-        # remove_node or shutdown, inside an event handler's __exit__).
+        # in which a hang was seen (1-3 in 45-60 bringups, in the EventsExecutor's
+        # remove_node or shutdown).
         close_outputs = getattr(node, 'close_outputs', None)
         if close_outputs is not None:
             close_outputs()
