@@ -99,7 +99,9 @@ FIELD_MAPPING = {
         'before the sample 0 of the maneuver under way, ignored); recorder: '
         '`count <topic>`, `last_status_state`); any node: '
         '`second_publisher` (the topics it reads that had more publishers matched than this '
-        'contract names, once seen) and `foreign_clock` (the streams stamped on another '
+        'contract names, once seen), `unmatched_publishers` (the topics it reads on which the '
+        'graph had more publishers than its subscription matched for 2 s: an incompatible '
+        'QoS or type; once seen) and `foreign_clock` (the streams stamped on another '
         'clock than the node\'s, decades away: use_sim_time set in one and not the other); '
         'published when they change, at most at 20 Hz'),
     contract.CLOCK_TOPIC.name: 'simulation time, lockstep mode only',
