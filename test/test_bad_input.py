@@ -319,6 +319,8 @@ def test_bringup_refuses_bad_arguments_before_any_node_starts(tmp_path):
             "'zv'", kind='bringup')
     refused(base + ['--seed', '-1'], 'seed', kind='bringup')
     refused(base + ['--min-free-mb', '-1'], '--min-free-mb', kind='bringup')
+    refused(base + ['--listen-s', '0.5'], '--listen-s', '0.5', '[1, 10]', kind='bringup')
+    refused(base + ['--listen-s', 'nan'], '--listen-s', 'nan', kind='bringup')
     refused(base + ['--config', str(tmp_path / 'none.yaml')], 'none.yaml', kind='bringup')
     assert existing.read_text() == 'old recording'
     after = set(Path(workdir.tempfile.gettempdir()).glob('adl_slew_bringup_*'))

@@ -208,7 +208,8 @@ def test_runs_options_and_refusals(tmp_path):
                                         (['--scales', '1,x'], "--scales = '1,x'"),
                                         (['--seeds', '0'], '--seeds = 0'),
                                         (['--conditions', 'idle,hot'], '--conditions'),
-                                        (['--timeout-s', '0'], '--timeout-s = 0.0')])
+                                        (['--timeout-s', '0'], '--timeout-s = 0.0'),
+                                        (['--listen-s', '0.2'], '--listen-s = 0.2')])
 def test_bad_input_exits_2_naming_the_option(argv, text, capsys):
     assert bench.main(argv) == 2
     err = capsys.readouterr().err

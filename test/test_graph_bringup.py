@@ -18,6 +18,7 @@ pytest.importorskip('rclpy')
 pytest.importorskip('mcap_ros2')
 rosbag2 = pytest.importorskip('rosbags.rosbag2')
 
+from adl_slew.graph import bringup  # noqa: E402
 from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
@@ -350,3 +351,63 @@ def test_readiness_waits_for_the_monitor_to_name_every_node_and_a_nameless_clock
     assert 'pid 4660 mod 65536' in bringup._endpoint_owner(nameless)
     named = SimpleNamespace(node_name='plant_sim', endpoint_gid=list(gid))
     assert bringup._endpoint_owner(named) == ''
+
+
+class _HungTeardown(bringup.BringupHooks):
+    """Once the maneuver is done, freezes the estimator (SIGSTOP): to the bringup it is a
+    node whose teardown never ends, as rclpy's did in 1-3 of 45 real-time bringups."""
+
+    def __init__(self):
+        self.summary = None
+
+    def on_maneuver_done(self, processes, monitor):
+        for proc in processes:
+            if proc.name == 'etfe_estimator':
+                os.kill(proc.popen.pid, signal.SIGSTOP)
+
+    def on_summary(self, summary):
+        self.summary = summary
+
+
+def test_a_node_that_does_not_exit_after_the_maneuver_keeps_the_runs_figures(
+        monkeypatch, tmp_path):
+    import io
+
+    for key, value in ENV.items():
+        monkeypatch.setenv(key, value)
+    hooks = _HungTeardown()
+    out = io.StringIO()
+    args = bringup.build_parser().parse_args(['--controller', 'adl', '--seed', str(SEED),
+                                              '--json', '--record', str(tmp_path / 'r.mcap')])
+    with pytest.raises(bringup.ShutdownError) as caught:
+        bringup.run_bringup(args, out=out, hooks=hooks)
+    message = str(caught.value)
+    assert 'the maneuver ran and its summary is above' in message
+    assert 'etfe_estimator exited with code -9 on shutdown' in message
+    assert message.count('exited with code') == 1  # the other four exited cleanly
+    # The figures are the run's, printed and handed on, and equal the offline run's.
+    printed = json.loads(out.getvalue())
+    ref = offline_summary('adl')
+    assert printed == hooks.summary == caught.value.summary
+    assert printed['flags'] == ref['flags']
+    assert same(printed['switch_times_s'], ref['switch_times_s'])
+    assert caught.value.outcome.status == expected_status(ref) == 0
+    assert node_processes() == []
+
+
+@pytest.mark.parametrize('status, code', [(0, 1), (4, 1), (LIMIT_EXCEEDED, LIMIT_EXCEEDED)])
+def test_an_unclean_exit_after_the_maneuver_is_status_1_unless_the_limit_was_exceeded(
+        monkeypatch, capsys, status, code):
+    from adl_slew.graph.outcome import Outcome
+
+    told = Outcome(status, ('a reason',) if status else ())
+
+    def run(args, err=None):
+        raise bringup.ShutdownError('the maneuver ran ..., but recorder exited with code -9',
+                                    {'max_root_moment_ratio': 0.9}, told)
+
+    monkeypatch.setattr(bringup, 'run_bringup', run)
+    assert bringup.cmd_bringup(None) == code
+    err = capsys.readouterr().err
+    assert 'recorder exited with code -9' in err
+    assert ('a reason' in err) == bool(status)

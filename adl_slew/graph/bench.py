@@ -475,9 +475,10 @@ def _recording_figures(path: Path, rate: float) -> dict:
 
 def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
              controller: str = 'adl', timeout_s: float = RUN_TIMEOUT_S,
-             realtime_priority: int = 0) -> dict:
+             realtime_priority: int = 0, listen_s: float | None = None) -> dict:
     """One bringup run; its figures (see the module docstring); ``realtime_priority``: the
-    chain's nodes' parameter of that name (0: not given).
+    chain's nodes' parameter of that name (0: not given); ``listen_s``: the bringup's
+    ``--listen-s`` (None: its default).
 
     A run whose graph fails or times out has ``error`` set and the figures the recording and
     the timing files still give.
@@ -502,6 +503,8 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
         if realtime_priority:
             argv += ['--params-file', str(priority_params(Path(folder), realtime_priority))]
         row['realtime_priority'] = realtime_priority
+        if listen_s is not None:
+            argv += ['--listen-s', repr(listen_s)]
         timing_dir = Path(folder) / 'timing'
         timing_dir.mkdir()
         os.environ[TIMING_DIR_ENV] = str(timing_dir)
@@ -750,6 +753,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--realtime-priority', type=int, default=0,
                         help='realtime_priority of the chain\'s nodes (SCHED_FIFO 1-99 in real '
                         'time, if the machine grants it; default 0: the normal scheduler)')
+    parser.add_argument('--listen-s', type=float, default=None,
+                        help='the bringups\' --listen-s (default: theirs, 3.5 s)')
     parser.add_argument('--json', action='store_true', help='print the runs as JSON')
     return parser
 
@@ -776,6 +781,10 @@ def options(args) -> tuple:
     if not 0 <= args.realtime_priority <= 99:
         raise ValueError(f'--realtime-priority = {args.realtime_priority} is not allowed; '
                          'allowed range [0, 99]')
+    from adl_slew.graph.bringup import DISCOVERY_MAX_S, LISTEN_MIN_S
+    if args.listen_s is not None and not LISTEN_MIN_S <= args.listen_s <= DISCOVERY_MAX_S:
+        raise ValueError(f'--listen-s = {args.listen_s!r} is not allowed; allowed range '
+                         f'[{LISTEN_MIN_S:g}, {DISCOVERY_MAX_S:g}] s')
     return scales, tuple(range(args.seeds)), tuple(dict.fromkeys(conditions))
 
 
@@ -798,7 +807,8 @@ def main(argv=None) -> int:
                              f'EI x {scale:g}, seed {seed}; load avg '
                              f'{os.getloadavg()[0]:.2f}\n')
             rows.append(run_once(mode, scale, seed, condition, timeout_s=args.timeout_s,
-                                 realtime_priority=args.realtime_priority))
+                                 realtime_priority=args.realtime_priority,
+                                 listen_s=args.listen_s))
             if rows[-1]['error']:
                 sys.stderr.write(f'adl-slew bench:   {rows[-1]["error"]}\n')
         floor = [] if args.no_floor else measure_floor()

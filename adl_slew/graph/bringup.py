@@ -72,6 +72,22 @@ class ManeuverEndedError(BringupError):
     disturbed run, exit status 4 (``outcome.DISTURBED``)."""
 
 
+class ShutdownError(BringupError):
+    """The maneuver ran and was recorded, but a node did not exit cleanly when the graph was
+    stopped (``exited with code C on shutdown``, with its log's tail): e.g. rclpy's own
+    teardown hung and the node was killed.
+
+    The summary of the recording has been printed all the same; ``outcome`` is the
+    maneuver's (:func:`adl_slew.graph.outcome.outcome`), ``summary`` its figures. Exit status
+    1, or 3 if the maneuver exceeded its limit (what a lab must see first).
+    """
+
+    def __init__(self, message: str, summary: dict, told):
+        super().__init__(message)
+        self.summary = summary
+        self.outcome = told
+
+
 class OtherRigError(BringupError):
     """The graph already has testbed nodes this bringup did not start; the message names them.
 
@@ -88,6 +104,10 @@ OTHER_RIG_STATUS = 5
 #: So it covers the default period; a rig that comes up later is caught by the check before
 #: ``~/start``.
 DISCOVERY_WAIT_S = 3.5
+#: The shortest listen ``--listen-s`` allows: two announcement periods of the package's
+#: discovery profile (0.5 s), so that a rig started with it is always seen before any node
+#: joins [s].
+LISTEN_MIN_S = 1.0
 #: Once another rig is seen: listen on until no new node of it appeared for this long, so
 #: that the refusal names all of them [s], at most DISCOVERY_MAX_S in all.
 DISCOVERY_SETTLE_S = 2.0
@@ -311,6 +331,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument('--label', default='',
                         help='name of the run in the recording and in `adl-slew compare` '
                         '(default: the controller)')
+    parser.add_argument('--listen-s', type=float, default=DISCOVERY_WAIT_S,
+                        help='how long to listen for another rig on the domain before any '
+                        f'node joins [s] (default {DISCOVERY_WAIT_S:g}: covers Fast DDS\'s '
+                        'default 3 s announcement period; a rig with the package\'s '
+                        'discovery profile shows within 0.1 s; any other rig is still '
+                        'refused before ~/start); allowed range '
+                        f'[{LISTEN_MIN_S:g}, {DISCOVERY_MAX_S:g}]')
     parser.add_argument('--json', action='store_true')
     parser.add_argument('--keep-logs', metavar='DIR', help='write the node logs here')
     return parser
@@ -505,8 +532,9 @@ def _endpoint_owner(info) -> str:
     return f', participant {gid[:12].hex()}, pid {pid} mod 65536{here}'
 
 
-def _listen_for_other_rigs(monitor: _Monitor, lockstep: bool) -> None:
-    """Spin for DISCOVERY_WAIT_S; if another rig shows, until its node list settles."""
+def _listen_for_other_rigs(monitor: _Monitor, lockstep: bool,
+                           listen_s: float = DISCOVERY_WAIT_S) -> None:
+    """Spin for ``listen_s``; if another rig shows, until its node list settles."""
     t0 = time.monotonic()
     found, changed = [], t0
     while True:
@@ -515,7 +543,7 @@ def _listen_for_other_rigs(monitor: _Monitor, lockstep: bool) -> None:
         current = other_rig_nodes(monitor, lockstep)
         if current != found:
             found, changed = current, now
-        if now - t0 >= DISCOVERY_MAX_S or (now - t0 >= DISCOVERY_WAIT_S and (
+        if now - t0 >= DISCOVERY_MAX_S or (now - t0 >= listen_s and (
                 not found or now - changed >= DISCOVERY_SETTLE_S)):
             return
 
@@ -598,6 +626,9 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
     config_path = Path(args.config) if args.config else default_config_path()
     plant = cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
                                    tip_mass_kg=args.plant_tip_mass_kg)
+    if not LISTEN_MIN_S <= args.listen_s <= DISCOVERY_MAX_S:
+        raise ValueError(f'--listen-s = {args.listen_s!r} is not allowed; allowed range '
+                         f'[{LISTEN_MIN_S:g}, {DISCOVERY_MAX_S:g}] s')
     if not args.min_free_mb >= 0.0:
         raise ValueError(f'--min-free-mb = {args.min_free_mb!r} is not allowed; allowed range '
                          '[0, inf)')
@@ -651,7 +682,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
         for proc in processes:
             proc.start(env, gated=True)
         # One rig per graph: listen first, and let no node join if another rig is there.
-        _listen_for_other_rigs(monitor, args.mode == 'lockstep')
+        _listen_for_other_rigs(monitor, args.mode == 'lockstep', args.listen_s)
         refuse_other_rig(monitor, args.mode == 'lockstep')
         for proc in processes:
             proc.release()
@@ -662,20 +693,30 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
         monitor.close()
         monitor = None
         bad = [p for p in processes if codes[p.name] != 0 and not hooks.may_exit(p.name)]
-        if bad:
-            raise BringupError('; '.join(f'{p.name} exited with code {codes[p.name]} on '
-                                         f'shutdown:\n{p.log_tail()}' for p in bad))
+        unclean = '; '.join(f'{p.name} exited with code {codes[p.name]} on shutdown:\n'
+                            f'{p.log_tail()}' for p in bad)
         from adl_slew.recording.mcap_files import maneuver_result, read_recording
 
         from adl_slew.graph.outcome import outcome
 
-        recording = read_recording(record, args.namespace or '/')
+        # The maneuver is over and the recorder closes its file before rclpy's teardown
+        # (the part that has hung): a node that did not exit cleanly does not take the
+        # run's figures with it, but it is reported (ShutdownError).
+        try:
+            recording = read_recording(record, args.namespace or '/')
+        except Exception as exc:  # noqa: BLE001 - the unclean exit is the news
+            if bad:
+                raise BringupError(f'{unclean}\n(and the recording: {exc})') from exc
+            raise
         result = maneuver_result(recording, cfg, plant, args.controller, args.seed)
         summary = result.summary()
         summary['wall_time_s'] = wall
         hooks.on_summary(summary)
         _print(summary, args.json, out)
         told = outcome(summary, recording.plan_events)
+        if bad:
+            raise ShutdownError(f'the maneuver ran and its summary is above, but {unclean}',
+                                summary, told)
         if told.status and err is not None:
             print(f'adl-slew bringup: {told.message()}', file=err)
         return told.status
@@ -778,8 +819,9 @@ def cmd_bringup(args) -> int:
     """Run :func:`run_bringup`; exit status 0 for a maneuver within its limit and undisturbed,
     3 if it exceeded its limit, 4 if it was disturbed (:mod:`adl_slew.graph.outcome`), 5 if
     another rig is on the graph (no node of this rig joined it, or this rig's nodes stopped before
-    ``~/start``), 2 for bad input, 1 if a node fails, 130 if interrupted (every node is
-    stopped in all cases)."""
+    ``~/start``), 2 for bad input, 1 if a node fails (also one that does not exit cleanly
+    after the maneuver: the summary is printed first; 3 if that maneuver exceeded its limit),
+    130 if interrupted (every node is stopped in all cases)."""
     try:
         return run_bringup(args, err=sys.stderr)
     except (ValueError, FileNotFoundError) as exc:
@@ -792,6 +834,16 @@ def cmd_bringup(args) -> int:
         from adl_slew.graph.outcome import DISTURBED
         print(f'adl-slew bringup: {exc}', file=sys.stderr)
         return DISTURBED
+    except ShutdownError as exc:
+        from adl_slew.graph.outcome import LIMIT_EXCEEDED
+        print(f'adl-slew bringup: {exc}', file=sys.stderr)
+        if exc.outcome.status == LIMIT_EXCEEDED:
+            print(f'adl-slew bringup: {exc.outcome.message()}', file=sys.stderr)
+            return LIMIT_EXCEEDED
+        if exc.outcome.status:
+            print('adl-slew bringup: the maneuver was also disturbed: '
+                  + '; '.join(exc.outcome.reasons), file=sys.stderr)
+        return 1
     except BringupError as exc:
         print(f'adl-slew bringup: {exc}', file=sys.stderr)
         return 1
