@@ -411,3 +411,14 @@ def test_an_unclean_exit_after_the_maneuver_is_status_1_unless_the_limit_was_exc
     err = capsys.readouterr().err
     assert 'recorder exited with code -9' in err
     assert ('a reason' in err) == bool(status)
+
+
+def test_a_teardown_cut_short_is_told_from_the_nodes_log(tmp_path):
+    log = tmp_path / 'etfe_estimator.log'
+    proc = bringup.NodeProcess('etfe_estimator', ['true'], log)
+    assert not proc.teardown_cut_short()  # no log yet
+    log.write_text('[INFO] [1.0] [etfe_estimator]: shutting down (outputs closed)\n')
+    assert not proc.teardown_cut_short()
+    log.write_text(log.read_text() + 'Timeout (0:00:05)!\nThread 0x00007f (most recent call '
+                   'first):\n  File "base.py", line 845 in run\n')
+    assert proc.teardown_cut_short()

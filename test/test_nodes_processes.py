@@ -125,14 +125,15 @@ def test_fifo_priority_is_given_to_every_thread_or_refused_with_the_reason():
 
 
 HANGING_TEARDOWN = '''
-import sys, threading
+import ctypes, sys
 import adl_slew.nodes.base as base
 from adl_slew.nodes.recorder import Recorder
 real = base.make_executor
 
 
 class Hanging:
-    """The executor, whose remove_node never returns (the rclpy hang, made certain)."""
+    """The executor, whose shutdown never returns and holds the GIL: a C call that does not
+    release it (ctypes.PyDLL), as the EventsExecutor's hang did."""
 
     def __init__(self, executor):
         self._executor = executor
@@ -140,8 +141,8 @@ class Hanging:
     def __getattr__(self, name):
         return getattr(self._executor, name)
 
-    def remove_node(self, *args, **kwargs):
-        threading.Event().wait()
+    def shutdown(self, *args, **kwargs):
+        ctypes.PyDLL(None).sleep(3600)
 
 
 base.make_executor = lambda name=None: Hanging(real(name))
@@ -149,14 +150,16 @@ sys.exit(base.run(Recorder, ['recorder'] + sys.argv[1:]))
 '''
 
 
-def test_the_recording_is_finished_before_rclpys_teardown_which_can_hang(tmp_path):
-    """rclpy's teardown hung about once in 60 bringups (the EventsExecutor's remove_node or
-    shutdown, in an event handler's __exit__); here the recorder's remove_node is made to
-    hang. After SIGINT the MCAP file is finished (summary, footer) all the same: the node's
-    outputs are closed before rclpy's part of the shutdown begins."""
+def test_a_hung_teardown_ends_on_its_own_after_the_recording_is_finished(tmp_path):
+    """rclpy's teardown hung in 1-3 of 45 bringups (the EventsExecutor's remove_node or
+    shutdown, holding the GIL); here the recorder's executor.shutdown() is made to hang in a
+    C call that holds the GIL. After SIGINT the MCAP file is finished (summary, footer)
+    first, every thread's stack is written after SHUTDOWN_TRACE_S, and the process ends by
+    itself with status 0 after SHUTDOWN_EXIT_S, which no Python thread could have done."""
     from mcap.reader import make_reader
 
     from adl_slew.graph.bringup import NodeProcess
+    from adl_slew.nodes.base import SHUTDOWN_EXIT_S
 
     out = tmp_path / 'run.mcap'
     proc = NodeProcess('recorder', [sys.executable, '-c', HANGING_TEARDOWN, '--ros-args',
@@ -173,9 +176,14 @@ def test_the_recording_is_finished_before_rclpys_teardown_which_can_hang(tmp_pat
         while 'recorder: wrote' not in proc.log_tail():
             assert time.monotonic() < deadline, proc.log_tail()
             time.sleep(0.1)
-        assert proc.exit_code() is None  # still in the hung teardown
+        written = time.monotonic()
         with out.open('rb') as f:
             assert make_reader(f).get_summary() is not None
+        # No signal from here on: the process ends by itself (or the test fails).
+        assert proc.popen.wait(timeout=60) == 0, proc.log_tail()
+        assert time.monotonic() - written >= SHUTDOWN_EXIT_S - 1.0
+        log = proc.log_path.read_text()
+        assert 'Timeout (0:00:0' in log and 'in shutdown' in log, log[-2000:]
     finally:
         proc.popen.kill()
         proc.popen.wait(timeout=30)

@@ -437,6 +437,7 @@ def _hooks(timeout_s: float):
             self.t_started = self.t_ready = self.t_done = None
             self.monitor = None
             self.summary: dict | None = None
+            self.cut_short: list = []
 
         @property
         def status(self) -> dict:
@@ -458,6 +459,9 @@ def _hooks(timeout_s: float):
 
         def on_summary(self, summary) -> None:
             self.summary = summary
+
+        def on_stopped(self, codes, cut_short) -> None:
+            self.cut_short = list(cut_short)
 
     return Hooks()
 
@@ -530,6 +534,8 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
                 row['recording_error'] = str(exc)[:300]
     status = hooks.status
     summary = hooks.summary or {}
+    # Nodes whose rclpy teardown hung and that ended on their own after the maneuver.
+    row['teardown_cut_short'] = hooks.cut_short
     if realtime_priority and hooks.monitor is not None:
         # What each node of the chain says it got (SCHED_FIFO n, refused: why, or normal).
         row['scheduling'] = {name: hooks.monitor.diagnostics.get(name, {}).get('scheduling')

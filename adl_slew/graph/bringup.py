@@ -24,6 +24,7 @@ import argparse
 import ctypes
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -141,6 +142,11 @@ class BringupHooks:
 
     def on_summary(self, summary: dict) -> None:
         """The run's summary (as printed), after every node has stopped."""
+
+    def on_stopped(self, codes: dict, cut_short: list) -> None:
+        """Every node has stopped after the maneuver: ``{name: exit code}``, and the nodes
+        whose rclpy teardown hung and that ended on their own (:meth:`NodeProcess.
+        teardown_cut_short`)."""
 
 
 def package_paths() -> tuple:
@@ -277,6 +283,16 @@ class NodeProcess:
         except OSError:
             return ''
         return '\n'.join('    ' + line for line in text[-lines:])
+
+    def teardown_cut_short(self) -> bool:
+        """Whether the node's log holds the stacks its shutdown writes when rclpy's teardown
+        hangs (``faulthandler``'s ``Timeout (h:mm:ss)!``; the process then ends on its own,
+        see :data:`adl_slew.nodes.base.SHUTDOWN_EXIT_S`)."""
+        try:
+            text = self.log_path.read_text(errors='replace')
+        except OSError:
+            return False
+        return re.search(r'^Timeout \(\d+:\d\d:\d\d\)!$', text, re.MULTILINE) is not None
 
 
 def stop_all(processes: list, deadlines=STOP_DEADLINES_S) -> dict:
@@ -693,6 +709,12 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
         monitor.close()
         monitor = None
         bad = [p for p in processes if codes[p.name] != 0 and not hooks.may_exit(p.name)]
+        cut = [p.name for p in processes if p.teardown_cut_short()]
+        hooks.on_stopped(codes, cut)
+        if cut and err is not None:
+            print(f'adl-slew bringup: note: rclpy\'s teardown hung in {", ".join(cut)} after '
+                  'the maneuver (the outputs were closed first); the process ended on its '
+                  'own, its stacks are in its log', file=err)
         unclean = '; '.join(f'{p.name} exited with code {codes[p.name]} on shutdown:\n'
                             f'{p.log_tail()}' for p in bad)
         from adl_slew.recording.mcap_files import maneuver_result, read_recording

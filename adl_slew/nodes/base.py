@@ -22,6 +22,7 @@ Readiness
 """
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import faulthandler
 import functools
@@ -73,8 +74,13 @@ LIVE_GROUPS = ('controller', 'estimator')
 LIVE_PARAMETERS = ('maneuver.slew_angle_deg', 'maneuver.residual_window_s')
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
-#: A node shutdown still running after this long writes every thread's stack to stderr [s].
-SHUTDOWN_TRACE_S = 8.0
+#: rclpy's part of a node's shutdown (after its outputs are closed) still running after this
+#: long writes every thread's stack to stderr [s] ...
+SHUTDOWN_TRACE_S = 5.0
+#: ... and after this long the process exits on its own, with the node's exit status
+#: (:func:`exit_after`): rclpy's teardown hung in 1-3 of 45 benchmark bringups and in 1 of 6
+#: test-suite runs beside another, with the GIL held [s].
+SHUTDOWN_EXIT_S = 6.0
 
 #: Benchmark switches, read from the environment (``adl-slew bench`` sets them; a node started
 #: with a bad value exits with status 2 and the message naming it):
@@ -124,6 +130,70 @@ def _profiler():
     profile = cProfile.Profile()
     profile.enable()
     return profile
+
+
+class _SigVal(ctypes.Union):
+    _fields_ = [('sival_int', ctypes.c_int), ('sival_ptr', ctypes.c_void_p)]
+
+
+class _SigevThread(ctypes.Structure):
+    _fields_ = [('function', ctypes.c_void_p), ('attribute', ctypes.c_void_p)]
+
+
+class _SigevUnion(ctypes.Union):
+    _fields_ = [('pad', ctypes.c_int * 12), ('thread', _SigevThread)]
+
+
+class _SigEvent(ctypes.Structure):
+    """glibc's ``struct sigevent`` (64 bytes on 64-bit Linux)."""
+
+    _fields_ = [('value', _SigVal), ('signo', ctypes.c_int), ('notify', ctypes.c_int),
+                ('un', _SigevUnion)]
+
+
+class _TimeSpec(ctypes.Structure):
+    _fields_ = [('tv_sec', ctypes.c_long), ('tv_nsec', ctypes.c_long)]
+
+
+class _ITimerSpec(ctypes.Structure):
+    _fields_ = [('interval', _TimeSpec), ('value', _TimeSpec)]
+
+
+_SIGEV_THREAD = 2
+_CLOCK_MONOTONIC = 1
+
+
+def exit_after(seconds: float, status: int) -> bool:
+    """End the process with ``status`` after ``seconds``, whatever its threads are doing.
+
+    A POSIX timer whose expiry runs libc's ``_exit(status)`` on a thread of the C library
+    (``SIGEV_THREAD``): no Python code runs, so it works while the main thread hangs in a C
+    call holding the GIL, where a Python timer thread never runs (tried: its stack showed it
+    waiting). Nothing is flushed or torn down. Linux with glibc (``struct sigevent`` as it
+    lays it out on 64-bit machines); elsewhere it does nothing and returns False.
+
+    Returns
+    -------
+    bool
+        Whether the timer is armed.
+    """
+    if not sys.platform.startswith('linux') or ctypes.sizeof(_SigEvent) != 64:
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        event = _SigEvent()
+        event.value.sival_int = int(status)
+        event.notify = _SIGEV_THREAD
+        event.un.thread.function = ctypes.cast(libc._exit, ctypes.c_void_p).value
+        timer = ctypes.c_void_p()
+        if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)):
+            return False
+        whole = int(seconds)
+        spec = _ITimerSpec()
+        spec.value.tv_sec, spec.value.tv_nsec = whole, int((seconds - whole) * 1e9)
+        return libc.timer_settime(timer, 0, ctypes.byref(spec), None) == 0
+    except (AttributeError, OSError):
+        return False
 
 
 def make_executor(name: str | None = None):
@@ -782,18 +852,18 @@ def run(node_class: type, args=None) -> int:
 
     The shutdown first closes the node's outputs (``close_outputs``: the recorder's file),
     then destroys, in order, the node, the executor and the context, then the interpreter's
-    teardown runs as usual; a shutdown or teardown still running after
-    :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr. rclpy's part hung in 1-3
-    of 45-60 benchmark bringups, in the EventsExecutor's ``remove_node`` or ``shutdown``
-    (inside an event handler's ``__exit__``, and without event handlers in ``shutdown``
-    itself), with the GIL held: a Python timer thread armed
-    to exit the process then never ran (its stack shows it waiting), and with that thread
-    the hang came 3 times in 27 bringups, so it was taken out; the outputs closed first
-    are what remains of that attempt. Skipping the teardown with ``os._exit``
-    unconditionally was tried and taken back: it was first blamed for a bringup refused as
-    another rig's, which turned out to be a readiness race in the bringup, but the teardown
-    is what releases the DDS participant when ``context.destroy()`` has to wait, so it
-    stays.
+    teardown runs as usual. rclpy's part hung in 1-3 of 45-60 benchmark bringups and once
+    in six test-suite runs beside another, in the EventsExecutor's ``remove_node`` or
+    ``shutdown`` (inside an event handler's ``__exit__``, and without event handlers in
+    ``shutdown`` itself), with the GIL held. So once the outputs are closed, a teardown
+    still running after :data:`SHUTDOWN_TRACE_S` writes every thread's stack to stderr, and
+    after :data:`SHUTDOWN_EXIT_S` the process ends with the node's own exit status
+    (:func:`exit_after`: a C-library timer, since a Python timer thread never runs while
+    the main thread holds the GIL; one was tried, its stack showed it waiting). By then the
+    node is gone from the graph (``destroy_node`` comes first); only its DDS participant is
+    left for the others to drop at its lease's end. Skipping the teardown with
+    ``os._exit`` unconditionally was tried and taken back: the teardown is what releases
+    the DDS participant at once, so it runs whenever it can.
     """
     from rclpy.signals import SignalHandlerOptions
 
@@ -827,10 +897,6 @@ def run(node_class: type, args=None) -> int:
         logger.fatal('a callback failed:\n' + traceback.format_exc())
         code = 1
     finally:
-        # A shutdown that hangs writes every thread's stack to the log (stderr) after
-        # SHUTDOWN_TRACE_S, so that the next one says where (the process goes on waiting
-        # for its signals as before).
-        faulthandler.dump_traceback_later(SHUTDOWN_TRACE_S, exit=False)
         if profile is not None:
             profile.disable()
             profile.dump_stats(str(Path(os.environ[PROFILE_DIR_ENV]) / f'{node.get_name()}.prof'))
@@ -840,6 +906,15 @@ def run(node_class: type, args=None) -> int:
         close_outputs = getattr(node, 'close_outputs', None)
         if close_outputs is not None:
             close_outputs()
+        # Only rclpy's teardown is left: if it hangs, every thread's stack goes to the log
+        # (stderr) after SHUTDOWN_TRACE_S, and the process ends with the node's status
+        # after SHUTDOWN_EXIT_S (the node is gone from the graph by then: destroy_node
+        # comes first).
+        logger.info('shutting down (outputs closed)')
+        sys.stdout.flush()
+        sys.stderr.flush()
+        faulthandler.dump_traceback_later(SHUTDOWN_TRACE_S, exit=False)
+        exit_after(SHUTDOWN_EXIT_S, code)
         executor.remove_node(node)
         node.destroy_node()
         executor.shutdown()
