@@ -713,8 +713,8 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
         hooks.on_stopped(codes, cut)
         if cut and err is not None:
             print(f'adl-slew bringup: note: rclpy\'s teardown hung in {", ".join(cut)} after '
-                  'the maneuver (the outputs were closed first); the process ended on its '
-                  'own, its stacks are in its log', file=err)
+                  'the maneuver, the outputs closed first; its stacks are in its log, and '
+                  'its exit status is below if it is not 0', file=err)
         unclean = '; '.join(f'{p.name} exited with code {codes[p.name]} on shutdown:\n'
                             f'{p.log_tail()}' for p in bad)
         from adl_slew.recording.mcap_files import maneuver_result, read_recording
