@@ -185,6 +185,27 @@ def test_local_cluster_gives_the_serial_rows(cluster, serial_rows):
     assert _text(rows) == _text(serial_rows)
 
 
+def test_dask_tasks_carry_several_sweep_tasks_in_a_large_sweep_only():
+    assert backends.dask_batch_size(100, 2) == backends.DASK_BATCH_MAX == 4
+    assert backends.dask_batch_size(16, 2) == 2
+    assert backends.dask_batch_size(7, 2) == 1
+    assert backends.dask_batch_size(0, 2) == 1
+    assert backends.run_batch(lambda x: 2 * x, [1, 2, 3]) == [2, 4, 6]
+
+
+def test_local_cluster_in_batches_gives_the_serial_rows(cluster, monkeypatch):
+    spec = SweepSpec(cfg=CFG, controllers=tuple(RUNS)[:2], seeds=(0, 1, 2),
+                     vary={'ei_scale': (0.8, 1.2)})
+    monkeypatch.setattr(backends, 'DASK_BATCHES_PER_WORKER', 1)
+    assert backends.dask_batch_size(len(spec.tasks()), 2) == 3  # two Dask tasks of three
+    backend = DaskBackend(cluster.scheduler_address)
+    try:
+        rows = run_sweep(spec, backend)
+    finally:
+        backend.close()
+    assert _text(rows) == _text(run_sweep(spec, SerialBackend()))
+
+
 def test_sweep_command_on_the_cluster_writes_the_serial_rows(cluster, serial_rows,
                                                              tmp_path, capsys):
     argv = ['sweep'] + SMALL[:-2] + ['--scheduler', cluster.scheduler_address,

@@ -28,6 +28,13 @@ WORKER_ENVIRON = {'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1', 'OPENBLAS_NUM_
 PARENT_POLL_S = 1.0
 #: How long to wait for a Dask scheduler to answer [s].
 CONNECT_TIMEOUT_S = 10.0
+#: A Dask task carries up to this many sweep tasks (:func:`dask_batch_size`): each Dask task
+#: costs the scheduler, the client and the worker ~2-3 ms of CPU, a sweep task (one plant
+#: and seed, every controller) 30-60 ms; on two cores a LocalCluster of two workers went
+#: from 0.87x the pool to 1.0x with 4 (`scripts/bench_sweep.py`, 2026-12-22).
+DASK_BATCH_MAX = 4
+#: ... while every worker still gets at least this many Dask tasks of the sweep.
+DASK_BATCHES_PER_WORKER = 4
 
 
 def local_cores() -> int:
@@ -142,6 +149,17 @@ def _bounded(submit, fn, items, workers: int, wait_some):
             future.cancel()
 
 
+def dask_batch_size(n_items: int, workers: int) -> int:
+    """Sweep tasks per Dask task: up to :data:`DASK_BATCH_MAX`, with at least
+    :data:`DASK_BATCHES_PER_WORKER` Dask tasks per worker (1 for a small sweep)."""
+    return max(1, min(DASK_BATCH_MAX, n_items // (DASK_BATCHES_PER_WORKER * max(1, workers))))
+
+
+def run_batch(fn, items: list) -> list:
+    """``[fn(item) for item in items]``: one Dask task of several sweep tasks."""
+    return [fn(item) for item in items]
+
+
 class DaskBackend:
     """A Dask cluster (``dask.distributed``): every worker of the scheduler at ``address``.
 
@@ -183,6 +201,10 @@ class DaskBackend:
         return max(1, sum(self.client.nthreads().values()))
 
     def imap_unordered(self, fn, items):
+        """``fn(item)`` for each item, as they finish, several items per Dask task
+        (:func:`dask_batch_size`; a batch's results come together)."""
+        from functools import partial
+
         from distributed import wait as dask_wait
 
         def wait_some(futures):
@@ -192,7 +214,12 @@ class DaskBackend:
         # equal-looking call of an earlier sweep.
         def submit(f, item):
             return self.client.submit(f, item, pure=False)
-        yield from _bounded(submit, fn, items, self.workers, wait_some)
+        items = list(items)
+        workers = self.workers
+        size = dask_batch_size(len(items), workers)
+        batches = [items[i:i + size] for i in range(0, len(items), size)]
+        for results in _bounded(submit, partial(run_batch, fn), batches, workers, wait_some):
+            yield from results
 
     def close(self) -> None:
         if self._own:
