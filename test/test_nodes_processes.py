@@ -187,3 +187,24 @@ def test_a_hung_teardown_ends_on_its_own_after_the_recording_is_finished(tmp_pat
     finally:
         proc.popen.kill()
         proc.popen.wait(timeout=30)
+
+
+EXIT_TIMER = '''
+import ctypes, sys, time
+from adl_slew.nodes.base import exit_after
+disarm = exit_after(0.5, 7)
+assert disarm is not None
+if sys.argv[1] == 'disarm':
+    disarm()
+    time.sleep(1.0)
+    sys.exit(3)
+ctypes.PyDLL(None).sleep(30)  # a C call that holds the GIL
+sys.exit(4)
+'''
+
+
+@pytest.mark.parametrize('how, status', [('hang', 7), ('disarm', 3)])
+def test_the_exit_timer_ends_a_gil_holding_hang_and_can_be_disarmed(how, status):
+    done = subprocess.run([sys.executable, '-c', EXIT_TIMER, how], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == status, done.stderr

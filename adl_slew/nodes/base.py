@@ -163,8 +163,9 @@ _SIGEV_THREAD = 2
 _CLOCK_MONOTONIC = 1
 
 
-def exit_after(seconds: float, status: int) -> bool:
-    """End the process with ``status`` after ``seconds``, whatever its threads are doing.
+def exit_after(seconds: float, status: int) -> Callable[[], None] | None:
+    """End the process with ``status`` after ``seconds``, whatever its threads are doing,
+    unless the returned ``disarm()`` is called first.
 
     A POSIX timer whose expiry runs libc's ``_exit(status)`` on a thread of the C library
     (``SIGEV_THREAD``): no Python code runs, so it works while the main thread hangs in a C
@@ -174,11 +175,11 @@ def exit_after(seconds: float, status: int) -> bool:
 
     Returns
     -------
-    bool
-        Whether the timer is armed.
+    callable or None
+        ``disarm()``, which deletes the timer; None if no timer could be armed.
     """
     if not sys.platform.startswith('linux') or ctypes.sizeof(_SigEvent) != 64:
-        return False
+        return None
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         event = _SigEvent()
@@ -187,13 +188,16 @@ def exit_after(seconds: float, status: int) -> bool:
         event.un.thread.function = ctypes.cast(libc._exit, ctypes.c_void_p).value
         timer = ctypes.c_void_p()
         if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)):
-            return False
+            return None
         whole = int(seconds)
         spec = _ITimerSpec()
         spec.value.tv_sec, spec.value.tv_nsec = whole, int((seconds - whole) * 1e9)
-        return libc.timer_settime(timer, 0, ctypes.byref(spec), None) == 0
+        if libc.timer_settime(timer, 0, ctypes.byref(spec), None) != 0:
+            libc.timer_delete(timer)
+            return None
     except (AttributeError, OSError):
-        return False
+        return None
+    return functools.partial(libc.timer_delete, timer)
 
 
 def make_executor(name: str | None = None):
@@ -914,11 +918,15 @@ def run(node_class: type, args=None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         faulthandler.dump_traceback_later(SHUTDOWN_TRACE_S, exit=False)
-        exit_after(SHUTDOWN_EXIT_S, code)
+        disarm = exit_after(SHUTDOWN_EXIT_S, code)
         executor.remove_node(node)
         node.destroy_node()
         executor.shutdown()
         _close_context()
+        # rclpy's part is done: neither the stacks nor the exit are wanted any more.
+        faulthandler.cancel_dump_traceback_later()
+        if disarm is not None:
+            disarm()
         # The node is down; what follows is the interpreter's teardown, at whose end Python
         # puts the default action back for signals it handles (not for ignored ones): a
         # SIGTERM then would still end a clean exit with -15. Ignore them from here on.
