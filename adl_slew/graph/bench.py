@@ -787,10 +787,9 @@ def options(args) -> tuple:
     if not 0 <= args.realtime_priority <= 99:
         raise ValueError(f'--realtime-priority = {args.realtime_priority} is not allowed; '
                          'allowed range [0, 99]')
-    from adl_slew.graph.bringup import DISCOVERY_MAX_S, LISTEN_MIN_S
-    if args.listen_s is not None and not LISTEN_MIN_S <= args.listen_s <= DISCOVERY_MAX_S:
-        raise ValueError(f'--listen-s = {args.listen_s!r} is not allowed; allowed range '
-                         f'[{LISTEN_MIN_S:g}, {DISCOVERY_MAX_S:g}] s')
+    if args.listen_s is not None:
+        from adl_slew.graph.bringup import check_listen_s
+        check_listen_s(args.listen_s)
     return scales, tuple(range(args.seeds)), tuple(dict.fromkeys(conditions))
 
 

@@ -548,6 +548,14 @@ def _endpoint_owner(info) -> str:
     return f', participant {gid[:12].hex()}, pid {pid} mod 65536{here}'
 
 
+def check_listen_s(value: float) -> float:
+    """``--listen-s`` as given, or ValueError naming it with its allowed range."""
+    if not LISTEN_MIN_S <= value <= DISCOVERY_MAX_S:
+        raise ValueError(f'--listen-s = {value!r} is not allowed; allowed range '
+                         f'[{LISTEN_MIN_S:g}, {DISCOVERY_MAX_S:g}] s')
+    return value
+
+
 def _listen_for_other_rigs(monitor: _Monitor, lockstep: bool,
                            listen_s: float = DISCOVERY_WAIT_S) -> None:
     """Spin for ``listen_s``; if another rig shows, until its node list settles."""
@@ -642,9 +650,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
     config_path = Path(args.config) if args.config else default_config_path()
     plant = cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
                                    tip_mass_kg=args.plant_tip_mass_kg)
-    if not LISTEN_MIN_S <= args.listen_s <= DISCOVERY_MAX_S:
-        raise ValueError(f'--listen-s = {args.listen_s!r} is not allowed; allowed range '
-                         f'[{LISTEN_MIN_S:g}, {DISCOVERY_MAX_S:g}] s')
+    check_listen_s(args.listen_s)
     if not args.min_free_mb >= 0.0:
         raise ValueError(f'--min-free-mb = {args.min_free_mb!r} is not allowed; allowed range '
                          '[0, inf)')

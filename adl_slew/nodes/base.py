@@ -171,7 +171,7 @@ def exit_after(seconds: float, status: int) -> Callable[[], None] | None:
     (``SIGEV_THREAD``): no Python code runs, so it works while the main thread hangs in a C
     call holding the GIL, where a Python timer thread never runs (tried: its stack showed it
     waiting). Nothing is flushed or torn down. Linux with glibc (``struct sigevent`` as it
-    lays it out on 64-bit machines); elsewhere it does nothing and returns False.
+    lays it out on 64-bit machines); elsewhere it does nothing and returns None.
 
     Returns
     -------

@@ -13,6 +13,7 @@ import signal
 import threading
 import time
 from collections import deque
+from functools import partial
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 #: Tasks in flight per worker: enough to keep each busy while a result travels back.
@@ -203,8 +204,6 @@ class DaskBackend:
     def imap_unordered(self, fn, items):
         """``fn(item)`` for each item, as they finish, several items per Dask task
         (:func:`dask_batch_size`; a batch's results come together)."""
-        from functools import partial
-
         from distributed import wait as dask_wait
 
         def wait_some(futures):
