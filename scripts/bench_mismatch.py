@@ -6,9 +6,10 @@ one or two of the mismatches of ``PlantParams.with_changes`` (EI x 0.6..1.4, a t
 combinations), ``--seeds`` seeds per case (default 20). Prints, per case and controller, the
 worst over seeds of max root moment / allowable, residual / allowable and maneuver time /
 bang-bang (same plant and seed), and the counts of the ``model_mismatch`` and
-``limit_exceeded`` flags; then the speed of one ADL and one bang-bang maneuver as a multiple
-of real time (median of 20, same run). Writes ``mismatch.json`` and ``mismatch.png`` (max
-moment and residual vs each mismatch, worst over seeds) to ``--out``.
+``limit_exceeded`` flags; per controller, the runs over the allowable level that the limit
+monitor did not flag (and the worst of them); then the speed of one ADL and one bang-bang
+maneuver as a multiple of real time (median of 20, same run). Writes ``mismatch.json`` and
+``mismatch.png`` (max moment and residual vs each mismatch, worst over seeds) to ``--out``.
 
     python scripts/bench_mismatch.py [--seeds N] [--processes 2] [--out DIR]
 """
@@ -149,6 +150,17 @@ def main() -> None:
                   f'{s["residual_ratio"]:.3f}, flagged runs model_mismatch '
                   f'{s["model_mismatch"]}/{s["seeds"]}, limit_exceeded '
                   f'{s["limit_exceeded"]}/{s["seeds"]}' + ('' if flagged else ' (UNFLAGGED)'))
+    # What the limit monitor lets through: runs over the allowable level (ground truth)
+    # without the limit_exceeded flag, per controller.
+    silent = {}
+    for name in CONTROLLERS:
+        over = [r for r in rows if r['run'] == name and r['max_ratio'] > 1.0]
+        quiet = [r['max_ratio'] for r in over if 'limit_exceeded' not in r['flags']]
+        silent[name] = {'over': len(over), 'unflagged': len(quiet),
+                        'worst_unflagged_max_ratio': max(quiet, default=None)}
+        print(f'limit monitor, {name:9s}: {len(over)} of {len(jobs)} runs over the allowable '
+              f'level, {len(over) - len(quiet)} flagged limit_exceeded; unflagged '
+              + (f'{len(quiet)}, the worst {max(quiet):.3f}x' if quiet else 'none'))
     cfg = load_config()
     speeds = {name: _speed(cfg, name) for name in ('bang_bang', 'adl')}
     for name, (median_s, sim_s) in speeds.items():
@@ -156,9 +168,9 @@ def main() -> None:
               f'= {sim_s / median_s:.0f}x real time')
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / 'mismatch.json').write_text(json.dumps({'summary': summary, 'speed': {
-        name: {'median_wall_s': m, 'simulated_s': d} for name, (m, d) in speeds.items()}},
-        indent=1))
+    speed = {name: {'median_wall_s': m, 'simulated_s': d} for name, (m, d) in speeds.items()}
+    (out / 'mismatch.json').write_text(json.dumps(
+        {'summary': summary, 'silent': silent, 'speed': speed}, indent=1))
     _plot(out / 'mismatch.png', summary)
     print(f'wrote {out / "mismatch.json"} and {out / "mismatch.png"}')
 

@@ -136,6 +136,49 @@ def test_limit_monitor_flags_a_mean_above_the_level_the_same_in_any_chunking():
         LimitMonitor(0.0, noise)
 
 
+def _crest(peak, seed, noise=0.0316, n=400, dt=1e-3, omega=7.27):
+    """One first-mode crest of ``peak`` (the slow peak an ADL run meets: 7.27 rad/s, +-0.2 s
+    around it) with gauge noise (Table 1's: 3.2 % of the allowable moment a sample)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * dt
+    return peak * np.cos(omega * (t - n * dt / 2)) + rng.normal(0.0, noise, n)
+
+
+def test_limit_monitor_long_mean_flags_slow_crests_the_short_one_misses():
+    from adl_slew.core.guards import LimitMonitor
+
+    def flagged(peak, **kwargs):
+        return sum(LimitMonitor(1.0, 0.0316, **kwargs).observe(_crest(peak, seed))
+                   for seed in range(200))
+
+    # Measured with these seeds: short mean only 0.32, both means 0.97 at 1.03 x.
+    assert flagged(1.03, long_window=0) <= 100 and flagged(1.03) >= 180
+    assert flagged(1.05) == 200
+    # No false alarm at or below the level.
+    assert flagged(1.0) == 0 and flagged(0.99) == 0
+    with pytest.raises(ValueError, match='long_window'):
+        LimitMonitor(1.0, 0.0316, long_window=-1)
+    with pytest.raises(ValueError, match='window'):
+        LimitMonitor(1.0, 0.0316, window=0)
+
+
+def test_limit_monitor_long_mean_is_the_same_in_any_chunking():
+    from adl_slew.core.guards import LimitMonitor
+
+    x = np.concatenate([_crest(0.9, 1), _crest(1.03, 2), _crest(0.95, 3)])
+    whole = LimitMonitor(1.0, 0.0316)
+    assert whole.long_threshold_n_m == pytest.approx(1.0 + 4 * 0.0316 / 41 ** 0.5)
+    assert whole.observe(x) and 400 + 100 < whole.exceeded_at < 800 - 100  # on the crest
+    assert whole.peak_ratio < whole.threshold_n_m  # found by the long mean only
+    assert whole.long_peak_ratio > whole.long_threshold_n_m
+    for size in (1, 7, 40, 41, 42, 400):  # 1: the controller node, sample by sample
+        pieces = LimitMonitor(1.0, 0.0316)
+        found = [pieces.observe(x[i:i + size]) for i in range(0, x.size, size)]
+        assert sum(found) == 1 and pieces.exceeded_at == whole.exceeded_at, size
+        assert pieces.long_peak_ratio == whole.long_peak_ratio, size
+        assert pieces.peak_ratio == whole.peak_ratio, size
+
+
 def test_runs_over_the_limit_are_flagged_offline():
     from adl_slew.core.params import load_config
     from adl_slew.core.simulate import simulate
@@ -143,6 +186,13 @@ def test_runs_over_the_limit_are_flagged_offline():
     cfg = load_config()
     assert 'limit_exceeded' in simulate(cfg, 'bang_bang').status.flags
     assert 'limit_exceeded' not in simulate(cfg, 'adl').status.flags
+    # Hub inertia x 0.8 (gain +21 %): our ADL's worst runs go 3-4 % over the allowable
+    # level, where the mean of five is no proof but the mean of 41 is.
+    plant = cfg.plant.with_changes(hub_inertia_scale=0.8)
+    runs = [simulate(cfg, 'adl', plant=plant, seed=seed) for seed in (13, 15, 19)]
+    assert max(r.metrics.max_root_moment_ratio for r in runs) > 1.03
+    for r in runs:
+        assert r.metrics.max_root_moment_ratio <= 1.03 or 'limit_exceeded' in r.status.flags
 
 
 def test_tracker_refuses_the_future_and_jumps_and_restarts_after_long_gaps():

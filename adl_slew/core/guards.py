@@ -29,12 +29,20 @@ LIMIT_FLAG = 'limit_exceeded'
 class LimitMonitor:
     """Detects a measured root moment above the allowable level, beyond the gauge noise.
 
-    The moving mean of the last ``window`` measured moments is compared with the allowable
-    moment plus ``sigmas`` standard deviations of that mean's noise (the gauge noise over
-    the square root of ``window``): with Table 1's noise, 5 samples and 4 sigma, a mean
-    above 1.056 x the allowable level. The means are the same whatever the chunking of the
-    stream (a fixed-order sum over the window), so the offline harness and the controller
-    node flag the same runs.
+    Two moving means of the measured moment are compared with the allowable moment plus
+    ``sigmas`` standard deviations of that mean's noise (the gauge noise over the square
+    root of the window): a short one (``window`` samples) for a fast excursion, and a long
+    one (``long_window``) whose noise is lower, for the slow first-mode crest an ADL run
+    meets. With Table 1's noise (3.2 % of the allowable moment a sample) and 4 sigma: a mean
+    of 5 above 1.056 x the allowable level, or a mean of 41 above 1.020 x (over a first-mode
+    crest the mean of 41 lies ~0.4 % below the peak, so crests from about 1.025 x on are
+    flagged). Below that no detector on the gauge alone can tell an exceedance from noise
+    without false alarms; see the README ("Plants that are not the model") for how many runs
+    of the mismatch matrix go over by less, unflagged.
+
+    The means are the same whatever the chunking of the stream (the short one a fixed-order
+    sum over the window, the long one a difference of running sums accumulated sample by
+    sample), so the offline harness and the controller node flag the same runs.
 
     Parameters
     ----------
@@ -43,20 +51,30 @@ class LimitMonitor:
     noise_std_n_m : float
         Standard deviation of the measured moment's noise [N m].
     window : int
-        Samples in the moving mean.
+        Samples in the short moving mean.
     sigmas : float
         Margin, in standard deviations of the mean's noise.
+    long_window : int
+        Samples in the long moving mean (0: none).
     """
 
     def __init__(self, allowable_n_m: float, noise_std_n_m: float, window: int = 5,
-                 sigmas: float = 4.0):
+                 sigmas: float = 4.0, long_window: int = 41):
         check_range('allowable_n_m', allowable_n_m, 0.0, None, low_open=True)
         check_range('noise_std_n_m', noise_std_n_m, 0.0)
+        check_range('window', window, 1, 1000)
+        check_range('long_window', long_window, 0, 100000)
         self.window = int(window)
+        self.long_window = int(long_window)
         self.allowable_n_m = float(allowable_n_m)
         self.threshold_n_m = allowable_n_m + sigmas * noise_std_n_m / math.sqrt(self.window)
+        self.long_threshold_n_m = (allowable_n_m + sigmas * noise_std_n_m
+                                   / math.sqrt(self.long_window) if self.long_window
+                                   else math.inf)
         self._tail: list = []     # the last window - 1 moments (Python floats)
+        self._sums: list = [0.0]  # the last long_window running sums (Python floats)
         self.peak_ratio = 0.0
+        self.long_peak_ratio = 0.0
         self.exceeded_at = None
         self._seen = 0
 
@@ -65,10 +83,11 @@ class LimitMonitor:
         values = np.asarray(moment_n_m, dtype=float)
         if values.size == 1 and 1 < self.window == len(self._tail) + 1:
             return self._observe_one(float(values.flat[0]))
+        before = self.exceeded_at
         tail = np.array(self._tail, dtype=float)
         x = np.concatenate([tail, values])
         n = x.size - self.window + 1
-        first = False
+        found = []
         if n > 0:
             total = x[:n] + x[1:1 + n] if self.window > 1 else x[:n].copy()
             for i in range(2, self.window):
@@ -79,13 +98,37 @@ class LimitMonitor:
             # No mean above the threshold when the largest is not (nan: look at each).
             over = (np.flatnonzero(mean > self.threshold_n_m)
                     if not peak <= self.threshold_n_m else ())
-            if len(over) and self.exceeded_at is None:
+            if len(over):
                 # Sample index (from the first observed) of the last sample of that window.
-                self.exceeded_at = self._seen - tail.size + int(over[0]) + self.window - 1
-                first = True
+                found.append(self._seen - tail.size + int(over[0]) + self.window - 1)
+        if self.long_window and values.size:
+            found += self._observe_long(values)
         self._seen += values.size
         self._tail = x[-(self.window - 1):].tolist() if self.window > 1 else []
-        return first
+        if found and before is None:
+            self.exceeded_at = min(found)
+        return self.exceeded_at is not None and before is None
+
+    def _observe_long(self, values: np.ndarray) -> list:
+        """The long mean over ``values``: the sample of its first window above the threshold
+        (a list of one, or empty); keeps the running sums."""
+        w = self.long_window
+        held = len(self._sums)
+        # add.accumulate adds in order, as _observe_one does: the same sums in any chunking.
+        sums = np.add.accumulate(np.concatenate([self._sums[-1:], values]))
+        every = np.concatenate([self._sums[:-1], sums])
+        self._sums = every[-(w + 1):].tolist() if every.size > w else every.tolist()
+        if every.size <= w:
+            return []
+        mean = np.abs((every[w:] - every[:-w]) / w)
+        peak = float(mean.max())
+        self.long_peak_ratio = max(self.long_peak_ratio, peak / self.allowable_n_m)
+        over = (np.flatnonzero(mean > self.long_threshold_n_m)
+                if not peak <= self.long_threshold_n_m else ())
+        if not len(over):
+            return []
+        # every[j] is the sum of the first (seen - held + 1 + j) samples.
+        return [self._seen - held + int(over[0]) + w]
 
     def _observe_one(self, value: float) -> bool:
         """:meth:`observe` of one sample (the node's case), with the same float operations."""
@@ -96,7 +139,18 @@ class LimitMonitor:
         total += value
         mean = abs(total / self.window)
         self.peak_ratio = max(self.peak_ratio, mean / self.allowable_n_m)
-        first = mean > self.threshold_n_m and self.exceeded_at is None
+        over = mean > self.threshold_n_m
+        if self.long_window:
+            sums = self._sums
+            sums.append(sums[-1] + value)
+            if len(sums) > self.long_window + 1:
+                del sums[0]
+            if len(sums) == self.long_window + 1:
+                long_mean = abs((sums[-1] - sums[0]) / self.long_window)
+                self.long_peak_ratio = max(self.long_peak_ratio,
+                                           long_mean / self.allowable_n_m)
+                over = over or long_mean > self.long_threshold_n_m
+        first = over and self.exceeded_at is None
         if first:
             self.exceeded_at = self._seen
         self._seen += 1

@@ -473,8 +473,10 @@ class AdlControllerNode(TestbedNode):
             if run.limit.exceeded and not exceeded:
                 self.log.warning(
                     f'measured root moment above the allowable level at sample '
-                    f'{run.limit.exceeded_at} (moving mean {run.limit.peak_ratio:.3f} x '
-                    f'{run.limit.allowable_n_m:g} N m): flag {LIMIT_FLAG}')
+                    f'{run.limit.exceeded_at} (moving means of {run.limit.window} and '
+                    f'{run.limit.long_window} samples up to {run.limit.peak_ratio:.3f} and '
+                    f'{run.limit.long_peak_ratio:.3f} x {run.limit.allowable_n_m:g} N m): '
+                    f'flag {LIMIT_FLAG}')
             self._publish_final_until()
             if run.done:
                 self._finish()
