@@ -5,7 +5,8 @@ one or two of the mismatches of ``PlantParams.with_changes`` (EI x 0.6..1.4, a t
 0..10 g, hub inertia x 0.8..1.2, beam mass x 0.9..1.1, modal damping 0..2 %, a few
 combinations), ``--seeds`` seeds per case (default 20). Prints, per case and controller, the
 worst over seeds of max root moment / allowable, residual / allowable and maneuver time /
-bang-bang (same plant and seed), and the counts of the ``model_mismatch`` and
+bang-bang (same plant and seed; also against the plant's own bang-bang, the time-optimal
+rigid slew designed on the plant's true inertia), and the counts of the ``model_mismatch`` and
 ``limit_exceeded`` flags; per controller, the runs over the allowable level that the limit
 monitor did not flag (and the worst of them); then the speed of one ADL and one bang-bang
 maneuver as a multiple of real time (median of 20, same run). Writes ``mismatch.json`` and
@@ -14,6 +15,7 @@ maneuver as a multiple of real time (median of 20, same run). Writes ``mismatch.
     python scripts/bench_mismatch.py [--seeds N] [--processes 2] [--out DIR]
 """
 import argparse
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -48,6 +50,10 @@ def _run(job):
     _, _, changes = CASES[index]
     plant = cfg.plant.with_changes(**changes)
     bb = simulate(cfg, 'bang_bang', plant=plant, seed=seed)
+    # The plant's own time-optimal rigid slew (bang-bang designed on its true inertia): the
+    # model's bang-bang does not end at 60 deg on a plant of another inertia (hub x 1.2:
+    # 8.9 deg short), so its time is no measure of what the plant allows.
+    own = simulate(dataclasses.replace(cfg, plant=plant), 'bang_bang', plant=plant, seed=seed)
     rows = []
     for name in CONTROLLERS:
         if name == 'adl_paper':
@@ -58,6 +64,7 @@ def _run(job):
         rows.append({'case': index, 'seed': seed, 'run': name,
                      'max_ratio': m.max_root_moment_ratio, 'residual_ratio': m.residual_ratio,
                      'time_ratio': m.maneuver_time_s / bb.metrics.maneuver_time_s,
+                     'time_ratio_plant': m.maneuver_time_s / own.metrics.maneuver_time_s,
                      'flags': list(r.status.flags)})
     return rows
 
@@ -123,7 +130,8 @@ def main() -> None:
           f'{len(jobs) * (len(CONTROLLERS) + 1)} maneuvers in {wall:.0f} s on '
           f'{args.processes} processes (load average {os.getloadavg()[0]:.2f})')
     print(f'{"case":44s} {"run":9s} {"max/allow":>9s} {"resid/allow":>11s} {"time/BB":>7s} '
-          f'{"mismatch":>8s} {"exceeded":>8s}')
+          f'{"time/BBp":>8s} {"mismatch":>8s} {"exceeded":>8s}   (BB: the model\'s bang-bang, '
+          'BBp: the plant\'s own)')
     summary = []
     for i, (family, value, changes) in enumerate(CASES):
         label = ', '.join(f'{k}={v:g}' for k, v in changes.items())
@@ -133,16 +141,23 @@ def main() -> None:
                  'max_ratio': max(r['max_ratio'] for r in sel),
                  'residual_ratio': max(r['residual_ratio'] for r in sel),
                  'time_ratio': max(r['time_ratio'] for r in sel),
+                 'time_ratio_plant': max(r['time_ratio_plant'] for r in sel),
                  'model_mismatch': sum('model_mismatch' in r['flags'] for r in sel),
                  'limit_exceeded': sum('limit_exceeded' in r['flags'] for r in sel),
                  'seeds': len(sel)}
             summary.append(s)
             print(f'{label:44s} {name:9s} {s["max_ratio"]:9.3f} {s["residual_ratio"]:11.3f} '
-                  f'{s["time_ratio"]:7.3f} {s["model_mismatch"]:8d} {s["limit_exceeded"]:8d}')
+                  f'{s["time_ratio"]:7.3f} {s["time_ratio_plant"]:8.3f} {s["model_mismatch"]:8d} '
+                  f'{s["limit_exceeded"]:8d}')
     adl = [s for s in summary if s['run'] == 'adl']
     held = [s for s in adl if s['max_ratio'] <= 1.0 and s['residual_ratio'] <= 0.05]
     print(f'\nADL holds max <= 1.00 and residual <= 5 % in {len(held)} of {len(adl)} cases; '
           f'worst time / bang-bang {max(s["time_ratio"] for s in adl):.3f}')
+    for key, what in (('time_ratio', 'the model\'s bang-bang'),
+                      ('time_ratio_plant', 'the plant\'s own bang-bang')):
+        fast = [s for s in held if s[key] <= 1.25]
+        print(f'  and time <= 1.25x {what} too in {len(fast)} of {len(adl)}; time <= 1.25x in '
+              f'{sum(s[key] <= 1.25 for s in adl)} of {len(adl)} cases')
     for s in adl:
         if s not in held:
             flagged = s['model_mismatch'] + s['limit_exceeded']
