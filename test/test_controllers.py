@@ -328,6 +328,33 @@ def test_adl_without_trigger_mirrors_the_acceleration():
     k_half = int(np.flatnonzero(angle >= 0.5 * THETA_F)[0])
     assert starts[1] == k_half + 1
     assert torque.size == 2 * starts[1]
+
+
+def test_adl_without_trigger_predicts_the_half_slew_over_its_plan_lead():
+    # With a plan lead L the switch takes effect L samples after its data: decided from the
+    # angle predicted L samples ahead, it still falls one sample after the crossing, so the
+    # mirrored slew ends at theta_f (deciding on the crossing itself ends 2 rate L dt past:
+    # 1.7 deg at Table 1's 15 ms).
+    cfg = dataclasses.replace(CFG, controller=dataclasses.replace(CFG.controller,
+                                                                  plan_lead_s=0.015))
+    ctrl = AdlController(cfg, MODEL)
+    torque = drive(ctrl, moment=lambda k, true: 0.0)
+    assert 'no_trigger' in ctrl.status().flags
+    levels, starts = runs(torque)
+    np.testing.assert_allclose(levels, [T_MAX, -T_MAX])
+    out = Plant(CFG.plant, DT_S).advance(T_MAX, 3000)
+    k_half = int(np.flatnonzero(out.hub_angle_rad >= 0.5 * THETA_F)[0])
+    assert abs(starts[1] - (k_half + 1)) <= 1
+    plant = Plant(CFG.plant, DT_S)
+    for level, n in zip(*_run_lengths(torque)):
+        plant.advance(level, n)
+    final = plant.advance(0.0, 2000).hub_angle_rad.mean()
+    assert final == pytest.approx(THETA_F, abs=0.003)
+
+
+def _run_lengths(torque):
+    levels, starts = runs(torque)
+    return levels, np.diff(np.append(starts, torque.size))
     final, _ = rigid_final(torque)
     assert final == pytest.approx(THETA_F, rel=0.01)
 

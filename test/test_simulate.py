@@ -200,3 +200,19 @@ def test_a_run_from_an_estimate_due_stops_at_the_next_one():
     result = simulate(cfg, 'adl', plant=plant, seed=0)
     late = result.refined_estimate
     assert late is not None and late.n_samples == 517
+
+
+def test_a_maneuver_without_trigger_is_the_same_in_any_chunking():
+    # With the allowable moment x 10 the half slew comes before t*; the estimator's own t*
+    # detector, which goes on looking, found it later in the deceleration and cut a chunk the
+    # controller had consumed, shifting the rest of the offline command (final angle 5.2 deg
+    # off, against 0.05 sample by sample).
+    cfg = load_config()
+    cfg = dataclasses.replace(cfg, controller=dataclasses.replace(
+        cfg.controller,
+        allowable_root_moment_n_m=10.0 * cfg.controller.allowable_root_moment_n_m))
+    chunked = simulate(cfg, 'adl', seed=0)
+    single = simulate(cfg, 'adl', seed=0, max_chunk_samples=1)
+    assert 'no_trigger' in chunked.status.flags
+    np.testing.assert_array_equal(chunked.torque_n_m, single.torque_n_m)
+    assert abs(chunked.metrics.final_angle_error_rad) < 0.003

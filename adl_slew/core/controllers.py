@@ -800,8 +800,15 @@ class AdlController:
         if (self._phase_at(k) == 'accel' and self.omega is None and self.t_star_s is None
                 and 'no_trigger' not in self.flags):
             consumed = self.detector.observe(moment)
-            half = np.flatnonzero(np.asarray(measurement.hub_angle_rad[:consumed])
-                                  >= 0.5 * self.cfg.maneuver.slew_angle_rad)
+            angle = np.asarray(measurement.hub_angle_rad[:consumed])
+            if self.lead:
+                # The switch takes effect `lead` samples after its data: decided from the
+                # angle predicted that far ahead under full torque, so that it falls where
+                # the hub crosses half the slew (not `lead` samples past it).
+                ahead = self.lead * self.dt_s
+                angle = (angle + np.asarray(measurement.hub_rate_rad_s[:consumed]) * ahead
+                         + 0.5 * self.accel_rad_s2 * ahead ** 2)
+            half = np.flatnonzero(angle >= 0.5 * self.cfg.maneuver.slew_angle_rad)
             if half.size:
                 consumed = int(half[0]) + 1
                 self._no_trigger(k + consumed)
@@ -829,7 +836,8 @@ class AdlController:
         """Half the slew reached before t*: deflection limiting is not needed (Sec. II.C).
 
         The controller mirrors the acceleration (rigid bang-bang about this instant);
-        documented choice, as the paper leaves the case open.
+        documented choice, as the paper leaves the case open. With a plan lead the crossing
+        is predicted that far ahead (:meth:`observe`), so the switch still falls on it.
         """
         self._flag('no_trigger')
         self.a3 = 1.0

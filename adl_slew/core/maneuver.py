@@ -304,8 +304,13 @@ class ManeuverSession:
             moment = moment[:max(0, self.k_stop - self.k_observed)]
         used = self.ctrl.observe(_head(measurement, moment.size))
         if self.is_adl and self.schedule.k_star is None:
-            # The generator stops at its own t* (the same detector), so both agree.
-            used = self.schedule.observe(moment[:used])
+            # The generator stops at its own t* (the same detector), so both agree; unless it
+            # no longer looks for one (half the slew reached first, ``no_trigger``): the
+            # estimator's t* then only starts windows whose estimates it ignores, and must
+            # not cut a chunk the generator has consumed.
+            seen = self.schedule.observe(moment[:used])
+            if 'no_trigger' not in self.ctrl.flags:
+                used = seen
             if self.schedule.k_star is not None:
                 self.windows = [n for n in self.schedule.due]
                 self._due = {n: n + latency for n, latency in zip(self.windows, self.latencies)}
