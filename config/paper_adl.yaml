@@ -10,6 +10,7 @@
       adl_mode2_shaping: false
       adl_mid_coast_correction: false
       adl_hold_correction: false
+      adl_hold_mode2_pulse: false
       limit_margin_ratio: 0.0
       trigger_fraction: 0.4
     estimator:

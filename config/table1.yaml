@@ -44,6 +44,7 @@
       adl_mid_coast_correction: true  # t5 - t4 cancels the first half's first-mode residual
       adl_hold_correction: true       # the hold re-levelled for the gain identified in it
       adl_hold_gain_margin_ratio: 0.35  # until then, safe for a gain 35 % above the estimate
+      adl_hold_mode2_pulse: true      # a dip in the hold cancels the first half's mode 2
       plausible_omega_min_ratio: 0.5
       plausible_omega_max_ratio: 2.0
       fallback_margin_ratio: 1.0

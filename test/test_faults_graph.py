@@ -12,6 +12,7 @@ pytest.importorskip('mcap_ros2')
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.graph import fault_matrix as faults  # noqa: E402
 from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
+from adl_slew.graph.outcome import DECISION_FLAGS  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 BY_NAME = {f.name: f for f in faults.FAULTS}
@@ -42,7 +43,8 @@ def rows(tmp_path_factory):
 def test_baseline_has_no_fault_flags(rows):
     row = rows['baseline_lockstep']
     assert row['state'] == 'done', row
-    assert row['flags'] == ['estimate_refined', 'hold_corrected']
+    # Only the controller's designed answers (DECISION_FLAGS), no fault's.
+    assert {'estimate_refined', 'hold_corrected'} <= set(row['flags']) <= DECISION_FLAGS
     assert row['recorded']['ground_truth'] == row['samples']
     assert not any(row['inputs'].values())
 

@@ -250,6 +250,17 @@ def test_mid_coast_cancels_the_first_mode_left_by_an_early_omega_error(error):
     assert residual[True] < 0.005
 
 
+def assert_antisymmetric_within_the_torque_range(r) -> None:
+    """The command of run ``r`` is exactly antisymmetric with an exactly zero sum, and the
+    torque stays within [0, T_max] through the (corrected) hold."""
+    assert math.fsum(r.torque_n_m) == 0.0 and r.torque_n_m[-1] == 0.0
+    end = int(round(r.status.end_time_s / CFG.maneuver.dt_s))
+    np.testing.assert_array_equal(r.torque_n_m[:end][::-1], -r.torque_n_m[:end])
+    k3, k4 = (int(round(t / CFG.maneuver.dt_s)) for t in r.status.switch_times_s[2:4])
+    hold = r.torque_n_m[k3:k4]
+    assert hold.min() >= 0.0 and hold.max() <= CFG.plant.max_torque_n_m
+
+
 @pytest.mark.parametrize('changes', [{'tip_mass_kg': 0.002}, {'hub_inertia_scale': 0.9}])
 def test_the_hold_correction_holds_the_limit_where_the_gain_is_not_the_models(changes):
     """A 2 g tip mass (gain +6 %) or a hub 10 % lighter (+9 %): the hold designed on the
@@ -265,16 +276,45 @@ def test_the_hold_correction_holds_the_limit_where_the_gain_is_not_the_models(ch
         assert 'hold_corrected' in r.status.flags
         assert r.metrics.max_root_moment_ratio < 1.0
         assert r.metrics.residual_ratio < 0.07
-        assert math.fsum(r.torque_n_m) == 0.0 and r.torque_n_m[-1] == 0.0
-        end = int(round(r.status.end_time_s / CFG.maneuver.dt_s))
-        np.testing.assert_array_equal(r.torque_n_m[:end][::-1], -r.torque_n_m[:end])
-        # Through the corrected hold the torque stays within [0, T_max].
-        k3, k4 = (int(round(t / CFG.maneuver.dt_s)) for t in r.status.switch_times_s[2:4])
-        hold = r.torque_n_m[k3:k4]
-        assert hold.min() >= 0.0 and hold.max() <= CFG.plant.max_torque_n_m
+        assert_antisymmetric_within_the_torque_range(r)
         before = simulate(off, 'adl', plant=plant, seed=seed)
         assert 'hold_corrected' not in before.status.flags
         assert before.metrics.max_root_moment_ratio > 1.02
+
+
+def _mode_phasor_of(torque: np.ndarray, omega: float) -> float:
+    """|sum of the torque steps exp(-i omega t)| in units of T_max: the vibration the command
+    leaves in a mode of frequency omega once it is over (0: cancelled)."""
+    steps = np.diff(np.concatenate([[0.0], torque])) / CFG.plant.max_torque_n_m
+    t = np.arange(steps.size) * CFG.maneuver.dt_s
+    return abs(np.sum(steps * np.exp(-1j * omega * t)))
+
+
+@pytest.mark.parametrize('changes', [{}, {'hub_inertia_scale': 1.2}])
+def test_the_hold_mode2_pulse_cancels_the_second_mode_the_first_coast_left(changes):
+    """The first-coast pulse cancels mode 2 at the omega_2 of the t* estimate, 2-3 % off on
+    the model and 7-12 % low on a hub x 1.2 (its gain is 15 % below the model's); the dip in
+    the hold, designed at the omega_2 identified there, cancels what it left. Measured on
+    seeds 0-1: the command's mode-2 phasor at the plant's own omega_2 0.19-0.21 -> 0.01-0.04
+    on the model, 1.2-1.9 -> 0.7-1.1 on hub x 1.2 (there the correction steps' mode-2 splits,
+    spaced for the t* estimate, leave the rest), the residual lower in every run. The
+    command stays exactly antisymmetric, with zero net impulse, the hold within [0, T]."""
+    plant = CFG.plant.with_changes(**changes)
+    omega_2 = float(modal_model(plant).flexible_omega_rad_s[1])
+    off = dataclasses.replace(CFG, controller=dataclasses.replace(
+        CFG.controller, adl_hold_mode2_pulse=False))
+    assert CFG.controller.adl_hold_mode2_pulse  # on in table1.yaml
+    for seed in range(2):
+        r = simulate(CFG, 'adl', plant=plant, seed=seed)
+        before = simulate(off, 'adl', plant=plant, seed=seed)
+        assert 'hold_mode2_pulse' in r.status.flags
+        assert 'hold_mode2_pulse' not in before.status.flags
+        assert_antisymmetric_within_the_torque_range(r)
+        now, was = _mode_phasor_of(r.torque_n_m, omega_2), _mode_phasor_of(
+            before.torque_n_m, omega_2)
+        assert now < (0.25 if not changes else 0.7) * was
+        assert r.metrics.residual_ratio < before.metrics.residual_ratio
+        assert r.metrics.max_root_moment_ratio < 1.0
 
 
 def test_without_an_estimate_in_the_hold_the_first_hold_is_not_lowered():

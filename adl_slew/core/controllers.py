@@ -51,6 +51,10 @@ _HOLD_SEARCH_STEP = 40
 _PEAK_GRID = 4
 #: How far ahead a hold correction predicts t4 [samples at 1 kHz: 3 s].
 _T4_HORIZON = 3000
+#: A second-mode residual of the first half (units of a full-torque step's mode-2 static
+#: deflection) below which the hold gets no mode-2 pulse; the first coast leaves 0.13-0.21
+#: on the model, 0.6-0.9 on a hub x 1.2 (omega_2 of the t* estimate off by 8-13 %).
+_MODE2_PULSE_MIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -269,7 +273,10 @@ class AdlController:
     - ``adl_hold_correction``: the hold step at t3 is lowered by the gain margin, and an
       estimate inside the hold (where the static gain and omega_1 are told apart) brings
       it to the target for the gain identified, the first mode cancelled, with two or three
-      steps that the deceleration hold mirrors (:meth:`_correct_hold`).
+      steps that the deceleration hold mirrors (:meth:`_correct_hold`);
+    - ``adl_hold_mode2_pulse``: with it, a dip of the hold to zero torque cancels the
+      second-mode vibration the first half left at the omega_2 identified in the hold
+      (:meth:`_mode2_pulse`), mirrored as well.
     """
 
     name = 'adl'
@@ -308,6 +315,9 @@ class AdlController:
         # hold's own switch, a step of `a3_switch` (units T_max); mirrored in the
         # deceleration hold.
         self.hold_steps: list[tuple[int, float]] = []
+        # The hold's mode-2 pulses (``controller.adl_hold_mode2_pulse``): their output steps
+        # (sample, amplitude [N m]) in time order, mirrored in the deceleration hold.
+        self.mode2_edges: list[tuple[int, float]] = []
         self.a3_switch = None
         # Hub angle and rate of the last observed sample once t2 is committed (t4's bound).
         self.last_rigid: tuple[float, float] | None = None
@@ -316,6 +326,7 @@ class AdlController:
         self.dl_ratio = None
         self.omega = None
         self.omega_second = None
+        self.omega_2_second = None  # omega_2 of the estimate omega_second came from
         self.t_star_s = None
         self.k2_deadline = None
         self.pending: FrequencyEstimate | None = None
@@ -416,13 +427,15 @@ class AdlController:
             else:
                 if model_mismatch(estimate, self.model):
                     self._flag('model_mismatch')
-                self._refine(omega, estimate.static_gain_n_m_per_n_m)
+                self._refine(omega, estimate.static_gain_n_m_per_n_m,
+                             float(estimate.omega_2_rad_s))
         if (self.omega is None and self.k2_deadline is not None
                 and self.sample >= self.k2_deadline - self.lead):
             self._flag('fallback_model')
             self._commit_fallback()
 
-    def _refine(self, omega: float, gain: float | None = None) -> None:
+    def _refine(self, omega: float, gain: float | None = None,
+                omega_2: float | None = None) -> None:
         """Use a later estimate: re-time t3 and A3 if still in time, else correct the hold
         (:meth:`_correct_hold`, from the estimate's static ``gain``) and the second half.
 
@@ -434,6 +447,7 @@ class AdlController:
         if self._start_of('coast_mid') is not None:
             return
         self.omega_second = omega
+        self.omega_2_second = omega_2
         k2, k3 = self._start_of('coast_1'), self._start_of('hold')
         h = self.half_split_samples
         earliest = self.sample + self.lead
@@ -474,7 +488,8 @@ class AdlController:
 
     def _correct_hold(self, omega: float, gain: float | None) -> None:
         """Bring the hold, already fixed, to the level for the identified gain (see
-        ``controller.adl_hold_correction``).
+        ``controller.adl_hold_correction``), and cancel the second mode the first half left
+        (``controller.adl_hold_mode2_pulse``, :meth:`_mode2_pulse`).
 
         The target level A is (1 - ``limit_margin_ratio``) x the allowable moment for the
         identified gain g, the first mode to be cancelled there. The candidates: two steps,
@@ -485,26 +500,49 @@ class AdlController:
         gain and omega_1) stays lowest from now until its end, at most A (or as low as any
         keeps it where the moment is above A already), ending first, is taken; the torque
         stays within [0, T_max] and every step ends before t4 could be due. Corrections of
-        an earlier estimate not yet begun are replaced. Nothing is done when the hold is
-        within 0.5 % of A with as small a residual, or when no candidate keeps the moment
-        lower than leaving the hold alone (flags ``hold_corrected``,
-        ``hold_correction_refused``).
+        an earlier estimate not yet begun are replaced, and so are its mode-2 pulses. The
+        mode-2 pulse comes first, at the earliest sample; the candidates, designed on the
+        steps with it, include its first-mode effect (when none fits beside it, the hold is
+        corrected without it). Nothing is done to the first mode when the hold is within
+        0.5 % of A with as small a residual, or when no candidate keeps the moment lower than
+        leaving the hold alone (flags ``hold_corrected``, ``hold_correction_refused``,
+        ``hold_mode2_pulse``).
         """
         ctl = self.cfg.controller
         if (not ctl.adl_hold_correction or gain is None or not gain > 0.0
                 or self._start_of('coast_mid') is not None or 'fallback_model' in self.flags):
             return
+        h = self.half_split_samples
+        reach = h + (self.half_split_3_samples if h else 0)
+        # Decided the t4 lead ahead (at least the lead), as t4: not urgent to the sample, it
+        # rides out a longer transport.
+        earliest = self.sample + self.t4_lead + 1
+        # Corrections of an earlier estimate not yet begun are replaced, and so are its mode-2
+        # pulses (each pulse is its edges, in time order).
+        kept = [(k, a) for k, a in self.hold_steps if k - reach < earliest]
+        dropped = [e for k, a in self.hold_steps[len(kept):]
+                   for e in self._correction_edges(k, a)]
+        begun = [e for pulse in self._mode2_pulses() if min(k for k, _ in pulse) < earliest
+                 for e in pulse]
+        edges = _without(_without(self.edges, dropped), self.mode2_edges[len(begun):])
+        pulse = self._mode2_pulse(edges, earliest)
+        if pulse and self._level_hold(omega, gain, kept, edges + pulse, earliest,
+                                      begun + pulse):
+            return
+        if not self._level_hold(omega, gain, kept, edges, earliest, begun):
+            self._flag('hold_correction_refused')
+
+    def _level_hold(self, omega: float, gain: float, kept: list, edges: list,
+                    earliest: int, mode2_edges: list) -> bool:
+        """:meth:`_correct_hold`'s first-mode part on the output ``edges`` (the kept hold
+        corrections and mode-2 pulses ``mode2_edges`` among them): False if refused, else
+        True with the output, the hold steps and A3 updated (unchanged if nothing is to be
+        done)."""
+        ctl = self.cfg.controller
         dt, torque = self.dt_s, self.torque_n_m
         h = self.half_split_samples
         h3 = self.half_split_3_samples if h else 0
         reach = h + h3  # a correction step's edges span its centre -/+ this
-        # Decided the t4 lead ahead (at least the lead), as t4: not urgent to the sample, it
-        # rides out a longer transport.
-        earliest = self.sample + self.t4_lead + 1
-        # Corrections of an earlier estimate not yet begun are replaced.
-        kept = [(k, a) for k, a in self.hold_steps if k - reach < earliest]
-        dropped = sum(len(self._correction_edges(k, a)) for k, a in self.hold_steps[len(kept):])
-        edges = self.edges[:len(self.edges) - dropped]
         steps = [(k * dt, a / torque) for k, a in edges]
         level = math.fsum(a for _, a in edges) / torque
         phasor = dl.mode_phasor(omega, steps)
@@ -512,7 +550,15 @@ class AdlController:
                      / (gain * torque), 1.0)
         tol = _HOLD_CORRECTION_MIN * target
         if abs(phasor) <= tol and abs(target - level) <= tol:
-            return
+            # The first mode needs nothing: the hold corrections stay as they are (those not
+            # yet begun too), the mode-2 pulses are replaced.
+            stale = [e for e in self.mode2_edges if e not in mode2_edges]
+            new = [e for e in mode2_edges if e not in self.mode2_edges]
+            self.edges = _without(self.edges, stale) + new
+            self.mode2_edges = mode2_edges
+            if new:
+                self._flag('hold_mode2_pulse')
+            return True
         c = math.cos(omega * h * dt) * math.cos(omega * h3 * dt)
         half_period = math.pi / (omega * dt)
         candidates = []
@@ -543,7 +589,7 @@ class AdlController:
             steps_k = list(zip(ks, bs))
             added = sorted(e for k, b in steps_k for e in self._correction_edges(k, b))
             # The torque stays within [0, T_max] (the steps' parts may interleave with each
-            # other and with the hold switch's second half).
+            # other, with the hold switch's second half and with a mode-2 pulse).
             merged = sorted(own + added)
             levels = np.cumsum([b for _, b in merged])[first:]
             if levels.min() < -1e-12 or levels.max() > 1.0 + 1e-12:
@@ -561,15 +607,65 @@ class AdlController:
         # Refused when even the best would keep the moment above the target and no lower
         # than the crest the hold reaches if left alone.
         if best is None or best[0][0] > max(target + tol, level + abs(phasor)):
-            self._flag('hold_correction_refused')
-            return
+            return False
         self.hold_steps = kept + [(k, b * torque) for k, b in best[1]]
         self.edges = edges + [e for k, a in self.hold_steps[len(kept):]
                               for e in self._correction_edges(k, a)]
+        if any(e not in self.mode2_edges for e in mode2_edges):
+            self._flag('hold_mode2_pulse')
+        self.mode2_edges = mode2_edges
         self.a3 = math.fsum(a for _, a in self.edges) / torque
         self.dl_ratio = 0.5 * self.a3
         self.omega = omega
         self._flag('hold_corrected')
+        return True
+
+    def _mode2_pulses(self) -> list[list[tuple[int, float]]]:
+        """The mode-2 pulses of the hold, each as its output steps."""
+        size = 4 if self.half_split_3_samples else 2
+        return [self.mode2_edges[i:i + size] for i in range(0, len(self.mode2_edges), size)]
+
+    def _mode2_pulse(self, edges: list[tuple[int, float]], earliest: int
+                     ) -> list[tuple[int, float]]:
+        """A dip of the hold to zero torque that cancels the second-mode vibration the first
+        half ``edges`` leave at the identified omega_2 (``controller.adl_hold_mode2_pulse``):
+        its output steps from sample ``earliest`` on, or none.
+
+        The first-coast pulse cancels the mode-2 vibration of t1 and t2 at the omega_2 of
+        the estimate at t*, which on a plant whose gain is not the model's is several per
+        cent off (the ~100 samples before t2 pin down g omega^2: hub inertia x 1.2, omega_1
+        at t* 7-12 % low), leaving up to ~0.9 of a full-torque step's mode-2 deflection; the
+        mirrored second half adds its image. The estimate inside the hold has omega_2 to
+        about 1 %: a dip of width w to zero torque adds 2 i q sin(w omega_2 / 2)
+        exp(-i omega_2 m) (q = -A3, centre m; :func:`~adl_slew.core.dl.cancelling_pulse`),
+        its edges split at the mode-3 ZV spacing. A dip rather than a rise: the first mode's
+        correction, whose steps rise, may then overlap it within [0, T_max], so the hold is
+        raised no later. The deceleration hold mirrors it, so the command stays
+        antisymmetric (the t4 rule and the zero net impulse exact) and the second half
+        cancels the mode as the first does. None without an omega_2, with a residual below
+        ``_MODE2_PULSE_MIN``, or when the dip would not end before t4 could be due.
+        """
+        omega_2 = self.omega_2_second
+        if (not self.cfg.controller.adl_hold_mode2_pulse or omega_2 is None
+                or not self.half_split_samples):
+            return []
+        dt, torque = self.dt_s, self.torque_n_m
+        phasor = dl.mode_phasor(omega_2, [(k * dt, a / torque) for k, a in edges])
+        level = math.fsum(a for _, a in edges) / torque
+        if abs(phasor) < _MODE2_PULSE_MIN or not level > 0.0:
+            return []
+        # A pulse edge split from k on acts on mode 2 as a sharp one at k + shift weighted by
+        # cos(omega_2 shift) (as in _co_design).
+        shift = self.half_split_3_samples * dt
+        weight = cmath.exp(1j * omega_2 * shift) / math.cos(omega_2 * shift)
+        span = dl.cancelling_pulse(omega_2, phasor * weight, -level, earliest * dt)
+        if span is None:
+            return []
+        kb, kc = (int(round(t / dt)) for t in span)
+        pulse = [(k, a * torque) for k, a in self._split_3(kb, -level) + self._split_3(kc, level)]
+        pulse.sort()
+        end = pulse[-1][0] + self.half_split_samples + self.half_split_3_samples
+        return pulse if end < self._t4_due(edges + pulse) else []
 
     def _t4_due(self, edges: list[tuple[int, float]]) -> float:
         """The sample of t4's first half step if the torque were ``edges`` from now on: the
@@ -873,7 +969,9 @@ class AdlController:
         # t4's first half step comes after the last hold correction's steps.
         reach = self.half_split_samples + (self.half_split_3_samples
                                            if self.half_split_samples else 0)
-        first = max([hold - 1] + [j + reach - self.t4_lead for j, _ in self.hold_steps])
+        first = max([hold - 1] + [j + reach - self.t4_lead for j, _ in self.hold_steps]
+                    + [j + self.half_split_samples - self.t4_lead
+                       for j, _ in self.mode2_edges])
         hits = np.flatnonzero((index >= first)
                               & (predicted >= 0.5 * self.cfg.maneuver.slew_angle_rad))
         if hits.size == 0:
@@ -940,6 +1038,7 @@ class AdlController:
             self.edges += [e for a in hold for e in self._step_edges(k, -a)]
         self.edges += [e for k, a in self.hold_steps
                        for e in self._correction_edges(k8 - k, a)]
+        self.edges += [(k8 - k, a) for k, a in self.mode2_edges]
         self._add(k8 - k3, 'coast_2', 'none')
         self.edges += self._step_edges(k8 - k3, hold[0])
         self._add(k8 - self.coast_steps[-1][0], 'decel', 'none')
@@ -970,6 +1069,17 @@ class AdlController:
 #: Every command generator: bang-bang, each shaper of :data:`~adl_slew.core.shapers.SHAPERS`
 #: convolved with it, traditional DL and ADL.
 CONTROLLERS = ('bang_bang',) + tuple(SHAPERS) + ('dl', 'adl')
+
+
+def _without(edges: list, removed: list) -> list:
+    """``edges`` less one occurrence of each of ``removed``, the last one first."""
+    out = list(edges)
+    for edge in removed:
+        for i in range(len(out) - 1, -1, -1):
+            if out[i] == edge:
+                del out[i]
+                break
+    return out
 
 
 def make_controller(name: str, cfg: TestbedConfig, model: ModalModel):

@@ -383,6 +383,13 @@ class ControllerParams:
         never above that level in between (or, where it already is, as little as such steps
         allow); for a plant whose gain is not the model's (a tip mass, the hub's inertia,
         the beam's mass); mirrored in the deceleration hold (not in the paper).
+    adl_hold_mode2_pulse : bool
+        With the hold correction, also cancel the second-mode vibration the first half
+        leaves at the omega_2 identified in the hold (the first coast cancelled it at the
+        omega_2 of the t* estimate, off by several per cent where the gain is not the
+        model's): a dip of the hold to zero torque, before the first mode's correction steps
+        (which include its first-mode effect), mirrored in the deceleration hold (not in the
+        paper).
     adl_hold_gain_margin_ratio : float
         With the hold correction (and its estimate, ``estimator.refine_hold_delay_s``) on,
         the hold step at t3 is A3 / (1 + this), so that a plant whose gain is this much above
@@ -424,6 +431,7 @@ class ControllerParams:
     adl_mode2_shaping: bool = True
     adl_mid_coast_correction: bool = False
     adl_hold_correction: bool = False
+    adl_hold_mode2_pulse: bool = False
     adl_hold_gain_margin_ratio: float = 0.0
     plausible_omega_min_ratio: float = 0.5
     plausible_omega_max_ratio: float = 2.0
@@ -444,6 +452,7 @@ class ControllerParams:
         'adl_mode2_shaping': Rule.boolean(),
         'adl_mid_coast_correction': Rule.boolean(),
         'adl_hold_correction': Rule.boolean(),
+        'adl_hold_mode2_pulse': Rule.boolean(),
         'adl_hold_gain_margin_ratio': Rule.range(0.0, 10.0),
         'plausible_omega_min_ratio': Rule.range(0.0, 1.0, low_open=True),
         'plausible_omega_max_ratio': Rule.range(1.0, 100.0),

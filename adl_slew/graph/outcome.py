@@ -34,10 +34,11 @@ DISTURBED = 4
 
 #: Flags that are the generator's designed answers to the plant it meets (the refined
 #: estimate applied, a capped DL or A3, a plant off the model, the hold re-levelled for the
-#: gain identified or left as it was, an estimate it judged implausible or too early, a move
-#: too short to trigger): the maneuver went as designed.
+#: gain identified or left as it was, a mode-2 pulse in it, an estimate it judged implausible
+#: or too early, a move too short to trigger): the maneuver went as designed.
 DECISION_FLAGS = frozenset({'estimate_refined', 'a3_capped', 'dl_capped', 'model_mismatch',
-                            'hold_corrected', 'hold_correction_refused', 'no_trigger',
+                            'hold_corrected', 'hold_correction_refused', 'hold_mode2_pulse',
+                            'no_trigger',
                             'estimate_rejected', 'estimate_early_ignored'})
 
 
