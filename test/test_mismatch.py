@@ -294,11 +294,12 @@ def _mode_phasor_of(torque: np.ndarray, omega: float) -> float:
 def test_the_hold_mode2_pulse_cancels_the_second_mode_the_first_coast_left(changes):
     """The first-coast pulse cancels mode 2 at the omega_2 of the t* estimate, 2-3 % off on
     the model and 7-12 % low on a hub x 1.2 (its gain is 15 % below the model's); the dip in
-    the hold, designed at the omega_2 identified there, cancels what it left. Measured on
-    seeds 0-1: the command's mode-2 phasor at the plant's own omega_2 0.19-0.21 -> 0.01-0.04
-    on the model, 1.2-1.9 -> 0.7-1.1 on hub x 1.2 (there the correction steps' mode-2 splits,
-    spaced for the t* estimate, leave the rest), the residual lower in every run. The
-    command stays exactly antisymmetric, with zero net impulse, the hold within [0, T]."""
+    the hold, designed at the omega_2 identified there, cancels what it left, and the hold
+    corrections' own mode-2 splits are spaced for that omega_2 too. Measured on seeds 0-1:
+    the command's mode-2 phasor at the plant's own omega_2 0.19-0.21 -> 0.002-0.011 on the
+    model, 1.18-1.90 -> 0.38-0.88 on hub x 1.2 (0.72-1.13 with the splits left at the t*
+    estimate's spacing), the residual lower in every run. The command stays exactly
+    antisymmetric, with zero net impulse, the hold within [0, T]."""
     plant = CFG.plant.with_changes(**changes)
     omega_2 = float(modal_model(plant).flexible_omega_rad_s[1])
     off = dataclasses.replace(CFG, controller=dataclasses.replace(
@@ -312,7 +313,7 @@ def test_the_hold_mode2_pulse_cancels_the_second_mode_the_first_coast_left(chang
         assert_antisymmetric_within_the_torque_range(r)
         now, was = _mode_phasor_of(r.torque_n_m, omega_2), _mode_phasor_of(
             before.torque_n_m, omega_2)
-        assert now < (0.25 if not changes else 0.7) * was
+        assert now < (0.1 if not changes else 0.5) * was
         assert r.metrics.residual_ratio < before.metrics.residual_ratio
         assert r.metrics.max_root_moment_ratio < 1.0
 

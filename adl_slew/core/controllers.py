@@ -318,6 +318,9 @@ class AdlController:
         # The hold's mode-2 pulses (``controller.adl_hold_mode2_pulse``): their output steps
         # (sample, amplitude [N m]) in time order, mirrored in the deceleration hold.
         self.mode2_edges: list[tuple[int, float]] = []
+        # (mode-2, mode-3) half splits of the hold corrections' steps once the hold's estimate
+        # set them (``adl_hold_mode2_pulse``), else those of the other steps.
+        self.correction_split: tuple[int, int] | None = None
         self.a3_switch = None
         # Hub angle and rate of the last observed sample once t2 is committed (t4's bound).
         self.last_rigid: tuple[float, float] | None = None
@@ -372,13 +375,20 @@ class AdlController:
             return [(k - h, 0.5 * step), (k + h, 0.5 * step)]
         return [(k, step)]
 
+    def _correction_split(self) -> tuple[int, int]:
+        """Half the mode-2 and the mode-3 split of a hold correction's step [samples]."""
+        if self.correction_split is not None:
+            return self.correction_split
+        h = self.half_split_samples
+        return h, (self.half_split_3_samples if h else 0)
+
     def _correction_edges(self, k: int, step: float) -> list[tuple[int, float]]:
         """A hold correction's step centred at sample k: split at the mode-2 and the mode-3
         ZV spacings (four quarter steps; two halves or one without those splits)."""
-        h3 = self.half_split_3_samples
-        if h3 == 0 or self.half_split_samples == 0:
-            return self._step_edges(k, step)
-        return [(j + d, 0.25 * step) for j, _ in self._step_edges(k, step) for d in (-h3, h3)]
+        h, h3 = self._correction_split()
+        if h3 == 0 or h == 0:
+            return [(k - h, 0.5 * step), (k + h, 0.5 * step)] if h else [(k, step)]
+        return [(j + d, 0.25 * step) for j in (k - h, k + h) for d in (-h3, h3)]
 
     def _flag(self, flag: str) -> None:
         if flag not in self.flags:
@@ -512,8 +522,17 @@ class AdlController:
         if (not ctl.adl_hold_correction or gain is None or not gain > 0.0
                 or self._start_of('coast_mid') is not None or 'fallback_model' in self.flags):
             return
-        h = self.half_split_samples
-        reach = h + (self.half_split_3_samples if h else 0)
+        if (ctl.adl_hold_mode2_pulse and self.correction_split is None
+                and self.omega_2_second and self.half_split_samples):
+            # The corrections' mode-2 and mode-3 splits spaced for the hold's estimate (the
+            # others' were for the t* estimate's), fixed from the first correction on so that
+            # every correction step and its mirror image share them.
+            dt = self.dt_s
+            self.correction_split = (
+                int(round(0.5 * math.pi / (self.omega_2_second * dt))),
+                int(round(0.5 * math.pi / (omega * self.ratio_3_1 * dt)))
+                if self.half_split_3_samples else 0)
+        reach = sum(self._correction_split())
         # Decided the t4 lead ahead (at least the lead), as t4: not urgent to the sample, it
         # rides out a longer transport.
         earliest = self.sample + self.t4_lead + 1
@@ -540,8 +559,7 @@ class AdlController:
         done)."""
         ctl = self.cfg.controller
         dt, torque = self.dt_s, self.torque_n_m
-        h = self.half_split_samples
-        h3 = self.half_split_3_samples if h else 0
+        h, h3 = self._correction_split()
         reach = h + h3  # a correction step's edges span its centre -/+ this
         steps = [(k * dt, a / torque) for k, a in edges]
         level = math.fsum(a for _, a in edges) / torque
@@ -967,8 +985,7 @@ class AdlController:
             rate = rate + accel * ahead
         predicted = self._centre_angle(angle, rate, self.accel_rad_s2 * self.a3, coast_s)
         # t4's first half step comes after the last hold correction's steps.
-        reach = self.half_split_samples + (self.half_split_3_samples
-                                           if self.half_split_samples else 0)
+        reach = sum(self._correction_split())
         first = max([hold - 1] + [j + reach - self.t4_lead for j, _ in self.hold_steps]
                     + [j + self.half_split_samples - self.t4_lead
                        for j, _ in self.mode2_edges])

@@ -388,8 +388,9 @@ class ControllerParams:
         leaves at the omega_2 identified in the hold (the first coast cancelled it at the
         omega_2 of the t* estimate, off by several per cent where the gain is not the
         model's): a dip of the hold to zero torque, before the first mode's correction steps
-        (which include its first-mode effect), mirrored in the deceleration hold (not in the
-        paper).
+        (which include its first-mode effect), mirrored in the deceleration hold; and the
+        correction steps' own mode-2 and mode-3 splits spaced for the hold's estimate (not in
+        the paper).
     adl_hold_gain_margin_ratio : float
         With the hold correction (and its estimate, ``estimator.refine_hold_delay_s``) on,
         the hold step at t3 is A3 / (1 + this), so that a plant whose gain is this much above
