@@ -367,10 +367,11 @@ class AdlController:
             self.edges += self._step_edges(k, step, how == 'split')
         self.end_sample = max(s for s, _ in self.edges) if phase == 'done' else None
 
-    def _step_edges(self, k: int, step: float, split: bool = True) -> list[tuple[int, float]]:
+    def _step_edges(self, k: int, step: float, split: bool = True, half: int | None = None
+                    ) -> list[tuple[int, float]]:
         """A step at sample k: two half steps at k -/+ the mode-2 half split (``split``
-        and a split in use), else one."""
-        h = self.half_split_samples
+        and a split in use; ``half`` samples instead of the current one), else one."""
+        h = self.half_split_samples if half is None else half
         if split and h > 0:
             return [(k - h, 0.5 * step), (k + h, 0.5 * step)]
         return [(k, step)]
@@ -386,9 +387,10 @@ class AdlController:
         """A hold correction's step centred at sample k: split at the mode-2 and the mode-3
         ZV spacings (four quarter steps; two halves or one without those splits)."""
         h, h3 = self._correction_split()
+        halves = self._step_edges(k, step, half=h)
         if h3 == 0 or h == 0:
-            return [(k - h, 0.5 * step), (k + h, 0.5 * step)] if h else [(k, step)]
-        return [(j + d, 0.25 * step) for j in (k - h, k + h) for d in (-h3, h3)]
+            return halves
+        return [(j + d, 0.25 * step) for j, _ in halves for d in (-h3, h3)]
 
     def _flag(self, flag: str) -> None:
         if flag not in self.flags:
@@ -672,11 +674,8 @@ class AdlController:
         level = math.fsum(a for _, a in edges) / torque
         if abs(phasor) < _MODE2_PULSE_MIN or not level > 0.0:
             return []
-        # A pulse edge split from k on acts on mode 2 as a sharp one at k + shift weighted by
-        # cos(omega_2 shift) (as in _co_design).
-        shift = self.half_split_3_samples * dt
-        weight = cmath.exp(1j * omega_2 * shift) / math.cos(omega_2 * shift)
-        span = dl.cancelling_pulse(omega_2, phasor * weight, -level, earliest * dt)
+        span = dl.cancelling_pulse(omega_2, phasor * self._split_3_weight(omega_2), -level,
+                                   earliest * dt)
         if span is None:
             return []
         kb, kc = (int(round(t / dt)) for t in span)
@@ -774,6 +773,13 @@ class AdlController:
         self.edges += [(k, step * self.torque_n_m) for k, step in self.coast_steps]
         self._add(k3, 'hold', 'split')
 
+    def _split_3_weight(self, omega_2: float) -> complex:
+        """What a sharp pulse placed at k must cancel, per unit of the mode-2 phasor, for its
+        edges split from k on at the mode-3 spacing: such an edge acts on mode 2 as a sharp
+        one at k + shift weighted by cos(omega_2 shift)."""
+        shift = self.half_split_3_samples * self.dt_s
+        return cmath.exp(1j * omega_2 * shift) / math.cos(omega_2 * shift)
+
     def _split_3(self, k: int, step: float) -> list[tuple[int, float]]:
         """A step at sample k as two half steps a mode-3 ZV spacing apart (from k on)."""
         d = 2 * self.half_split_3_samples
@@ -802,10 +808,7 @@ class AdlController:
             return plain
         dt = self.dt_s
         omega_2 = omega * self.ratio_2_1
-        shift = self.half_split_3_samples * dt
-        # A pulse edge split from k on acts on mode 2 as a sharp one at k + shift weighted
-        # by cos(omega_2 shift): the sharp pulse placed at k must cancel this phasor.
-        weight = cmath.exp(1j * omega_2 * shift) / math.cos(omega_2 * shift)
+        weight = self._split_3_weight(omega_2)
         best = None
         # The pulse moves A3 by omega_1 x its impulse, a few per cent, i.e. t2 by a few
         # samples: a mode-2 quarter period either side is ample.
