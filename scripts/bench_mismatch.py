@@ -6,11 +6,15 @@ one or two of the mismatches of ``PlantParams.with_changes`` (EI x 0.6..1.4, a t
 combinations), ``--seeds`` seeds per case (default 20). Prints, per case and controller, the
 worst over seeds of max root moment / allowable, residual / allowable and maneuver time /
 bang-bang (same plant and seed; also against the plant's own bang-bang, the time-optimal
-rigid slew designed on the plant's true inertia), and the counts of the ``model_mismatch`` and
-``limit_exceeded`` flags; per controller, the runs over the allowable level that the limit
-monitor did not flag (and the worst of them); then the speed of one ADL and one bang-bang
-maneuver as a multiple of real time (median of 20, same run). Writes ``mismatch.json`` and
-``mismatch.png`` (max moment and residual vs each mismatch, worst over seeds) to ``--out``.
+rigid slew designed on the plant's true inertia), and the counts of the ``model_mismatch``,
+``limit_exceeded`` and ``limit_unverified`` flags; per controller, what the limit monitor
+made of the runs over the allowable level (flagged ``limit_exceeded``, flagged
+``limit_unverified``, unflagged and the worst of those) and of the runs within it that it
+warned ``limit_unverified`` (and the lowest of them); then the speed of one ADL and one
+bang-bang maneuver as a multiple of real time (median of 20, same run). Writes
+``mismatch.json`` (the per-case summary, the limit monitor's counts under ``silent``, the
+speed) and ``mismatch.png`` (max moment and residual vs each mismatch, worst over seeds) to
+``--out``.
 
     python scripts/bench_mismatch.py [--seeds N] [--processes 2] [--out DIR]
 """
@@ -23,6 +27,7 @@ import statistics
 import time
 from pathlib import Path
 
+from adl_slew.core.guards import LIMIT_FLAG, UNVERIFIED_FLAG
 from adl_slew.core.params import load_config
 from adl_slew.core.simulate import simulate
 from adl_slew.tools.runs import paper_variant
@@ -130,8 +135,8 @@ def main() -> None:
           f'{len(jobs) * (len(CONTROLLERS) + 1)} maneuvers in {wall:.0f} s on '
           f'{args.processes} processes (load average {os.getloadavg()[0]:.2f})')
     print(f'{"case":44s} {"run":9s} {"max/allow":>9s} {"resid/allow":>11s} {"time/BB":>7s} '
-          f'{"time/BBp":>8s} {"mismatch":>8s} {"exceeded":>8s}   (BB: the model\'s bang-bang, '
-          'BBp: the plant\'s own)')
+          f'{"time/BBp":>8s} {"mismatch":>8s} {"exceeded":>8s} {"unverif":>7s}   (BB: the '
+          'model\'s bang-bang, BBp: the plant\'s own)')
     summary = []
     for i, (family, value, changes) in enumerate(CASES):
         label = ', '.join(f'{k}={v:g}' for k, v in changes.items())
@@ -143,12 +148,13 @@ def main() -> None:
                  'time_ratio': max(r['time_ratio'] for r in sel),
                  'time_ratio_plant': max(r['time_ratio_plant'] for r in sel),
                  'model_mismatch': sum('model_mismatch' in r['flags'] for r in sel),
-                 'limit_exceeded': sum('limit_exceeded' in r['flags'] for r in sel),
+                 'limit_exceeded': sum(LIMIT_FLAG in r['flags'] for r in sel),
+                 'limit_unverified': sum(UNVERIFIED_FLAG in r['flags'] for r in sel),
                  'seeds': len(sel)}
             summary.append(s)
             print(f'{label:44s} {name:9s} {s["max_ratio"]:9.3f} {s["residual_ratio"]:11.3f} '
                   f'{s["time_ratio"]:7.3f} {s["time_ratio_plant"]:8.3f} {s["model_mismatch"]:8d} '
-                  f'{s["limit_exceeded"]:8d}')
+                  f'{s["limit_exceeded"]:8d} {s["limit_unverified"]:7d}')
     adl = [s for s in summary if s['run'] == 'adl']
     held = [s for s in adl if s['max_ratio'] <= 1.0 and s['residual_ratio'] <= 0.05]
     print(f'\nADL holds max <= 1.00 and residual <= 5 % in {len(held)} of {len(adl)} cases; '
@@ -160,22 +166,35 @@ def main() -> None:
               f'{sum(s[key] <= 1.25 for s in adl)} of {len(adl)} cases')
     for s in adl:
         if s not in held:
-            flagged = s['model_mismatch'] + s['limit_exceeded']
+            flagged = s['model_mismatch'] + s['limit_exceeded'] + s['limit_unverified']
             print(f'  not held: {s["changes"]}: max {s["max_ratio"]:.3f}, residual '
                   f'{s["residual_ratio"]:.3f}, flagged runs model_mismatch '
                   f'{s["model_mismatch"]}/{s["seeds"]}, limit_exceeded '
-                  f'{s["limit_exceeded"]}/{s["seeds"]}' + ('' if flagged else ' (UNFLAGGED)'))
-    # What the limit monitor lets through: runs over the allowable level (ground truth)
-    # without the limit_exceeded flag, per controller.
+                  f'{s["limit_exceeded"]}/{s["seeds"]}, limit_unverified '
+                  f'{s["limit_unverified"]}/{s["seeds"]}' + ('' if flagged else ' (UNFLAGGED)'))
+    # What the limit monitor makes of the runs, per controller: those over the allowable
+    # level (ground truth) flagged limit_exceeded, limit_unverified or not at all, and those
+    # within it warned limit_unverified.
     silent = {}
     for name in CONTROLLERS:
-        over = [r for r in rows if r['run'] == name and r['max_ratio'] > 1.0]
-        quiet = [r['max_ratio'] for r in over if 'limit_exceeded' not in r['flags']]
-        silent[name] = {'over': len(over), 'unflagged': len(quiet),
-                        'worst_unflagged_max_ratio': max(quiet, default=None)}
+        mine = [r for r in rows if r['run'] == name]
+        over = [r for r in mine if r['max_ratio'] > 1.0]
+        exceeded = sum(LIMIT_FLAG in r['flags'] for r in over)
+        unverified = sum(UNVERIFIED_FLAG in r['flags'] for r in over)
+        quiet = [r['max_ratio'] for r in over
+                 if LIMIT_FLAG not in r['flags'] and UNVERIFIED_FLAG not in r['flags']]
+        warned = [r['max_ratio'] for r in mine
+                  if r['max_ratio'] <= 1.0 and UNVERIFIED_FLAG in r['flags']]
+        silent[name] = {'over': len(over), 'limit_exceeded': exceeded,
+                        'limit_unverified': unverified, 'unflagged': len(quiet),
+                        'worst_unflagged_max_ratio': max(quiet, default=None),
+                        'held_unverified': len(warned),
+                        'lowest_held_unverified_max_ratio': min(warned, default=None)}
         print(f'limit monitor, {name:9s}: {len(over)} of {len(jobs)} runs over the allowable '
-              f'level, {len(over) - len(quiet)} flagged limit_exceeded; unflagged '
-              + (f'{len(quiet)}, the worst {max(quiet):.3f}x' if quiet else 'none'))
+              f'level, {exceeded} flagged limit_exceeded, {unverified} limit_unverified; '
+              'unflagged ' + (f'{len(quiet)}, the worst {max(quiet):.3f}x' if quiet else 'none')
+              + f'; within it {len(mine) - len(over)}, warned limit_unverified '
+              + (f'{len(warned)}, the lowest {min(warned):.3f}x' if warned else 'none'))
     cfg = load_config()
     speeds = {name: _speed(cfg, name) for name in ('bang_bang', 'adl')}
     for name, (median_s, sim_s) in speeds.items():

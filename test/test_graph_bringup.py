@@ -23,7 +23,7 @@ from adl_slew.graph.bringup import node_pids, ros_environment  # noqa: E402
 from adl_slew.core.params import load_config  # noqa: E402
 from adl_slew.core.simulate import simulate  # noqa: E402
 from adl_slew.recording.mcap_files import read_recording  # noqa: E402
-from adl_slew.graph.outcome import LIMIT_EXCEEDED  # noqa: E402
+from adl_slew.graph.outcome import LIMIT_EXCEEDED, outcome  # noqa: E402
 from conftest import DOMAIN_ID  # noqa: E402
 
 ENV = ros_environment(domain_id=DOMAIN_ID)
@@ -82,10 +82,10 @@ def offline_summary(name: str) -> dict:
 
 
 def expected_status(ref: dict) -> int:
-    """The exit status a lockstep run must end with: the offline run's limit decides (the
-    graph's equals it), and nothing disturbs a lockstep run on an idle graph."""
-    exceeded = ref['max_root_moment_ratio'] > 1.0 or 'limit_exceeded' in ref['flags']
-    return LIMIT_EXCEEDED if exceeded else 0
+    """The exit status a lockstep run must end with: the offline run's outcome (its limit
+    and its flags, ``limit_unverified`` included, decide; the graph's equal them), and
+    nothing else disturbs a lockstep run on an idle graph."""
+    return outcome(ref).status
 
 
 def summary_of(runs, name) -> dict:

@@ -29,7 +29,8 @@ def test_decision_flags_leave_a_run_undisturbed(flag):
 
 @pytest.mark.parametrize('flag', ['fallback_model', 'measurements_missing', 'estimate_late',
                                   'time_jump_backward', 'estimator_failed', 'timeout',
-                                  'plan_invalid', 'a_flag_added_later'])
+                                  'plan_invalid', 'limit_unverified',
+                                  'a_flag_added_later'])
 def test_every_other_flag_is_a_disturbance(flag):
     told = outcome(summary(flags=['estimate_refined', flag]))
     assert told.status == DISTURBED
@@ -52,6 +53,8 @@ def test_refused_and_late_plans_are_disturbances():
     (0.99, ('limit_exceeded',), LIMIT_EXCEEDED),   # the controller's flag alone
     (math.nan, (), OK),
     (None, ('limit_exceeded',), LIMIT_EXCEEDED),
+    (0.99, ('limit_unverified',), DISTURBED),   # within the gauge noise of the level
+    (1.01, ('limit_unverified',), LIMIT_EXCEEDED),  # and the ground truth over it
 ])
 def test_limit(ratio, flags, status):
     assert outcome(summary(ratio, flags)).status == status

@@ -184,8 +184,13 @@ def test_runs_over_the_limit_are_flagged_offline():
     from adl_slew.core.simulate import simulate
 
     cfg = load_config()
-    assert 'limit_exceeded' in simulate(cfg, 'bang_bang').status.flags
-    assert 'limit_exceeded' not in simulate(cfg, 'adl').status.flags
+    # Bang-bang (3.2 x) carries limit_exceeded only: an exceeded limit says more.
+    assert {'limit_exceeded', 'limit_unverified'} & set(
+        simulate(cfg, 'bang_bang').status.flags) == {'limit_exceeded'}
+    # The nominal ADL run (0.94 x) neither.
+    nominal = simulate(cfg, 'adl')
+    assert nominal.metrics.max_root_moment_ratio < 0.95
+    assert not {'limit_exceeded', 'limit_unverified'} & set(nominal.status.flags)
     # Hub inertia x 0.8 (gain +21 %): our ADL's worst runs go 3-4 % over the allowable
     # level, where the mean of five is no proof but the mean of 41 is.
     plant = cfg.plant.with_changes(hub_inertia_scale=0.8)
@@ -193,6 +198,100 @@ def test_runs_over_the_limit_are_flagged_offline():
     assert max(r.metrics.max_root_moment_ratio for r in runs) > 1.03
     for r in runs:
         assert r.metrics.max_root_moment_ratio <= 1.03 or 'limit_exceeded' in r.status.flags
+    # Seed 2 goes 0.9 % over, within the gauge noise: not silently (limit_unverified).
+    slight = simulate(cfg, 'adl', plant=plant, seed=2)
+    assert 1.0 < slight.metrics.max_root_moment_ratio < 1.02
+    assert {'limit_exceeded', 'limit_unverified'} & set(slight.status.flags) == {
+        'limit_unverified'}
+
+
+def _monitor(**kwargs):
+    """A limit monitor of allowable 1 with Table 1's noise and crest ratio (7.27 rad/s, 1 kHz)."""
+    from adl_slew.core.guards import LimitMonitor
+
+    return LimitMonitor(1.0, 0.0316, **dict(dict(omega_rad_s=7.27, dt_s=1e-3), **kwargs))
+
+
+def test_limit_monitor_unverified_level_of_table_1():
+    from adl_slew.core.guards import LimitMonitor, mean_crest_ratio
+    from adl_slew.core.maneuver import ManeuverSession, noise_std_n_m
+    from adl_slew.core.params import load_config
+    from adl_slew.core.plant import modal_model
+
+    cfg = load_config()
+    omega = float(modal_model(cfg.plant).flexible_omega_rad_s[0])
+    assert omega == pytest.approx(7.27, abs=0.01)
+    # The crest ratio is the mean of 41 samples of a cosine centred on its crest.
+    crest = np.mean(np.cos(omega * cfg.maneuver.dt_s * np.arange(-20, 21)))
+    monitor = ManeuverSession(cfg, 'adl').limit
+    assert monitor.crest_ratio == pytest.approx(crest, rel=1e-12)
+    allowable = cfg.controller.allowable_root_moment_n_m
+    sigma_long = noise_std_n_m(cfg) / math.sqrt(41)
+    assert monitor.unverified_threshold_n_m == pytest.approx(
+        allowable * crest - 2.0 * sigma_long, rel=1e-12)
+    assert monitor.unverified_threshold_n_m / allowable == pytest.approx(0.9864, abs=1e-4)
+    # Below the level of limit_exceeded, whose numbers are unchanged.
+    assert monitor.long_threshold_n_m / allowable == pytest.approx(1.0197, abs=1e-4)
+    # Without a mode the ratio is 1; a window of a period or more sees no crest.
+    assert LimitMonitor(1.0, 0.0316).unverified_threshold_n_m == pytest.approx(
+        1.0 - 2.0 * 0.0316 / math.sqrt(41))
+    assert mean_crest_ratio(41, 2 * math.pi / 0.041, 1e-3) == 0.0
+    assert mean_crest_ratio(1, 7.27, 1e-3) == 1.0
+    assert _monitor(long_window=0).unverified_threshold_n_m == math.inf
+
+
+def test_limit_monitor_unverified_within_the_noise_of_the_level():
+    def flags(peak):
+        out = []
+        for seed in range(200):
+            monitor = _monitor()
+            monitor.observe(_crest(peak, seed))
+            out.append((monitor.exceeded, monitor.unverified))
+        return out
+
+    # Measured with these seeds: 1.005 x is limit_unverified in 200 runs, limit_exceeded in
+    # none; a crest at the level is flagged (either) in 199 (>= 97.7 % by design).
+    assert flags(1.005) == [(False, True)] * 200
+    assert sum(exceeded or unverified for exceeded, unverified in flags(1.0)) >= 196
+    assert flags(0.94) == [(False, False)] * 200  # ADL's nominal peak: 10 sigma below
+    # A larger margin lowers the level.
+    monitor = _monitor(verify_sigmas=4.0)
+    assert monitor.unverified_threshold_n_m == pytest.approx(
+        _monitor().unverified_threshold_n_m - 2.0 * 0.0316 / math.sqrt(41))
+
+
+@pytest.mark.parametrize('kwargs, name', [
+    ({'verify_sigmas': -1.0}, 'verify_sigmas'), ({'verify_sigmas': math.nan}, 'verify_sigmas'),
+    ({'omega_rad_s': 0.0}, 'omega_rad_s'), ({'omega_rad_s': -7.27}, 'omega_rad_s'),
+    ({'dt_s': None}, 'dt_s'), ({'dt_s': 0.0}, 'dt_s'), ({'dt_s': '1e-3'}, 'dt_s')])
+def test_limit_monitor_refuses_bad_unverified_arguments(kwargs, name):
+    with pytest.raises(ValueError, match=f'^{name} = .*allowed range'):
+        _monitor(**kwargs)
+
+
+def test_limit_monitor_unverified_is_the_same_in_any_chunking():
+    # A crest within the noise of the level between two well within it.
+    x = np.concatenate([_crest(0.9, 1), _crest(1.005, 2), _crest(0.95, 3)])
+    whole = _monitor()
+    assert not whole.observe(x) and not whole.exceeded
+    assert whole.unverified and 400 + 100 < whole.unverified_at < 800 - 100  # on the crest
+    # The first window of 41 above the level ends at unverified_at, and only there.
+    sums = np.concatenate([[0.0], np.cumsum(x)])
+    mean = np.abs(sums[41:] - sums[:-41]) / 41
+    assert np.flatnonzero(mean > whole.unverified_threshold_n_m)[0] + 40 == whole.unverified_at
+    for size in (1, 7, 40, 41, 42, 400):  # 1: the controller node, sample by sample
+        pieces = _monitor()
+        for i in range(0, x.size, size):
+            pieces.observe(x[i:i + size])
+            # Noted at the very sample, in any chunking.
+            assert pieces.unverified == (i + size > whole.unverified_at), (size, i)
+        assert pieces.unverified_at == whole.unverified_at, size
+        assert pieces.long_peak_ratio == whole.long_peak_ratio, size
+    # The node's feed from the first sample on (the tail not full yet: the chunked path).
+    single = _monitor()
+    for value in x:
+        single.observe(np.array([value]))
+    assert single.unverified_at == whole.unverified_at and not single.exceeded
 
 
 def test_tracker_refuses_the_future_and_jumps_and_restarts_after_long_gaps():

@@ -4,6 +4,7 @@ runs the core generator in lockstep; the recorder writes an MCAP that rosbags an
 import dataclasses
 import json
 import time
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -206,11 +207,11 @@ def test_the_driver_executes_only_the_armed_plans_and_holds_its_hard_limits(grap
     assert plant.plans.counts['revisions'] == 1
 
 
-def _lockstep_graph(graph, controller, plant_params=None, **extra):
+def _lockstep_graph(graph, controller, plant_params=None, seed=SEED, **extra):
     """plant_sim, sensor_publisher, etfe_estimator and adl_controller in lockstep, connected;
     (controller node, ~/start client, ground-truth list of (stamp, torque))."""
     params = {'maneuver.residual_window_s': 0.05}
-    graph.add(PlantSim, mode='lockstep', seed=SEED, **params, **(plant_params or {}))
+    graph.add(PlantSim, mode='lockstep', seed=seed, **params, **(plant_params or {}))
     params['use_sim_time'] = True
     graph.add(SensorPublisher, **params)
     graph.add(EtfeEstimator, **params)
@@ -271,6 +272,24 @@ def test_adl_loop_in_one_process_equals_the_offline_simulation(graph):
     assert status.flags == offline.status.flags
     np.testing.assert_array_equal(torque, offline.torque_n_m)
     assert [e.omega_1_rad_s for e in ctl.run.applied][0] == offline.estimate.omega_1_rad_s
+
+
+def test_a_limit_within_the_gauge_noise_is_warned_unverified_as_offline(graph):
+    # Hub inertia x 0.8, seed 2: 0.9 % over the allowable level, within the gauge noise.
+    plant = CFG.plant.with_changes(hub_inertia_scale=0.8)
+    ctl, client, truth = _lockstep_graph(
+        graph, 'adl', {'plant.hub_inertia_kg_m2': plant.hub_inertia_kg_m2}, seed=2)
+    with mock.patch.object(ctl.log, 'warning', wraps=ctl.log.warning) as warning:
+        torque = _maneuver(graph, ctl, client, truth)
+    cfg = dataclasses.replace(CFG, maneuver=dataclasses.replace(CFG.maneuver,
+                                                                residual_window_s=0.05))
+    offline = simulate(cfg, 'adl', plant=plant, seed=2)
+    status = ctl.run.status()
+    assert status.flags == offline.status.flags
+    assert 'limit_unverified' in status.flags and 'limit_exceeded' not in status.flags
+    np.testing.assert_array_equal(torque, offline.torque_n_m)
+    told = [c.args[0] for c in warning.call_args_list if 'limit_unverified' in c.args[0]]
+    assert len(told) == 1 and f'at sample {ctl.run.limit.unverified_at} ' in told[0], told
 
 
 def test_three_lockstep_maneuvers_in_a_row_each_equal_the_offline_simulation(graph):

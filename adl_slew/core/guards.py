@@ -11,7 +11,8 @@
   the short ones a caller may fill, and stamp spacings that are not a whole number of the
   receiver's own sample periods reveal a sample-rate mismatch between nodes.
 - :class:`LimitMonitor` watches the measured root moment against the allowable level, so that
-  a run that exceeds it (for whatever reason) never does so silently.
+  a run that exceeds it (for whatever reason) never does so silently: flagged
+  ``limit_exceeded`` beyond the gauge noise, or ``limit_unverified`` within it.
 """
 from __future__ import annotations
 
@@ -24,25 +25,66 @@ from .params import check_range
 #: Status flag of a run whose measured root moment exceeded the allowable level
 #: (:class:`LimitMonitor`).
 LIMIT_FLAG = 'limit_exceeded'
+#: Status flag of a run whose measured root moment came within the gauge noise of the
+#: allowable level, so that the structure stayed within its limit could not be verified
+#: (:class:`LimitMonitor`).
+UNVERIFIED_FLAG = 'limit_unverified'
+
+
+def mean_crest_ratio(window: int, omega_rad_s: float, dt_s: float) -> float:
+    """The factor by which a moving mean of ``window`` samples lowers a crest of a mode.
+
+    The gain of the mean at the mode's frequency, sin(w L dt / 2) / (L sin(w dt / 2)); 0 for
+    a window of a period or more (w L dt >= 2 pi), whose mean tells nothing of a crest.
+
+    Parameters
+    ----------
+    window : int
+        Samples in the mean (L >= 1).
+    omega_rad_s : float
+        The mode's angular frequency (w) [rad/s].
+    dt_s : float
+        Sample period (dt) [s].
+
+    Returns
+    -------
+    float
+        The ratio, in [0, 1].
+    """
+    half = 0.5 * omega_rad_s * dt_s
+    if not window * half < math.pi:
+        return 0.0
+    return math.sin(window * half) / (window * math.sin(half))
 
 
 class LimitMonitor:
-    """Detects a measured root moment above the allowable level, beyond the gauge noise.
+    """Detects a measured root moment above the allowable level, beyond the gauge noise, and
+    one that came too close to it to verify that the structure stayed within its limit.
 
     Two moving means of the measured moment are compared with the allowable moment plus
     ``sigmas`` standard deviations of that mean's noise (the gauge noise over the square
     root of the window): a short one (``window`` samples) for a fast excursion, and a long
     one (``long_window``) whose noise is lower, for the slow first-mode crest an ADL run
-    meets. With Table 1's noise (3.2 % of the allowable moment a sample) and 4 sigma: a mean
-    of 5 above 1.056 x the allowable level, or a mean of 41 above 1.020 x (over a first-mode
-    crest the mean of 41 lies ~0.4 % below the peak, so crests from about 1.025 x on are
-    flagged). Below that no detector on the gauge alone can tell an exceedance from noise
-    without false alarms; see the README ("Plants that are not the model") for how many runs
-    of the mismatch matrix go over by less, unflagged.
+    meets; either one above its level sets :attr:`exceeded` (flag :data:`LIMIT_FLAG`).
+    With Table 1's noise (3.2 % of the allowable moment a sample) and 4 sigma: a mean of 5
+    above 1.056 x the allowable level, or a mean of 41 above 1.020 x (over a first-mode crest
+    the mean of 41 lies 0.37 % below the peak, so crests from about 1.024 x on are flagged).
+
+    Below that no detector on the gauge alone can tell an exceedance from noise without
+    false alarms, so a second, lower level tells that the limit could not be verified
+    (:attr:`unverified`, flag :data:`UNVERIFIED_FLAG`): the long mean above the allowable
+    level lowered by the mean's crest ratio (:func:`mean_crest_ratio` at the first flexible
+    mode, ``omega_rad_s``) less ``verify_sigmas`` standard deviations of its noise. With
+    Table 1 (omega_1 = 7.27 rad/s, 1 kHz: ratio 0.9963) and 2 sigma: a mean of 41 above
+    0.986 x. A run whose first-mode crest reaches the allowable level carries one flag or
+    the other with a probability of at least 97.7 % (the mean at the crest alone is above
+    the lower level with that probability); the nominal ADL run (0.94 x, 10 sigma below
+    the level) carries neither.
 
     The means are the same whatever the chunking of the stream (the short one a fixed-order
     sum over the window, the long one a difference of running sums accumulated sample by
-    sample), so the offline harness and the controller node flag the same runs.
+    sample), so the offline harness and the controller node flag the same runs, at the same
+    samples.
 
     Parameters
     ----------
@@ -53,29 +95,61 @@ class LimitMonitor:
     window : int
         Samples in the short moving mean.
     sigmas : float
-        Margin, in standard deviations of the mean's noise.
+        Margin of :attr:`exceeded`, in standard deviations of the mean's noise.
     long_window : int
-        Samples in the long moving mean (0: none).
+        Samples in the long moving mean (0: none, and no :attr:`unverified` either).
+    omega_rad_s : float or None
+        The first flexible mode's angular frequency [rad/s], for the crest ratio of the long
+        mean (None: ratio 1).
+    dt_s : float or None
+        Sample period [s]; needed with ``omega_rad_s``.
+    verify_sigmas : float
+        Margin of :attr:`unverified` below the lowered allowable level, in standard
+        deviations of the long mean's noise.
+
+    Attributes
+    ----------
+    exceeded_at, unverified_at : int or None
+        The first sample (counted from the first observed) whose mean was above the level
+        of :attr:`exceeded`, of :attr:`unverified`; None until then.
+    crest_ratio : float
+        The long mean's crest ratio (1 without ``omega_rad_s``).
+    unverified_threshold_n_m : float
+        The level of :attr:`unverified` [N m] (inf without a long mean).
     """
 
     def __init__(self, allowable_n_m: float, noise_std_n_m: float, window: int = 5,
-                 sigmas: float = 4.0, long_window: int = 41):
+                 sigmas: float = 4.0, long_window: int = 41, omega_rad_s: float | None = None,
+                 dt_s: float | None = None, verify_sigmas: float = 2.0):
         check_range('allowable_n_m', allowable_n_m, 0.0, None, low_open=True)
         check_range('noise_std_n_m', noise_std_n_m, 0.0)
         check_range('window', window, 1, 1000)
         check_range('long_window', long_window, 0, 100000)
+        check_range('verify_sigmas', verify_sigmas, 0.0, 100.0)
         self.window = int(window)
         self.long_window = int(long_window)
         self.allowable_n_m = float(allowable_n_m)
         self.threshold_n_m = allowable_n_m + sigmas * noise_std_n_m / math.sqrt(self.window)
-        self.long_threshold_n_m = (allowable_n_m + sigmas * noise_std_n_m
-                                   / math.sqrt(self.long_window) if self.long_window
-                                   else math.inf)
+        self.crest_ratio = 1.0
+        if omega_rad_s is not None:
+            check_range('omega_rad_s', omega_rad_s, 0.0, None, low_open=True)
+            check_range('dt_s', dt_s, 0.0, None, low_open=True)
+            if self.long_window:
+                self.crest_ratio = mean_crest_ratio(self.long_window, float(omega_rad_s),
+                                                    float(dt_s))
+        if self.long_window:
+            sigma_long = noise_std_n_m / math.sqrt(self.long_window)
+            self.long_threshold_n_m = allowable_n_m + sigmas * sigma_long
+            self.unverified_threshold_n_m = (allowable_n_m * self.crest_ratio
+                                             - verify_sigmas * sigma_long)
+        else:
+            self.long_threshold_n_m = self.unverified_threshold_n_m = math.inf
         self._tail: list = []     # the last window - 1 moments (Python floats)
         self._sums: list = [0.0]  # the last long_window running sums (Python floats)
         self.peak_ratio = 0.0
         self.long_peak_ratio = 0.0
         self.exceeded_at = None
+        self.unverified_at = None
         self._seen = 0
 
     def observe(self, moment_n_m) -> bool:
@@ -95,12 +169,10 @@ class LimitMonitor:
             mean = np.abs(total / self.window)
             peak = float(mean.max())
             self.peak_ratio = max(self.peak_ratio, peak / self.allowable_n_m)
-            # No mean above the threshold when the largest is not (nan: look at each).
-            over = (np.flatnonzero(mean > self.threshold_n_m)
-                    if not peak <= self.threshold_n_m else ())
-            if len(over):
+            over = _first_above(mean, peak, self.threshold_n_m)
+            if over is not None:
                 # Sample index (from the first observed) of the last sample of that window.
-                found.append(self._seen - tail.size + int(over[0]) + self.window - 1)
+                found.append(self._seen - tail.size + over + self.window - 1)
         if self.long_window and values.size:
             found += self._observe_long(values)
         self._seen += values.size
@@ -111,7 +183,8 @@ class LimitMonitor:
 
     def _observe_long(self, values: np.ndarray) -> list:
         """The long mean over ``values``: the sample of its first window above the threshold
-        (a list of one, or empty); keeps the running sums."""
+        (a list of one, or empty); notes the first above the unverified level and keeps the
+        running sums."""
         w = self.long_window
         held = len(self._sums)
         # add.accumulate adds in order, as _observe_one does: the same sums in any chunking.
@@ -123,12 +196,14 @@ class LimitMonitor:
         mean = np.abs((every[w:] - every[:-w]) / w)
         peak = float(mean.max())
         self.long_peak_ratio = max(self.long_peak_ratio, peak / self.allowable_n_m)
-        over = (np.flatnonzero(mean > self.long_threshold_n_m)
-                if not peak <= self.long_threshold_n_m else ())
-        if not len(over):
-            return []
         # every[j] is the sum of the first (seen - held + 1 + j) samples.
-        return [self._seen - held + int(over[0]) + w]
+        first = self._seen - held + w
+        if self.unverified_at is None:
+            low = _first_above(mean, peak, self.unverified_threshold_n_m)
+            if low is not None:
+                self.unverified_at = first + low
+        over = _first_above(mean, peak, self.long_threshold_n_m)
+        return [] if over is None else [first + over]
 
     def _observe_one(self, value: float) -> bool:
         """:meth:`observe` of one sample (the node's case), with the same float operations."""
@@ -150,6 +225,8 @@ class LimitMonitor:
                 self.long_peak_ratio = max(self.long_peak_ratio,
                                            long_mean / self.allowable_n_m)
                 over = over or long_mean > self.long_threshold_n_m
+                if self.unverified_at is None and long_mean > self.unverified_threshold_n_m:
+                    self.unverified_at = self._seen
         first = over and self.exceeded_at is None
         if first:
             self.exceeded_at = self._seen
@@ -161,6 +238,21 @@ class LimitMonitor:
     def exceeded(self) -> bool:
         """Whether the level was exceeded so far."""
         return self.exceeded_at is not None
+
+    @property
+    def unverified(self) -> bool:
+        """Whether the long mean came within its noise of the allowable level so far (that the
+        structure stayed within its limit could not be verified)."""
+        return self.unverified_at is not None
+
+
+def _first_above(mean: np.ndarray, peak: float, level: float) -> int | None:
+    """Index of the first of ``mean`` above ``level`` (``peak``: their largest), or None."""
+    # No mean above the level when the largest is not (nan: look at each).
+    if peak <= level:
+        return None
+    over = np.flatnonzero(mean > level)
+    return int(over[0]) if len(over) else None
 
 
 class SampleGuard:

@@ -16,7 +16,7 @@ generator itself, so that :func:`adl_slew.core.simulate.simulate`, the ``adl_con
     the limit monitor, the stop rule (the maneuver ends
     ``maneuver.residual_window_s`` after the command has gone to zero for good, or after
     :data:`MAX_MANEUVER_S`, flag ``timeout``) and the flags of the run
-    (``estimator_failed``, ``limit_exceeded``, ``timeout``).
+    (``estimator_failed``, ``limit_exceeded`` or ``limit_unverified``, ``timeout``).
 
 Both consume measurements in chunks of any size with the same result (a chunk stops at the
 first sample that changes a decision), so a sample-by-sample node and the chunked simulation
@@ -34,7 +34,7 @@ import numpy as np
 from . import dl
 from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, check_estimator, estimate
-from .guards import LIMIT_FLAG, LimitMonitor
+from .guards import LIMIT_FLAG, UNVERIFIED_FLAG, LimitMonitor
 from .params import TestbedConfig, estimation_window_ends, estimation_window_latencies_s
 from .plan import Planner, TorquePlan
 from .plant import modal_model
@@ -243,7 +243,11 @@ class ManeuverSession:
         #: {window end n: the sample its estimate is applied before} (known from t* on).
         self._due: dict[int, int] = {}
         self.applied: list[FrequencyEstimate] = []
-        self.limit = LimitMonitor(ctl.allowable_root_moment_n_m, noise_std_n_m(cfg))
+        # The long mean's crest ratio at the model's first flexible mode.
+        self.limit = LimitMonitor(
+            ctl.allowable_root_moment_n_m, noise_std_n_m(cfg),
+            omega_rad_s=float(modal_model(cfg.plant).flexible_omega_rad_s[0]),
+            dt_s=cfg.maneuver.dt_s)
 
     @property
     def done(self) -> bool:
@@ -324,11 +328,18 @@ class ManeuverSession:
         return used
 
     def status(self, extra_flags: tuple = ()) -> ControllerStatus:
-        """The generator's status with the run's own flags (and ``extra_flags``) added."""
+        """The generator's status with the run's own flags (and ``extra_flags``) added.
+
+        The limit monitor's flag is ``limit_exceeded`` when the limit was exceeded, else
+        ``limit_unverified`` when it could not be verified (never both: an exceeded limit
+        says more).
+        """
         status = self.ctrl.status()
+        limit = (LIMIT_FLAG if self.limit.exceeded
+                 else UNVERIFIED_FLAG if self.limit.unverified else None)
         extra = (('timeout',) if self.timed_out else ()) + (
             ('estimator_failed',) if self.failed else ()) + (
-            (LIMIT_FLAG,) if self.limit.exceeded else ()) + tuple(extra_flags)
+            (limit,) if limit else ()) + tuple(extra_flags)
         return dataclasses.replace(status, flags=tuple(status.flags) + extra)
 
 

@@ -71,7 +71,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from adl_slew import contract
 from adl_slew.core.controllers import CONTROLLERS, ControllerStatus
-from adl_slew.core.guards import LIMIT_FLAG, SampleGuard, StreamTracker, interpolate
+from adl_slew.core.guards import (LIMIT_FLAG, UNVERIFIED_FLAG, SampleGuard, StreamTracker,
+                                  interpolate)
 from adl_slew.core.maneuver import MAX_AHEAD_SAMPLES, PlanningSession, check_adl_feasible
 from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
@@ -456,7 +457,7 @@ class AdlControllerNode(TestbedNode):
                 if n in run.arrived:
                     run.applied_windows.add(n)
                     run.apply(run.arrived[n])
-            exceeded = run.limit.exceeded
+            exceeded, unverified = run.limit.exceeded, run.limit.unverified
             # Real time: the next sample the driver executes, by this node's clock (the
             # driver stamps its samples on the same clock).
             clock = None if self.lockstep else math.floor(
@@ -477,12 +478,21 @@ class AdlControllerNode(TestbedNode):
                     f'{run.limit.long_window} samples up to {run.limit.peak_ratio:.3f} and '
                     f'{run.limit.long_peak_ratio:.3f} x {run.limit.allowable_n_m:g} N m): '
                     f'flag {LIMIT_FLAG}')
+            elif run.limit.unverified and not unverified and not run.limit.exceeded:
+                self.log.warning(
+                    f'measured root moment within the gauge noise of the allowable level at '
+                    f'sample {run.limit.unverified_at} (moving mean of {run.limit.long_window} '
+                    f'samples up to {run.limit.long_peak_ratio:.3f} x '
+                    f'{run.limit.allowable_n_m:g} N m, above '
+                    f'{run.limit.unverified_threshold_n_m / run.limit.allowable_n_m:.3f} x): '
+                    f'that the structure stayed within its limit cannot be verified: flag '
+                    f'{UNVERIFIED_FLAG}')
             self._publish_final_until()
             if run.done:
                 self._finish()
                 return
             if (revision is not None or run.k_observed % STATUS_CHECK_SAMPLES == 0
-                    or run.limit.exceeded != exceeded):
+                    or run.limit.exceeded != exceeded or run.limit.unverified != unverified):
                 self._publish_status()
 
     def _publish_plan(self, plan) -> None:
@@ -551,7 +561,7 @@ class AdlControllerNode(TestbedNode):
                None if run is None else (run.start_ns, run.arming_id, run.k_stop,
                                          len(run.applied),
                                          tuple(run.inputs().values()), run.timed_out,
-                                         run.failed, run.limit.exceeded,
+                                         run.failed, run.limit.exceeded, run.limit.unverified,
                                          tuple(run.plan_counts().values())),
                None if core is None else tuple(getattr(core, name) for name in _STATUS_KEYS))
         if key == self._last_status:
