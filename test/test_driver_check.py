@@ -77,6 +77,24 @@ class IgnoresStop(PlantSim):
         return response
 
 
+class ClockAfterFirstArm(PlantSim):
+    """A real-time driver whose clock starts only after its first arming: that first reply
+    has no stamp for the next sample (``next_sample_stamp_ns`` null), as a driver armed
+    before its first tick."""
+
+    armed_once = False
+
+    def _tick(self):
+        if self.armed_once:
+            super()._tick()
+
+    def _on_arm(self, request, response):
+        response = super()._on_arm(request, response)
+        self.first_reply = self.first_reply if self.armed_once else response.message
+        self.armed_once = True
+        return response
+
+
 DEFECTS = [(OffGrid, 'sample_clock'), (ArmsTwice, 'arm_refused_while_armed'),
            (TakesForeignPlans, 'foreign_plan_refused'), (NoTorqueLimit, 'bad_plan_refused'),
            (OneSampleLate, 'plan_executed'), (KeepsTheArming, 'plan_after_end_refused'),
@@ -115,6 +133,20 @@ def test_plant_sim_passes_every_check(context, mode):
     failed = {name: r.detail for name, r in results.items() if not r.passed}
     assert not failed
     print({name: r.detail for name, r in results.items()})
+
+
+def test_a_driver_armed_before_its_clock_runs_is_armed_again_once_it_does(context):
+    drivers = []
+
+    class Recorded(ClockAfterFirstArm):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            drivers.append(self)
+
+    results = _check(context, Recorded, 'realtime')
+    assert '"next_sample_stamp_ns": null' in drivers[0].first_reply
+    failed = {name: r.detail for name, r in results.items() if not r.passed}
+    assert list(results) == list(CHECKS) and not failed
 
 
 @pytest.mark.parametrize('cls, check', DEFECTS, ids=[c for _, c in DEFECTS])

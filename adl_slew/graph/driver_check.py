@@ -206,8 +206,20 @@ class DriverChecker:
                 pass
 
     def _fresh(self) -> dict:
-        """Arm the driver for one check; the arm reply."""
+        """Arm the driver for one check; the arm reply.
+
+        A real-time driver armed before its clock runs (before its first sample) has no
+        stamp for the next sample yet (``next_sample_stamp_ns`` null): it is stopped, its
+        first sample awaited and armed again; a stamp still missing fails the check.
+        """
         armed = self._arm()
+        if armed['next_sample_stamp_ns'] is None and not self.lockstep:
+            self._call(self.stop_client)
+            self._until(lambda: self.raw, "the driver's first sample")
+            armed = self._arm()
+        if armed['next_sample_stamp_ns'] is None:
+            raise _Failed('driver/arm reply gives no next_sample_stamp_ns (null) '
+                          + ('in lockstep' if self.lockstep else 'after its first sample'))
         self._armed = armed
         self.origin_ns = int(armed['next_sample_stamp_ns']) - round(
             int(armed['next_sample']) * contract.NS_PER_S / self.rate_hz)
