@@ -49,6 +49,7 @@
       plausible_omega_max_ratio: 2.0
       fallback_margin_ratio: 1.0
       limit_margin_ratio: 0.07         # design the hold for 93 % of the allowable moment
+      residual_tolerance_ratio: 0.05  # residual_exceeded above 5 % of the allowable moment
       estimate_latency_s: 0.015       # the estimate is applied 15 ms after its window
       last_estimate_latency_s: 0.1    # the last refinement's, used from t4 on: 100 ms
       plan_lead_s: 0.015              # decisions take effect 15 ms after their data

@@ -7,14 +7,17 @@ combinations), ``--seeds`` seeds per case (default 20). Prints, per case and con
 worst over seeds of max root moment / allowable, residual / allowable and maneuver time /
 bang-bang (same plant and seed; also against the plant's own bang-bang, the time-optimal
 rigid slew designed on the plant's true inertia), and the counts of the ``model_mismatch``,
-``limit_exceeded`` and ``limit_unverified`` flags; per controller, what the limit monitor
-made of the runs over the allowable level (flagged ``limit_exceeded``, flagged
-``limit_unverified``, unflagged and the worst of those) and of the runs within it that it
-warned ``limit_unverified`` (and the lowest of them); then the speed of one ADL and one
+``limit_exceeded``, ``limit_unverified`` and ``residual_exceeded`` flags; per controller,
+what the limit monitor made of the runs over the allowable level (flagged
+``limit_exceeded``, flagged ``limit_unverified``, unflagged and the worst of those) and of
+the runs within it that it warned ``limit_unverified`` (and the lowest of them), and the
+same for the residual check (runs whose true residual is over
+``controller.residual_tolerance_ratio``, flagged ``residual_exceeded`` or not, and those
+within it flagged); then the speed of one ADL and one
 bang-bang maneuver as a multiple of real time (median of 20, same run). Writes
 ``mismatch.json`` (the per-case summary, the limit monitor's counts under ``silent``, the
-speed) and ``mismatch.png`` (max moment and residual vs each mismatch, worst over seeds) to
-``--out``.
+residual check's under ``residual``, the speed) and ``mismatch.png`` (max moment and
+residual vs each mismatch, worst over seeds) to ``--out``.
 
     python scripts/bench_mismatch.py [--seeds N] [--processes 2] [--out DIR]
 """
@@ -27,7 +30,7 @@ import statistics
 import time
 from pathlib import Path
 
-from adl_slew.core.guards import LIMIT_FLAG, UNVERIFIED_FLAG
+from adl_slew.core.guards import LIMIT_FLAG, RESIDUAL_FLAG, UNVERIFIED_FLAG
 from adl_slew.core.params import load_config
 from adl_slew.core.simulate import simulate
 from adl_slew.tools.runs import paper_variant
@@ -135,7 +138,8 @@ def main() -> None:
           f'{len(jobs) * (len(CONTROLLERS) + 1)} maneuvers in {wall:.0f} s on '
           f'{args.processes} processes (load average {os.getloadavg()[0]:.2f})')
     print(f'{"case":44s} {"run":9s} {"max/allow":>9s} {"resid/allow":>11s} {"time/BB":>7s} '
-          f'{"time/BBp":>8s} {"mismatch":>8s} {"exceeded":>8s} {"unverif":>7s}   (BB: the '
+          f'{"time/BBp":>8s} {"mismatch":>8s} {"exceeded":>8s} {"unverif":>7s} '
+          f'{"residual":>8s}   (BB: the '
           'model\'s bang-bang, BBp: the plant\'s own)')
     summary = []
     for i, (family, value, changes) in enumerate(CASES):
@@ -150,11 +154,13 @@ def main() -> None:
                  'model_mismatch': sum('model_mismatch' in r['flags'] for r in sel),
                  'limit_exceeded': sum(LIMIT_FLAG in r['flags'] for r in sel),
                  'limit_unverified': sum(UNVERIFIED_FLAG in r['flags'] for r in sel),
+                 'residual_exceeded': sum(RESIDUAL_FLAG in r['flags'] for r in sel),
                  'seeds': len(sel)}
             summary.append(s)
             print(f'{label:44s} {name:9s} {s["max_ratio"]:9.3f} {s["residual_ratio"]:11.3f} '
                   f'{s["time_ratio"]:7.3f} {s["time_ratio_plant"]:8.3f} {s["model_mismatch"]:8d} '
-                  f'{s["limit_exceeded"]:8d} {s["limit_unverified"]:7d}')
+                  f'{s["limit_exceeded"]:8d} {s["limit_unverified"]:7d} '
+                  f'{s["residual_exceeded"]:8d}')
     adl = [s for s in summary if s['run'] == 'adl']
     held = [s for s in adl if s['max_ratio'] <= 1.0 and s['residual_ratio'] <= 0.05]
     print(f'\nADL holds max <= 1.00 and residual <= 5 % in {len(held)} of {len(adl)} cases; '
@@ -166,12 +172,14 @@ def main() -> None:
               f'{sum(s[key] <= 1.25 for s in adl)} of {len(adl)} cases')
     for s in adl:
         if s not in held:
-            flagged = s['model_mismatch'] + s['limit_exceeded'] + s['limit_unverified']
+            flagged = (s['model_mismatch'] + s['limit_exceeded'] + s['limit_unverified']
+                       + s['residual_exceeded'])
             print(f'  not held: {s["changes"]}: max {s["max_ratio"]:.3f}, residual '
                   f'{s["residual_ratio"]:.3f}, flagged runs model_mismatch '
                   f'{s["model_mismatch"]}/{s["seeds"]}, limit_exceeded '
                   f'{s["limit_exceeded"]}/{s["seeds"]}, limit_unverified '
-                  f'{s["limit_unverified"]}/{s["seeds"]}' + ('' if flagged else ' (UNFLAGGED)'))
+                  f'{s["limit_unverified"]}/{s["seeds"]}, residual_exceeded '
+                  f'{s["residual_exceeded"]}/{s["seeds"]}' + ('' if flagged else ' (UNFLAGGED)'))
     # What the limit monitor makes of the runs, per controller: those over the allowable
     # level (ground truth) flagged limit_exceeded, limit_unverified or not at all, and those
     # within it warned limit_unverified.
@@ -195,6 +203,26 @@ def main() -> None:
               'unflagged ' + (f'{len(quiet)}, the worst {max(quiet):.3f}x' if quiet else 'none')
               + f'; within it {len(mine) - len(over)}, warned limit_unverified '
               + (f'{len(warned)}, the lowest {min(warned):.3f}x' if warned else 'none'))
+    # The residual check, per controller: runs whose true residual is over the tolerance,
+    # flagged residual_exceeded or not; runs within it flagged.
+    tolerance = load_config().controller.residual_tolerance_ratio
+    residual = {}
+    for name in CONTROLLERS:
+        mine = [r for r in rows if r['run'] == name]
+        over = [r['residual_ratio'] for r in mine if r['residual_ratio'] > tolerance]
+        missed = [r['residual_ratio'] for r in mine
+                  if r['residual_ratio'] > tolerance and RESIDUAL_FLAG not in r['flags']]
+        false = [r['residual_ratio'] for r in mine
+                 if r['residual_ratio'] <= tolerance and RESIDUAL_FLAG in r['flags']]
+        residual[name] = {'over': len(over), 'unflagged': len(missed),
+                          'worst_unflagged_residual_ratio': max(missed, default=None),
+                          'within_flagged': len(false),
+                          'lowest_within_flagged_residual_ratio': min(false, default=None)}
+        print(f'residual check, {name:9s}: {len(over)} runs over {tolerance:g}, '
+              f'{len(over) - len(missed)} flagged residual_exceeded, unflagged '
+              + (f'{len(missed)}, the worst {max(missed):.3f}' if missed else 'none')
+              + f'; within it {len(mine) - len(over)}, flagged '
+              + (f'{len(false)}, the lowest {min(false):.3f}' if false else 'none'))
     cfg = load_config()
     speeds = {name: _speed(cfg, name) for name in ('bang_bang', 'adl')}
     for name, (median_s, sim_s) in speeds.items():
@@ -204,7 +232,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     speed = {name: {'median_wall_s': m, 'simulated_s': d} for name, (m, d) in speeds.items()}
     (out / 'mismatch.json').write_text(json.dumps(
-        {'summary': summary, 'silent': silent, 'speed': speed}, indent=1))
+        {'summary': summary, 'silent': silent, 'residual': residual, 'speed': speed},
+        indent=1))
     _plot(out / 'mismatch.png', summary)
     print(f'wrote {out / "mismatch.json"} and {out / "mismatch.png"}')
 

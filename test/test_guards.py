@@ -1,5 +1,6 @@
 """Fault injection, input guards, the limit monitor and the output path check: the ROS-free
 pieces (adl_slew.core.injection, adl_slew.core.guards, adl_slew.recording.outputs)."""
+import dataclasses
 import math
 import shutil
 from unittest import mock
@@ -292,6 +293,110 @@ def test_limit_monitor_unverified_is_the_same_in_any_chunking():
     for value in x:
         single.observe(np.array([value]))
     assert single.unverified_at == whole.unverified_at and not single.exceeded
+
+
+# ----------------------------------------------------------------------------- residual
+def _residual_signal(seed, amplitudes=(0.03, 0.01, 0.005), scales=(0.9, 1.1, 1.05), n=2000):
+    """Three modes at ``scales`` x Table 1's (7.27, 42.75, 119.6 rad/s), allowable 1, with
+    Table 1's gauge noise (3.16 % a sample) and a static offset."""
+    t = np.arange(n) * 1e-3
+    rng = np.random.default_rng(seed)
+    x = 0.002 + rng.normal(0.0, 0.0316, n)
+    for a, s, w, phase in zip(amplitudes, scales, (7.27, 42.75, 119.6), (0.3, 1.2, 2.0)):
+        x += a * np.cos(s * w * t + phase)
+    return x
+
+
+def _residual_monitor(tolerance=0.05, window=3000):
+    from adl_slew.core.guards import ResidualMonitor
+
+    return ResidualMonitor(1.0, tolerance, (7.27, 42.75, 119.6), 1e-3, window)
+
+
+def test_residual_monitor_reads_each_mode_at_its_own_frequency():
+    from adl_slew.core.guards import RESIDUAL_FIT_S
+
+    x = _residual_signal(4)
+    check = _residual_monitor()
+    check.observe(x)
+    assert check.samples == int(RESIDUAL_FIT_S * 1e3) and check.complete
+    a1, a2, a3 = check.amplitudes_n_m
+    # Off the model's frequencies by 5-10 %, noise 0.1 % an amplitude: within 0.3 %.
+    assert abs(a1 - 0.03) < 0.003 and abs(a2 - 0.01) < 0.003 and abs(a3 - 0.005) < 0.003
+    assert abs(check.residual_ratio - 0.045) < 0.005
+    assert not check.exceeded
+    tight = _residual_monitor(tolerance=0.04)
+    tight.observe(x)
+    assert tight.exceeded
+    # Noise alone: the three bands read under 1 % together.
+    quiet = _residual_monitor()
+    quiet.observe(_residual_signal(5, amplitudes=(0.0, 0.0, 0.0)))
+    assert quiet.residual_ratio < 0.01
+
+
+def test_residual_monitor_is_the_same_in_any_chunking_and_waits_for_its_stretch():
+    # Longer than the stretch: the samples past it are left out, in every chunking.
+    x = _residual_signal(6, amplitudes=(0.06, 0.0, 0.0), n=2600)
+    x[2000:] += 1.0
+    whole = _residual_monitor()
+    whole.observe(x[:1999])
+    assert not whole.complete and whole.residual_ratio is None and not whole.exceeded
+    whole.observe(x[1999:])
+    pieces = _residual_monitor()
+    for k in range(0, x.size, 37):
+        pieces.observe(x[k:k + 37])
+    assert pieces.amplitudes_n_m == whole.amplitudes_n_m and whole.exceeded
+    assert abs(whole.residual_ratio - 0.06) < 0.01
+    # A residual window shorter than the stretch: judged over all of it.
+    short = _residual_monitor(window=500)
+    short.observe(x)
+    assert short.samples == 500 and short.complete and short.exceeded
+
+
+def test_residual_monitor_fails_closed_on_a_non_finite_sample():
+    x = _residual_signal(7, amplitudes=(0.0, 0.0, 0.0))
+    x[10] = math.nan
+    check = _residual_monitor()
+    check.observe(x)
+    assert check.exceeded
+
+
+@pytest.mark.parametrize('kwargs, name', [
+    (dict(tolerance_ratio=0.0), 'tolerance_ratio'),
+    (dict(tolerance_ratio=11.0), 'tolerance_ratio'),
+    (dict(dt_s=0.0), 'dt_s'), (dict(window=-1), 'window'),
+    (dict(omega_rad_s=(7.27, -1.0)), 'omega_rad_s'), (dict(allowable_n_m=0.0), 'allowable_n_m')])
+def test_residual_monitor_refuses_bad_arguments(kwargs, name):
+    from adl_slew.core.guards import ResidualMonitor
+
+    args = dict(allowable_n_m=1.0, tolerance_ratio=0.05, omega_rad_s=(7.27,), dt_s=1e-3,
+                window=3000)
+    with pytest.raises(ValueError, match=name):
+        ResidualMonitor(**dict(args, **kwargs))
+
+
+def test_residual_over_the_tolerance_is_flagged_offline():
+    from adl_slew.core.params import load_config
+    from adl_slew.core.simulate import simulate
+
+    cfg = load_config()
+    assert cfg.controller.residual_tolerance_ratio == 0.05
+    nominal = simulate(cfg, 'adl')
+    assert nominal.metrics.residual_ratio < 0.03
+    assert 'residual_exceeded' not in nominal.status.flags
+    # 2 % damping: our ADL's residual is ~9 % (README, "Plants that are not the model"),
+    # the same flags sample by sample as in chunks.
+    damped = cfg.plant.with_changes(damping_ratio=0.02)
+    chunked = simulate(cfg, 'adl', plant=damped)
+    assert chunked.metrics.residual_ratio > 0.08
+    assert 'residual_exceeded' in chunked.status.flags
+    assert simulate(cfg, 'adl', plant=damped, max_chunk_samples=1).status.flags == (
+        chunked.status.flags)
+    # ZV on the model leaves 5.8 %; with a tolerance of 7 % it passes.
+    assert 'residual_exceeded' in simulate(cfg, 'zv').status.flags
+    loose = dataclasses.replace(cfg, controller=dataclasses.replace(
+        cfg.controller, residual_tolerance_ratio=0.07))
+    assert 'residual_exceeded' not in simulate(loose, 'zv').status.flags
 
 
 def test_tracker_refuses_the_future_and_jumps_and_restarts_after_long_gaps():

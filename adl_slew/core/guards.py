@@ -255,6 +255,110 @@ def _first_above(mean: np.ndarray, peak: float, level: float) -> int | None:
     return int(over[0]) if len(over) else None
 
 
+#: Status flag of a run whose measured residual vibration is above the tolerance
+#: (:class:`ResidualMonitor`).
+RESIDUAL_FLAG = 'residual_exceeded'
+#: Longest stretch of the residual window the residual is estimated over [s]: long enough
+#: to tell the first mode's frequency (about two of its periods), short enough that a
+#: damping of 2 % lowers its mean amplitude by only ~7 %.
+RESIDUAL_FIT_S = 2.0
+#: Band searched for each mode, as multiples of the model's frequency [-].
+RESIDUAL_BAND = (0.6, 1.6)
+
+
+class ResidualMonitor:
+    """Estimates the residual vibration after the command from the measured root moment.
+
+    Over the first :data:`RESIDUAL_FIT_S` of the residual window (or all of it, if
+    shorter), the amplitude of the first and of the second mode is read off a zero-padded
+    spectrum of the measured moment less its mean: the largest sinusoid amplitude in
+    :data:`RESIDUAL_BAND` x the model's frequency of each mode (so a plant that is not the
+    model is still read at its own frequencies). Their sum estimates the residual's peak
+    (``ManeuverMetrics.residual_root_moment_n_m`` of the true moment); it exceeds the
+    tolerance, :attr:`exceeded` (flag :data:`RESIDUAL_FLAG`). With Table 1's noise (3.2 %
+    of the allowable moment a sample) the noise alone reads about 0.2 % a mode; a damped
+    plant's estimate is its mean amplitude over the stretch (2 % damping: ~7 % under the
+    peak). The estimate only depends on the samples, not on how they were chunked.
+
+    Parameters
+    ----------
+    allowable_n_m : float
+        Allowable root moment [N m].
+    tolerance_ratio : float
+        Largest residual accepted, as a fraction of the allowable moment [-].
+    omega_rad_s : sequence of float
+        The model's first and second flexible angular frequencies [rad/s] (one is enough).
+    dt_s : float
+        Sample period [s].
+    window : int
+        Samples of the residual window (the stretch is at most :data:`RESIDUAL_FIT_S` of
+        them).
+    """
+
+    def __init__(self, allowable_n_m: float, tolerance_ratio: float, omega_rad_s,
+                 dt_s: float, window: int):
+        check_range('allowable_n_m', allowable_n_m, 0.0, None, low_open=True)
+        check_range('tolerance_ratio', tolerance_ratio, 0.0, 10.0, low_open=True)
+        check_range('dt_s', dt_s, 0.0, None, low_open=True)
+        check_range('window', window, 0, None)
+        self.allowable_n_m = float(allowable_n_m)
+        self.tolerance_ratio = float(tolerance_ratio)
+        self.omega_rad_s = tuple(float(w) for w in omega_rad_s)[:3]
+        for w in self.omega_rad_s:
+            check_range('omega_rad_s', w, 0.0, None, low_open=True)
+        self.dt_s = float(dt_s)
+        self.samples = min(int(window), int(round(RESIDUAL_FIT_S / self.dt_s)))
+        self._values: list[np.ndarray] = []
+        self._seen = 0
+        self._amplitudes: tuple | None = None
+
+    def observe(self, moment_n_m) -> None:
+        """Add measured moments of the residual window (those past the stretch are ignored)."""
+        values = np.asarray(moment_n_m, dtype=float)[:max(0, self.samples - self._seen)]
+        if values.size:
+            self._values.append(values)
+            self._seen += values.size
+
+    @property
+    def complete(self) -> bool:
+        """Whether the stretch is complete (the estimate is made then, once)."""
+        return self.samples > 1 and self._seen >= self.samples
+
+    @property
+    def amplitudes_n_m(self) -> tuple:
+        """The estimated amplitude of each mode [N m] (empty until :attr:`complete`)."""
+        if not self.complete:
+            return ()
+        if self._amplitudes is None:
+            self._amplitudes = self._estimate()
+        return self._amplitudes
+
+    @property
+    def residual_ratio(self) -> float | None:
+        """The estimated residual over the allowable moment (None until :attr:`complete`)."""
+        amplitudes = self.amplitudes_n_m
+        return sum(amplitudes) / self.allowable_n_m if amplitudes else None
+
+    @property
+    def exceeded(self) -> bool:
+        """Whether the estimated residual is above the tolerance."""
+        ratio = self.residual_ratio
+        return ratio is not None and not ratio <= self.tolerance_ratio
+
+    def _estimate(self) -> tuple:
+        x = np.concatenate(self._values)
+        n = x.size
+        x = x - x.mean()
+        n_fft = 1 << int(math.ceil(math.log2(8 * n)))
+        amplitude = 2.0 / n * np.abs(np.fft.rfft(x, n_fft))
+        omega = 2.0 * math.pi * np.arange(amplitude.size) / (n_fft * self.dt_s)
+        out = []
+        for w in self.omega_rad_s:
+            band = (omega >= RESIDUAL_BAND[0] * w) & (omega <= RESIDUAL_BAND[1] * w)
+            out.append(float(amplitude[band].max()) if band.any() else 0.0)
+        return tuple(out)
+
+
 class SampleGuard:
     """Rejects non-finite values and spikes of a stream, holding the last accepted value.
 

@@ -34,7 +34,7 @@ import numpy as np
 from . import dl
 from .controllers import ControllerStatus, TStarDetector, make_controller
 from .estimators import EstimationWindow, FrequencyEstimate, check_estimator, estimate
-from .guards import LIMIT_FLAG, UNVERIFIED_FLAG, LimitMonitor
+from .guards import LIMIT_FLAG, RESIDUAL_FLAG, UNVERIFIED_FLAG, LimitMonitor, ResidualMonitor
 from .params import TestbedConfig, estimation_window_ends, estimation_window_latencies_s
 from .plan import Planner, TorquePlan
 from .plant import modal_model
@@ -244,10 +244,14 @@ class ManeuverSession:
         self._due: dict[int, int] = {}
         self.applied: list[FrequencyEstimate] = []
         # The long mean's crest ratio at the model's first flexible mode.
+        omegas = modal_model(cfg.plant).flexible_omega_rad_s
         self.limit = LimitMonitor(
             ctl.allowable_root_moment_n_m, noise_std_n_m(cfg),
-            omega_rad_s=float(modal_model(cfg.plant).flexible_omega_rad_s[0]),
-            dt_s=cfg.maneuver.dt_s)
+            omega_rad_s=float(omegas[0]), dt_s=cfg.maneuver.dt_s)
+        #: The residual vibration measured over the residual window (flag ``residual_exceeded``).
+        self.residual_check = ResidualMonitor(
+            ctl.allowable_root_moment_n_m, ctl.residual_tolerance_ratio, omegas[:3],
+            cfg.maneuver.dt_s, self.residual)
 
     @property
     def done(self) -> bool:
@@ -319,6 +323,9 @@ class ManeuverSession:
                 self.windows = [n for n in self.schedule.due]
                 self._due = {n: n + latency for n, latency in zip(self.windows, self.latencies)}
         self.limit.observe(moment[:used])
+        if self.k_stop is not None:
+            # The residual window: every sample after the command ended for good.
+            self.residual_check.observe(moment[:used])
         self.k_observed += used
         if self.k_stop is None and self.ctrl.finished:
             self.k_stop = self.k_observed + self.residual
@@ -332,14 +339,17 @@ class ManeuverSession:
 
         The limit monitor's flag is ``limit_exceeded`` when the limit was exceeded, else
         ``limit_unverified`` when it could not be verified (never both: an exceeded limit
-        says more).
+        says more). ``residual_exceeded`` once the residual measured over the residual
+        window (:class:`~adl_slew.core.guards.ResidualMonitor`, its first 2 s) is above
+        ``controller.residual_tolerance_ratio``.
         """
         status = self.ctrl.status()
         limit = (LIMIT_FLAG if self.limit.exceeded
                  else UNVERIFIED_FLAG if self.limit.unverified else None)
         extra = (('timeout',) if self.timed_out else ()) + (
             ('estimator_failed',) if self.failed else ()) + (
-            (limit,) if limit else ()) + tuple(extra_flags)
+            (limit,) if limit else ()) + (
+            (RESIDUAL_FLAG,) if self.residual_check.exceeded else ()) + tuple(extra_flags)
         return dataclasses.replace(status, flags=tuple(status.flags) + extra)
 
 

@@ -403,6 +403,11 @@ class ControllerParams:
     limit_margin_ratio : float
         With ``adl_dl_rule: estimator`` the hold level is designed for
         (1 - limit_margin_ratio) x the allowable moment, a margin for estimation error [-].
+    residual_tolerance_ratio : float
+        Largest residual vibration accepted after the command, as a fraction of the
+        allowable moment: a run whose residual estimated from the measured moment is above
+        it is flagged ``residual_exceeded`` (``core.guards.ResidualMonitor``); nothing is
+        commanded from it [-].
     estimate_latency_s : float
         Modelled delay from the end of an estimation window to its estimate reaching the
         controller (the estimator's compute time and the transport): the estimate is applied
@@ -438,6 +443,7 @@ class ControllerParams:
     plausible_omega_max_ratio: float = 2.0
     fallback_margin_ratio: float = 1.0
     limit_margin_ratio: float = 0.0
+    residual_tolerance_ratio: float = 0.05
     estimate_latency_s: float = 0.0
     last_estimate_latency_s: float = 0.0
     plan_lead_s: float = 0.0
@@ -459,6 +465,7 @@ class ControllerParams:
         'plausible_omega_max_ratio': Rule.range(1.0, 100.0),
         'fallback_margin_ratio': Rule.range(1.0, 10.0),
         'limit_margin_ratio': Rule.range(0.0, 0.5),
+        'residual_tolerance_ratio': Rule.range(0.0, 10.0, low_open=True),
         'estimate_latency_s': Rule.range(0.0, 1.0),
         'last_estimate_latency_s': Rule.range(0.0, 1.0),
         'plan_lead_s': Rule.range(0.0, 1.0),

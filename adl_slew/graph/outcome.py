@@ -13,7 +13,9 @@ status    meaning
 4         the maneuver was disturbed (within its limit): a controller status flag
           that is not one of :data:`DECISION_FLAGS`, or the driver refused a plan or
           applied one late (``driver/plan_events``), or ``limit_unverified``: the
-          measured moment came within the gauge noise of the allowable level
+          measured moment came within the gauge noise of the allowable level, or
+          ``residual_exceeded``: the residual vibration measured after the command is
+          above ``controller.residual_tolerance_ratio``
 130       interrupted (SIGINT or SIGTERM); every node stopped
 ========  ==========================================================================
 
@@ -21,7 +23,8 @@ Exceeding the limit wins over a disturbance: it is what a lab must see first. Th
 disturbance rule fails closed: the flags that are decisions of the command generator on a
 plant that is not its model (:data:`DECISION_FLAGS`) leave a run undisturbed; every other
 flag (a fault of the inputs, of the estimator, of the timing or of the plans, a limit
-that could not be verified, including flags added later) marks it disturbed.
+that could not be verified, a residual above its tolerance, including flags added later)
+marks it disturbed.
 """
 from __future__ import annotations
 

@@ -71,8 +71,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from adl_slew import contract
 from adl_slew.core.controllers import CONTROLLERS, ControllerStatus
-from adl_slew.core.guards import (LIMIT_FLAG, UNVERIFIED_FLAG, SampleGuard, StreamTracker,
-                                  interpolate)
+from adl_slew.core.guards import (LIMIT_FLAG, RESIDUAL_FLAG, UNVERIFIED_FLAG, SampleGuard,
+                                  StreamTracker, interpolate)
 from adl_slew.core.maneuver import MAX_AHEAD_SAMPLES, PlanningSession, check_adl_feasible
 from adl_slew.core.plant import modal_model
 from adl_slew.core.sensors import Measurement
@@ -528,6 +528,13 @@ class AdlControllerNode(TestbedNode):
     def _finish(self) -> None:
         self.state = 'done'
         self._publish_status()
+        check = self.run.residual_check
+        if check.exceeded:
+            self.log.warning(
+                f'residual vibration {check.residual_ratio:.3f} x {check.allowable_n_m:g} N m '
+                f'(measured over the first {check.samples} samples of the residual window), '
+                f'above controller.residual_tolerance_ratio = {check.tolerance_ratio:g}: '
+                f'flag {RESIDUAL_FLAG}')
         self.log.info(f'maneuver done: {self.run.k_stop} samples, flags '
                       f'{list(self.run.status().flags)}')
 
