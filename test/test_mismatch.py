@@ -331,3 +331,35 @@ def test_without_an_estimate_in_the_hold_the_first_hold_is_not_lowered():
     k = int(round((a.status.t_star_s + 0.45) / CFG.maneuver.dt_s))
     np.testing.assert_array_equal(a.torque_n_m[:k], b.torque_n_m[:k])
     assert np.any(on.torque_n_m[:k] != b.torque_n_m[:k])
+
+
+def test_the_fallback_cancels_the_first_coasts_mode_2_in_the_hold():
+    """With no estimate at all (the estimator dead), the fallback's first coast has no
+    mode-2 pulse (at its deadline t2 can only come later, which raises A3 above its
+    target): the command left a mode-2 phasor of 1.55 and 7.95 % of residual on the model
+    (seeds 0-2). The hold's dip at the model's omega_2 cancels it: the same in any
+    chunking, exactly antisymmetric, the residual within 5 % (not flagged)."""
+    from unittest import mock
+
+    from adl_slew.core.maneuver import ManeuverSession
+
+    apply = ManeuverSession.apply
+    omega_2 = float(MODEL.flexible_omega_rad_s[1])
+    off = dataclasses.replace(CFG, controller=dataclasses.replace(
+        CFG.controller, adl_hold_mode2_pulse=False))
+    with mock.patch.object(ManeuverSession, 'apply', lambda self, e: apply(self, None)):
+        runs = [simulate(CFG, 'adl', seed=1, max_chunk_samples=n) for n in (400, 37, 1)]
+        before = simulate(off, 'adl', seed=1)
+    r = runs[0]
+    for other in runs[1:]:
+        np.testing.assert_array_equal(other.torque_n_m, r.torque_n_m)
+        assert other.status.flags == r.status.flags
+    assert {'fallback_model', 'estimator_failed', 'fallback_hold',
+            'hold_mode2_pulse'} <= set(r.status.flags)
+    assert 'fallback_hold' not in before.status.flags
+    assert_antisymmetric_within_the_torque_range(r)
+    assert _mode_phasor_of(before.torque_n_m, omega_2) > 1.0
+    assert _mode_phasor_of(r.torque_n_m, omega_2) < 0.1
+    assert before.metrics.residual_ratio > 0.07 and 'residual_exceeded' in before.status.flags
+    assert r.metrics.residual_ratio < 0.05 and 'residual_exceeded' not in r.status.flags
+    assert r.metrics.max_root_moment_ratio < 1.0

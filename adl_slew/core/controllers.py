@@ -276,7 +276,10 @@ class AdlController:
       steps that the deceleration hold mirrors (:meth:`_correct_hold`);
     - ``adl_hold_mode2_pulse``: with it, a dip of the hold to zero torque cancels the
       second-mode vibration the first half left at the omega_2 identified in the hold
-      (:meth:`_mode2_pulse`), mirrored as well.
+      (:meth:`_mode2_pulse`), mirrored as well; after the fallback, whose first coast has
+      no mode-2 pulse, the same dip at the model's omega_2 (or a late estimate's) as soon
+      as it can fall in the hold, with the model's gain (:meth:`_fallback_hold`, flag
+      ``fallback_hold``).
     """
 
     name = 'adl'
@@ -445,6 +448,7 @@ class AdlController:
                 and self.sample >= self.k2_deadline - self.lead):
             self._flag('fallback_model')
             self._commit_fallback()
+        self._fallback_hold()
 
     def _refine(self, omega: float, gain: float | None = None,
                 omega_2: float | None = None) -> None:
@@ -498,7 +502,34 @@ class AdlController:
                 and self.cfg.estimator.refine_hold_delay_s > 0.0
                 and 'fallback_model' not in self.flags)
 
-    def _correct_hold(self, omega: float, gain: float | None) -> None:
+    def _fallback_hold(self) -> None:
+        """After the fallback, the hold's mode-2 pulse at the model's omega_2 (no estimate
+        tells a better one), once, as soon as it can fall in the hold: the first coast's
+        pulse did not fit at the fallback's deadline (t2 could only come later there, which
+        raises A3 above its target), so t1's and t2's mode-2 vibration is still there."""
+        due = self._fallback_hold_due()
+        if due is None or self.sample < due:
+            return
+        self._flag('fallback_hold')
+        if self.omega_2_second is None:
+            self.omega_2_second = self.omega_second * self.ratio_2_1
+        self._correct_hold(self.omega_second,
+                           float(np.sum(self.model.static_moment_gain_n_m_per_n_m)),
+                           fallback=True)
+
+    def _fallback_hold_due(self) -> int | None:
+        """The sample from which :meth:`_fallback_hold` is due (its pulse's first sample,
+        the t4 lead later, in the hold), or None when it is not (or no longer) pending."""
+        ctl = self.cfg.controller
+        k3 = self._start_of('hold')
+        if ('fallback_model' not in self.flags or 'fallback_hold' in self.flags or k3 is None
+                or self.mode2_edges or self.hold_steps or self.half_split_samples == 0
+                or not (ctl.adl_hold_correction and ctl.adl_hold_mode2_pulse)
+                or self._start_of('coast_mid') is not None):
+            return None
+        return k3 + self.half_split_samples - self.t4_lead
+
+    def _correct_hold(self, omega: float, gain: float | None, fallback: bool = False) -> None:
         """Bring the hold, already fixed, to the level for the identified gain (see
         ``controller.adl_hold_correction``), and cancel the second mode the first half left
         (``controller.adl_hold_mode2_pulse``, :meth:`_mode2_pulse`).
@@ -522,7 +553,8 @@ class AdlController:
         """
         ctl = self.cfg.controller
         if (not ctl.adl_hold_correction or gain is None or not gain > 0.0
-                or self._start_of('coast_mid') is not None or 'fallback_model' in self.flags):
+                or self._start_of('coast_mid') is not None
+                or ('fallback_model' in self.flags and not fallback)):
             return
         if (ctl.adl_hold_mode2_pulse and self.correction_split is None
                 and self.omega_2_second and self.half_split_samples):
@@ -894,6 +926,9 @@ class AdlController:
         later = [start for start, _ in self.edges if start > k]
         if self.omega is None and self.k2_deadline is not None:
             later.append(max(k + 1, self.k2_deadline - self.lead))
+        due = self._fallback_hold_due()
+        if due is not None:
+            later.append(max(k + 1, due))
         return min(later) if later else None
 
     def _output(self, k: int) -> float:
