@@ -295,6 +295,9 @@ class AdlController:
             float(model.flexible_omega_rad_s[r] / self.omega_model)
             if model.flexible_omega_rad_s.size > r else math.inf for r in (1, 2))
         self.accel_rad_s2 = self.torque_n_m / model.rigid_inertia_kg_m2
+        # The model's static root moment per unit torque (what a design without an
+        # estimate assumes).
+        self.model_gain_n_m_per_n_m = float(np.sum(model.static_moment_gain_n_m_per_n_m))
         flex = slice(1, None)
         # Hub angle per unit constant torque due to the quasi-static beam deflection.
         self.hub_offset_rad_per_n_m = float(np.sum(
@@ -414,7 +417,7 @@ class AdlController:
         model's gain without an estimate) or from t* by eq (11)."""
         ctl = self.cfg.controller
         gain = (estimate.static_gain_n_m_per_n_m if estimate is not None
-                else float(np.sum(self.model.static_moment_gain_n_m_per_n_m)))
+                else self.model_gain_n_m_per_n_m)
         if ctl.adl_dl_rule == 'estimator' and gain is not None and gain > 0.0:
             # The hold moment is A3 T g; A3 = 2 DL.
             target = (1.0 - ctl.limit_margin_ratio) * ctl.allowable_root_moment_n_m
@@ -513,21 +516,20 @@ class AdlController:
         self._flag('fallback_hold')
         if self.omega_2_second is None:
             self.omega_2_second = self.omega_second * self.ratio_2_1
-        self._correct_hold(self.omega_second,
-                           float(np.sum(self.model.static_moment_gain_n_m_per_n_m)),
-                           fallback=True)
+        self._correct_hold(self.omega_second, self.model_gain_n_m_per_n_m, fallback=True)
 
     def _fallback_hold_due(self) -> int | None:
         """The sample from which :meth:`_fallback_hold` is due (its pulse's first sample,
         the t4 lead later, in the hold), or None when it is not (or no longer) pending."""
         ctl = self.cfg.controller
-        k3 = self._start_of('hold')
-        if ('fallback_model' not in self.flags or 'fallback_hold' in self.flags or k3 is None
+        # Asked before every command: the flags first, the schedule only after the fallback.
+        if ('fallback_model' not in self.flags or 'fallback_hold' in self.flags
                 or self.mode2_edges or self.hold_steps or self.half_split_samples == 0
                 or not (ctl.adl_hold_correction and ctl.adl_hold_mode2_pulse)
                 or self._start_of('coast_mid') is not None):
             return None
-        return k3 + self.half_split_samples - self.t4_lead
+        k3 = self._start_of('hold')
+        return None if k3 is None else k3 + self.half_split_samples - self.t4_lead
 
     def _correct_hold(self, omega: float, gain: float | None, fallback: bool = False) -> None:
         """Bring the hold, already fixed, to the level for the identified gain (see

@@ -270,9 +270,9 @@ class ResidualMonitor:
     """Estimates the residual vibration after the command from the measured root moment.
 
     Over the first :data:`RESIDUAL_FIT_S` of the residual window (or all of it, if
-    shorter), the amplitude of the first and of the second mode is read off a zero-padded
+    shorter), the amplitude of each of the first three modes is read off a zero-padded
     spectrum of the measured moment less its mean: the largest sinusoid amplitude in
-    :data:`RESIDUAL_BAND` x the model's frequency of each mode (so a plant that is not the
+    :data:`RESIDUAL_BAND` x the model's frequency of that mode (so a plant that is not the
     model is still read at its own frequencies). Their sum estimates the residual's peak
     (``ManeuverMetrics.residual_root_moment_n_m`` of the true moment); it exceeds the
     tolerance, :attr:`exceeded` (flag :data:`RESIDUAL_FLAG`). With Table 1's noise (3.2 %
@@ -287,7 +287,8 @@ class ResidualMonitor:
     tolerance_ratio : float
         Largest residual accepted, as a fraction of the allowable moment [-].
     omega_rad_s : sequence of float
-        The model's first and second flexible angular frequencies [rad/s] (one is enough).
+        The model's flexible angular frequencies [rad/s], ascending (the first three are
+        read; one is enough).
     dt_s : float
         Sample period [s].
     window : int

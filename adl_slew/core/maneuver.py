@@ -224,7 +224,8 @@ class ManeuverSession:
         self.name = controller
         self.is_adl = controller == 'adl'
         rate = cfg.maneuver.sample_rate_hz
-        self.ctrl = make_controller(controller, cfg, modal_model(cfg.plant))
+        model = modal_model(cfg.plant)
+        self.ctrl = make_controller(controller, cfg, model)
         if self.is_adl:
             check_estimator(cfg.estimator.name)
         ctl = cfg.controller
@@ -244,7 +245,7 @@ class ManeuverSession:
         self._due: dict[int, int] = {}
         self.applied: list[FrequencyEstimate] = []
         # The long mean's crest ratio at the model's first flexible mode.
-        omegas = modal_model(cfg.plant).flexible_omega_rad_s
+        omegas = model.flexible_omega_rad_s
         self.limit = LimitMonitor(
             ctl.allowable_root_moment_n_m, noise_std_n_m(cfg),
             omega_rad_s=float(omegas[0]), dt_s=cfg.maneuver.dt_s)
