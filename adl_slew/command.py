@@ -1,4 +1,5 @@
-"""What every command line of the package shares: the exit status of bad input."""
+"""What every command line of the package shares: the exit status of bad input, and the
+``--plant-*`` options of the simulated plant."""
 from __future__ import annotations
 
 import argparse
@@ -28,3 +29,30 @@ def run_command(prog: str, func, *args) -> int:
         print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
         return 2
     return 0 if status is None else status
+
+
+#: ``--plant-<name>`` options of every command that simulates a plant (``simulate``,
+#: ``table2``, ``bringup``; the launch file's ``plant_<name>``): keyword of
+#: ``PlantParams.with_changes`` -> (default, help). They change the simulated plant only,
+#: never the model the controller and estimator use.
+PLANT_OPTIONS = {
+    'ei_scale': (1.0, 'scale the simulated plant EI (not the model) [-]'),
+    'tip_mass_kg': (None, 'tip mass of the simulated plant (not the model) [kg]'),
+    'tip_inertia_kg_m2': (None, 'rotary inertia of the tip payload of the simulated plant '
+                                'about its centre [kg m^2]'),
+    'hub_inertia_scale': (1.0, 'scale the simulated plant hub inertia [-]'),
+    'beam_mass_scale': (1.0, 'scale the simulated plant beam mass per length [-]'),
+    'damping_ratio': (None, 'modal damping ratio of the simulated plant [-]'),
+}
+
+
+def add_plant_options(parser: argparse.ArgumentParser) -> None:
+    """Add the :data:`PLANT_OPTIONS` to ``parser`` as ``--plant-<name>`` (floats)."""
+    for name, (default, text) in PLANT_OPTIONS.items():
+        parser.add_argument('--plant-' + name.replace('_', '-'), type=float, default=default,
+                            help=text)
+
+
+def plant_changes(args) -> dict:
+    """The ``PlantParams.with_changes`` keywords of parsed :func:`add_plant_options`."""
+    return {name: getattr(args, 'plant_' + name) for name in PLANT_OPTIONS}

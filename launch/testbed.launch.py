@@ -5,9 +5,11 @@
 
 Arguments (``ros2 launch adl_slew testbed.launch.py --show-args``): ``controller``,
 ``estimator``, ``mode`` (empty: lockstep with plant_sim, realtime without; lockstep:
-simulation time from plant_sim's clock), ``seed``, ``plant_ei_scale`` and ``plant_tip_mass_kg``
-(the simulated plant only), ``record`` (a new MCAP file; empty: no recorder), ``config``
-(default: the installed ``config/table1.yaml``), ``use_plant_sim`` and ``namespace``. They are
+simulation time from plant_sim's clock), ``seed``, ``plant_ei_scale``, ``plant_tip_mass_kg``,
+``plant_tip_inertia_kg_m2``, ``plant_hub_inertia_scale``, ``plant_beam_mass_scale`` and
+``plant_damping_ratio`` (the simulated plant only, as ``adl-slew bringup --plant-*``),
+``record`` (a new MCAP file; empty: no recorder), ``config`` (default: the installed
+``config/table1.yaml``), ``use_plant_sim`` and ``namespace``. They are
 checked by ``adl_slew.graph.launch_args.check_launch_arguments`` before any node starts: a bad
 one ends the launch at once with one line naming it. The per-node parameters are computed by
 ``adl_slew.graph.bringup.node_overrides``, the function the bringup uses, so both start the same
@@ -68,8 +70,7 @@ def _setup(context, *args, **kwargs):
         # One line, before any node starts; launch exits non-zero.
         raise RuntimeError(f'testbed.launch.py: {exc}') from None
     cfg = load_config(checked.config)
-    plant = cfg.plant.with_changes(ei_scale=checked.plant_ei_scale,
-                                   tip_mass_kg=checked.plant_tip_mass_kg)
+    plant = cfg.plant.with_changes(**checked.plant_changes())
     run = argparse.Namespace(controller=checked.controller, estimator=checked.estimator,
                              mode=checked.mode, seed=checked.seed)
     simulated = checked.use_plant_sim

@@ -246,6 +246,36 @@ def test_bad_input_is_refused_before_any_node_starts():
     assert node_processes() == []
 
 
+def test_a_mismatched_plant_through_the_graph_equals_its_offline_run(tmp_path):
+    """The ``--plant-*`` options reach plant_sim only: a hub 10 % lighter with 1 % damping
+    and a 1 g tip mass, in lockstep, makes the same decisions as ``simulate`` on that plant
+    (``model_mismatch`` raised, the other nodes keep the model), and the recording says
+    which plant it was."""
+    from adl_slew.recording.bag import info
+
+    changes = {'hub_inertia_scale': 0.9, 'damping_ratio': 0.01, 'tip_mass_kg': 0.001}
+    plant = CFG.plant.with_changes(**changes)
+    path = tmp_path / 'adl.mcap'
+    done = subprocess.run(bringup_cmd('--controller', 'adl', '--seed', str(SEED), '--json',
+                                      '--record', str(path), '--plant-hub-inertia-scale',
+                                      '0.9', '--plant-damping-ratio', '0.01',
+                                      '--plant-tip-mass-kg', '0.001'),
+                          env=ENV, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    ref = simulate(CFG, 'adl', plant=plant, seed=SEED).summary()
+    assert done.returncode == expected_status(ref), done.stderr
+    graph = json.loads(done.stdout)
+    assert 'model_mismatch' in ref['flags']
+    for key in ('switch_times_s', 'flags', 't_star_s', 'maneuver_time_s', 'a3_ratio',
+                'omega_1_true_rad_s', 'plant_hub_inertia_kg_m2', 'plant_damping_ratio',
+                'plant_tip_mass_kg'):
+        assert same(graph[key], ref[key]), (key, graph[key], ref[key])
+    assert graph['max_root_moment_n_m'] == pytest.approx(ref['max_root_moment_n_m'], rel=0.01)
+    run = info(path)['run']
+    assert run['plant'] == 'tip mass 0.001 kg, hub inertia x0.900, damping 0.01'
+    assert run['plant_changes']['hub_inertia_scale'] == pytest.approx(0.9, rel=1e-14)
+    assert node_processes() == []
+
+
 def test_realtime_mode_runs_a_maneuver_at_the_wall_clock_rate(tmp_path):
     # At 250 Hz: at 1 kHz the five Python processes need most of this machine's two cores,
     # and a real-time test must not depend on what else runs on it.

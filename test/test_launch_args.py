@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from adl_slew.core.params import load_config
 from adl_slew.graph.launch_args import (ARGUMENTS, check_launch_arguments, check_namespace,
                                         clock_remappings, clock_topic)
 
@@ -25,6 +26,18 @@ def test_defaults_give_a_lockstep_rig_without_recorder():
             args.plant_tip_mass_kg, args.record, args.use_plant_sim, args.namespace) == (
         'adl', None, 'lockstep', 0, 1.0, None, '', True, '')
     assert clock_remappings(args) == []
+
+
+def test_the_plant_mismatches_of_the_bringup_are_launch_arguments():
+    """Every ``--plant-*`` option of ``adl-slew bringup`` is a launch argument too, empty
+    for unchanged, and only the ones given reach ``PlantParams.with_changes``."""
+    assert check_launch_arguments({}).plant_changes() == {'ei_scale': 1.0}
+    args = check_launch_arguments({'plant_hub_inertia_scale': '0.9', 'plant_damping_ratio':
+                                   '0.01', 'plant_tip_inertia_kg_m2': ' 2e-6 ',
+                                   'plant_beam_mass_scale': '', 'plant_tip_mass_kg': '0.002'})
+    assert args.plant_changes() == {'ei_scale': 1.0, 'tip_mass_kg': 0.002,
+                                    'tip_inertia_kg_m2': 2e-6, 'hub_inertia_scale': 0.9,
+                                    'damping_ratio': 0.01}
 
 
 def test_without_the_plant_simulator_the_mode_is_realtime():
@@ -46,6 +59,13 @@ def test_without_the_plant_simulator_the_mode_is_realtime():
     ('plant_ei_scale', '0', 'plant_ei_scale = 0.0 is not allowed; allowed range (0, inf)'),
     ('plant_ei_scale', 'nan', 'plant_ei_scale = nan is not allowed'),
     ('plant_tip_mass_kg', '-1', 'plant_tip_mass_kg = -1.0 is not allowed'),
+    ('plant_hub_inertia_scale', '0', 'plant_hub_inertia_scale = 0.0 is out of range; '
+     'allowed range (0.0, 100.0]'),
+    ('plant_beam_mass_scale', 'x', "plant_beam_mass_scale = 'x' is not allowed; give a "
+     'number'),
+    ('plant_damping_ratio', '0.7', 'plant.damping_ratio = 0.7 is out of range; allowed range '
+     '[0.0, 0.5]'),
+    ('plant_tip_inertia_kg_m2', '-1e-6', 'plant.tip_inertia_kg_m2 = -1e-06 is out of range'),
     ('use_plant_sim', 'yes', "use_plant_sim = 'yes' is not allowed; allowed: true or false"),
     ('namespace', '/rig a', "namespace = '/rig a' is not allowed"),
     ('namespace', '/1rig', "namespace = '/1rig' is not allowed"),
@@ -203,6 +223,20 @@ def test_launch_nodes_namespace_clock_and_exit_handlers(launch_file, tmp_path):
     shutdown = reaction[-1].kwargs['event']
     assert type(shutdown).__name__ == 'Shutdown'
     assert shutdown.kwargs['reason'] == 'sensor_publisher exited with code 2'
+
+
+def test_launch_gives_plant_sim_the_mismatched_plant_and_the_others_the_model(launch_file):
+    _, setup, made = launch_file
+    setup(plant_hub_inertia_scale='0.9', plant_damping_ratio='0.01')
+    model = load_config().plant
+    plant = model.with_changes(hub_inertia_scale=0.9, damping_ratio=0.01)
+    own = {n.kwargs['name']: n.kwargs['parameters'][-1] for n in made}
+    assert own['plant_sim']['plant'] == {
+        'flexural_rigidity_n_m2': plant.flexural_rigidity_n_m2, 'tip_mass_kg': 0.0,
+        'tip_inertia_kg_m2': 0.0, 'hub_inertia_kg_m2': plant.hub_inertia_kg_m2,
+        'mass_per_length_kg_m': plant.mass_per_length_kg_m, 'damping_ratio': 0.01}
+    assert plant.hub_inertia_kg_m2 != model.hub_inertia_kg_m2
+    assert all('plant' not in values for name, values in own.items() if name != 'plant_sim')
 
 
 def test_launch_without_plant_sim_runs_in_real_time(launch_file):

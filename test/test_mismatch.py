@@ -48,6 +48,26 @@ def test_with_changes_changes_only_its_field(changes, field, value):
     assert dataclasses.replace(changed, **{field: getattr(TABLE1, field)}) == TABLE1
 
 
+@pytest.mark.parametrize('changes, words', [
+    ({}, 'as the model'),
+    ({'ei_scale': 1.2}, 'EI x1.200'),
+    ({'tip_mass_kg': 0.005, 'tip_inertia_kg_m2': 2e-6, 'damping_ratio': 0.005},
+     'tip mass 0.005 kg, tip inertia 2e-06 kg m^2, damping 0.005'),
+    ({'hub_inertia_scale': 0.9, 'beam_mass_scale': 1.1}, 'hub inertia x0.900, beam mass x1.100'),
+])
+def test_changes_from_the_model_undo_with_changes(changes, words):
+    """What a recording tells of its plant: the keywords that made it from the model."""
+    plant = TABLE1.with_changes(**changes)
+    back = plant.changes_from(TABLE1)
+    for name, value in changes.items():
+        assert back[name] == pytest.approx(value, rel=1e-14)
+    again = TABLE1.with_changes(**back)
+    for field in dataclasses.fields(PlantParams):
+        assert getattr(again, field.name) == pytest.approx(getattr(plant, field.name),
+                                                           rel=1e-14)
+    assert plant.describe_changes(TABLE1) == words
+
+
 @pytest.mark.parametrize('changes, name', [
     ({'hub_inertia_scale': 0.0}, 'plant_hub_inertia_scale'),
     ({'beam_mass_scale': -1.0}, 'plant_beam_mass_scale'),
@@ -280,6 +300,48 @@ def test_the_hold_correction_holds_the_limit_where_the_gain_is_not_the_models(ch
         before = simulate(off, 'adl', plant=plant, seed=seed)
         assert 'hold_corrected' not in before.status.flags
         assert before.metrics.max_root_moment_ratio > 1.02
+
+
+def test_the_deceleration_mirrors_the_acceleration_up_to_the_residual_vibration():
+    """Why the deceleration hold's crest can exceed the acceleration hold's (README, "Plants
+    that are not the model"): an undamped mode is time-reversible, so under a command
+    antisymmetric about its centre (u(T - t) = -u(t), T its end) x(t) + x(T - t) solves the
+    free equation, from the state the command leaves at T: the deceleration is the
+    acceleration's mirror image plus the residual vibration run backwards, and its crest can
+    exceed the acceleration's by at most the residual's amplitude. Checked on hub x 0.9,
+    seed 10 (accel crest 1.002x, decel 1.015x, the residual's moment amplitude 0.023x): the
+    command exactly antisymmetric on the sample grid, the identity per mode to rounding, the
+    plant replayed segment by segment equal to the simulated moment."""
+    plant = CFG.plant.with_changes(hub_inertia_scale=0.9)
+    dt = CFG.maneuver.dt_s
+    r = simulate(CFG, 'adl', plant=plant, seed=10)
+    u = r.torque_n_m
+    end = int(np.flatnonzero(u)[-1]) + 1
+    np.testing.assert_array_equal(u[:end][::-1], -u[:end])
+    sim = Plant(plant, dt)
+    states = [sim.state.copy()]
+    bounds = [0, *(np.flatnonzero(np.diff(u[:end])) + 1), end]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        segment = sim.trajectory(u[a], b - a)
+        states.extend(np.moveaxis(segment[:, 1:], 1, 0))
+        sim.state = segment[:, -1].copy()
+    x = np.array(states)[:, :, 1:]  # (sample 0..end, displacement/velocity, flexible mode)
+    model = modal_model(plant)
+    omega = model.omega_rad_s[1:]
+    t = np.arange(end + 1)[:, None] * dt
+    x_end, v_end = x[end, 0], x[end, 1]
+    free = x_end * np.cos(omega * t) - v_end / omega * np.sin(omega * t)
+    scale = np.max(np.abs(x[:, 0]), axis=0)
+    assert np.all(np.abs(x[:, 0] + x[::-1, 0] - free) <= 1e-9 * scale)
+    gain = model.moment_gain[1:]
+    moment = x[:, 0] @ gain
+    np.testing.assert_allclose(moment[:end], r.root_moment_n_m[:end], rtol=0, atol=1e-15)
+    allow = CFG.controller.allowable_root_moment_n_m
+    half = end // 2
+    accel, decel = (float(np.max(np.abs(part))) / allow
+                    for part in (moment[:half + 1], moment[half:]))
+    residual = float(np.sum(np.abs(gain) * np.hypot(x_end, v_end / omega))) / allow
+    assert accel < 1.005 < 1.01 < decel <= accel + residual < accel + 0.03
 
 
 def _mode_phasor_of(torque: np.ndarray, omega: float) -> float:

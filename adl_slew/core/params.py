@@ -251,6 +251,31 @@ class PlantParams:
                 changes[name] = value
         return dataclasses.replace(self, **changes)
 
+    def changes_from(self, model: 'PlantParams') -> dict:
+        """How this plant differs from ``model``, as :meth:`with_changes` keywords (the scales
+        as ratios, the rest as values): what a recording tells of its simulated plant."""
+        return {'ei_scale': self.flexural_rigidity_n_m2 / model.flexural_rigidity_n_m2,
+                'tip_mass_kg': self.tip_mass_kg, 'tip_inertia_kg_m2': self.tip_inertia_kg_m2,
+                'hub_inertia_scale': self.hub_inertia_kg_m2 / model.hub_inertia_kg_m2,
+                'beam_mass_scale': self.mass_per_length_kg_m / model.mass_per_length_kg_m,
+                'damping_ratio': self.damping_ratio}
+
+    def describe_changes(self, model: 'PlantParams') -> str:
+        """The mismatches of this plant against ``model`` in words (``as the model`` if none);
+        the other fields (length, hub radius, modes, torque) are not compared."""
+        c = self.changes_from(model)
+        words = [f'EI x{c["ei_scale"]:.3f}' if c['ei_scale'] != 1.0 else '',
+                 f'tip mass {c["tip_mass_kg"]:g} kg' if c['tip_mass_kg'] != model.tip_mass_kg
+                 else '',
+                 f'tip inertia {c["tip_inertia_kg_m2"]:g} kg m^2'
+                 if c['tip_inertia_kg_m2'] != model.tip_inertia_kg_m2 else '',
+                 f'hub inertia x{c["hub_inertia_scale"]:.3f}'
+                 if c['hub_inertia_scale'] != 1.0 else '',
+                 f'beam mass x{c["beam_mass_scale"]:.3f}' if c['beam_mass_scale'] != 1.0 else '',
+                 f'damping {c["damping_ratio"]:g}' if c['damping_ratio'] != model.damping_ratio
+                 else '']
+        return ', '.join(w for w in words if w) or 'as the model'
+
 
 @dataclass(frozen=True)
 class SensorParams:

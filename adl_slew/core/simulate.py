@@ -62,6 +62,10 @@ class SimulationResult:
             'flags': list(self.status.flags),
             'plant_ei_n_m2': self.plant.flexural_rigidity_n_m2,
             'plant_tip_mass_kg': self.plant.tip_mass_kg,
+            'plant_tip_inertia_kg_m2': self.plant.tip_inertia_kg_m2,
+            'plant_hub_inertia_kg_m2': self.plant.hub_inertia_kg_m2,
+            'plant_mass_per_length_kg_m': self.plant.mass_per_length_kg_m,
+            'plant_damping_ratio': self.plant.damping_ratio,
         })
         return out
 

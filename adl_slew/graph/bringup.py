@@ -335,10 +335,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument('--params-file', action='append', default=[], metavar='FILE',
                         help='extra ROS 2 parameter file for the nodes, applied last '
                         '(repeatable)')
-    parser.add_argument('--plant-ei-scale', type=float, default=1.0,
-                        help='scale the simulated plant EI (not the model) [-]')
-    parser.add_argument('--plant-tip-mass-kg', type=float, default=None,
-                        help='tip mass of the simulated plant (not the model) [kg]')
+    command.add_plant_options(parser)
     parser.add_argument('--seed', type=int, default=0, help='sensor noise seed')
     parser.add_argument('--namespace', default='', help='ROS namespace of the testbed')
     parser.add_argument('--min-free-mb', type=float, default=RECORD_MIN_FREE_MB,
@@ -365,6 +362,12 @@ def build_parser() -> argparse.ArgumentParser:
         prog='adl-slew bringup', description=__doc__.splitlines()[0]))
 
 
+#: The ``plant`` parameters of plant_sim that ``PlantParams.with_changes`` (the ``--plant-*``
+#: options) can change: plant_sim simulates them, every other node keeps the model's.
+SIMULATED_PLANT = ('flexural_rigidity_n_m2', 'tip_mass_kg', 'tip_inertia_kg_m2',
+                   'hub_inertia_kg_m2', 'mass_per_length_kg_m', 'damping_ratio')
+
+
 def node_overrides(args, plant, record: Path, run_info: str = '') -> dict:
     """Per-node parameters of this run, as a ROS 2 parameter file's document.
 
@@ -381,8 +384,7 @@ def node_overrides(args, plant, record: Path, run_info: str = '') -> dict:
         return {'estimator': {'name': args.estimator}} if args.estimator else {}
     nodes = {
         'plant_sim': {'use_sim_time': False, 'mode': args.mode, 'seed': args.seed,
-                      'plant': {'flexural_rigidity_n_m2': plant.flexural_rigidity_n_m2,
-                                'tip_mass_kg': plant.tip_mass_kg}},
+                      'plant': {name: getattr(plant, name) for name in SIMULATED_PLANT}},
         'sensor_publisher': {},
         'etfe_estimator': estimator(),
         'adl_controller': dict(estimator(), controller_name=args.controller, mode=args.mode),
@@ -648,8 +650,7 @@ def run_bringup(args, out=sys.stdout, hooks: BringupHooks | None = None, err=Non
     hooks = hooks or BringupHooks()
     cfg = load_config(args.config, *args.params_file)
     config_path = Path(args.config) if args.config else default_config_path()
-    plant = cfg.plant.with_changes(ei_scale=args.plant_ei_scale,
-                                   tip_mass_kg=args.plant_tip_mass_kg)
+    plant = cfg.plant.with_changes(**command.plant_changes(args))
     check_listen_s(args.listen_s)
     if not args.min_free_mb >= 0.0:
         raise ValueError(f'--min-free-mb = {args.min_free_mb!r} is not allowed; allowed range '

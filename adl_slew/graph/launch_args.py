@@ -16,6 +16,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from adl_slew.command import PLANT_OPTIONS
 from adl_slew.core.controllers import CONTROLLERS
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.params import check_estimator_used, load_config
@@ -30,6 +31,9 @@ ARGUMENTS = {
     'seed': ('0', 'gauge noise seed, an integer >= 0'),
     'plant_ei_scale': ('1.0', 'EI of the simulated plant / EI of the model (> 0)'),
     'plant_tip_mass_kg': ('', 'tip mass of the simulated plant [kg] (empty: the config)'),
+    # The other --plant-* options of adl-slew bringup, empty for unchanged.
+    **{f'plant_{name}': ('', f'{text} (empty: unchanged)')
+       for name, (_, text) in PLANT_OPTIONS.items() if name not in ('ei_scale', 'tip_mass_kg')},
     'record': ('', 'MCAP file to record to, new, in a writable folder (empty: no recorder)'),
     'config': ('', 'scenario parameter file (empty: the installed table1.yaml)'),
     'use_plant_sim': ('true', 'true, or false in a lab, where a DAQ driver replaces '
@@ -66,6 +70,10 @@ class LaunchArguments:
         Whether plant_sim runs (False: a DAQ driver replaces it).
     namespace : str
         Absolute namespace (``/a/b``) or empty.
+    plant_tip_inertia_kg_m2, plant_hub_inertia_scale, plant_beam_mass_scale, \
+plant_damping_ratio : float or None
+        The other mismatches of the simulated plant (``PlantParams.with_changes``; None:
+        unchanged), checked by the plant itself (:meth:`plant_changes`).
     """
 
     controller: str
@@ -78,6 +86,16 @@ class LaunchArguments:
     config: str
     use_plant_sim: bool
     namespace: str
+    plant_tip_inertia_kg_m2: float | None = None
+    plant_hub_inertia_scale: float | None = None
+    plant_beam_mass_scale: float | None = None
+    plant_damping_ratio: float | None = None
+
+    def plant_changes(self) -> dict:
+        """The ``PlantParams.with_changes`` keywords of the simulated plant (the ones
+        given)."""
+        values = {name: getattr(self, 'plant_' + name) for name in PLANT_OPTIONS}
+        return {name: value for name, value in values.items() if value is not None}
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
@@ -179,11 +197,13 @@ def check_launch_arguments(values: dict) -> LaunchArguments:
         plant_tip_mass_kg=(_number('plant_tip_mass_kg', text['plant_tip_mass_kg'])
                            if text['plant_tip_mass_kg'] else None),
         record=text['record'], config=text['config'], use_plant_sim=use_plant_sim,
-        namespace=namespace)
+        namespace=namespace,
+        **{f'plant_{name}': _number(f'plant_{name}', text[f'plant_{name}'])
+           if text[f'plant_{name}'] else None
+           for name in PLANT_OPTIONS if name not in ('ei_scale', 'tip_mass_kg')})
     # A file that does not load, or a plant it refuses, is named with the bad value.
     cfg = load_config(checked.config or None)
-    cfg.plant.with_changes(ei_scale=checked.plant_ei_scale,
-                           tip_mass_kg=checked.plant_tip_mass_kg)
+    cfg.plant.with_changes(**checked.plant_changes())
     if checked.record:
         from adl_slew.recording.outputs import check_output_path
 

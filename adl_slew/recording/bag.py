@@ -80,6 +80,8 @@ def run_summary(metadata: dict) -> dict | None:
             'plant_ei_n_m2': info.plant.flexural_rigidity_n_m2,
             'plant_ei_scale': info.plant.flexural_rigidity_n_m2 / model.flexural_rigidity_n_m2,
             'plant_tip_mass_kg': info.plant.tip_mass_kg,
+            'plant_changes': info.plant.changes_from(model),
+            'plant': info.plant.describe_changes(model),
             'allowable_root_moment_n_m': info.config.controller.allowable_root_moment_n_m,
             'slew_angle_deg': info.config.maneuver.slew_angle_deg,
             'sample_rate_hz': info.config.maneuver.sample_rate_hz}
@@ -125,8 +127,8 @@ def _print_info(out: dict) -> None:
     print(f'Run:               {run["label"]} (controller {run["controller"]}, estimator '
           f'{run["estimator"]}), seed {run["seed"]}, mode {run["mode"]}, source {run["source"]}')
     print(f'                   plant EI {run["plant_ei_n_m2"]:.5g} N m^2 '
-          f'(x{run["plant_ei_scale"]:.3f} of the model), tip mass '
-          f'{run["plant_tip_mass_kg"]:g} kg; allowable moment '
+          f'(x{run["plant_ei_scale"]:.3f} of the model), plant {run["plant"]}; '
+          'allowable moment '
           f'{run["allowable_root_moment_n_m"]:.5g} N m, slew {run["slew_angle_deg"]:g} deg, '
           f'{run["sample_rate_hz"]:g} Hz')
     print(f'                   adl_slew {run["package_version"]}, created {run["created_utc"]}')

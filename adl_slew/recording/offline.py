@@ -334,7 +334,9 @@ def _run_dict(info: RunInfo) -> dict:
             'mode': info.mode, 'source': info.source,
             'package_version': info.package_version, 'created_utc': info.created_utc,
             'plant_ei_n_m2': info.plant.flexural_rigidity_n_m2,
-            'model_ei_n_m2': info.config.plant.flexural_rigidity_n_m2}
+            'model_ei_n_m2': info.config.plant.flexural_rigidity_n_m2,
+            'plant_changes': info.plant.changes_from(info.config.plant),
+            'plant': info.plant.describe_changes(info.config.plant)}
 
 
 def _print_estimates(out: dict) -> None:
@@ -344,8 +346,8 @@ def _print_estimates(out: dict) -> None:
     else:
         print(f'run: {run["controller"]} (estimator {run["estimator"]}), seed {run["seed"]}, '
               f'plant EI {run["plant_ei_n_m2"]:.5g} N m^2 '
-              f'(x{run["plant_ei_n_m2"] / run["model_ei_n_m2"]:.3f} of the model), '
-              f'{run["mode"]} ({run["source"]})')
+              f'(x{run["plant_ei_n_m2"] / run["model_ei_n_m2"]:.3f} of the model), plant '
+              f'{run["plant"]}, {run["mode"]} ({run["source"]})')
     if out['k_star'] is None:
         print('t*: the measured moment never reached the trigger level: no window')
         return

@@ -52,21 +52,8 @@ def _config(args) -> TestbedConfig:
     return load_config(args.config)
 
 
-#: ``--plant-<name>`` options: keyword of ``PlantParams.with_changes`` -> (default, help).
-PLANT_OPTIONS = {
-    'ei_scale': (1.0, 'scale the simulated plant EI (not the model) [-]'),
-    'tip_mass_kg': (None, 'tip mass of the simulated plant (not the model) [kg]'),
-    'tip_inertia_kg_m2': (None, 'rotary inertia of the tip payload of the simulated plant '
-                                'about its centre [kg m^2]'),
-    'hub_inertia_scale': (1.0, 'scale the simulated plant hub inertia [-]'),
-    'beam_mass_scale': (1.0, 'scale the simulated plant beam mass per length [-]'),
-    'damping_ratio': (None, 'modal damping ratio of the simulated plant [-]'),
-}
-
-
 def _plant(cfg: TestbedConfig, args):
-    return cfg.plant.with_changes(**{name: getattr(args, 'plant_' + name)
-                                     for name in PLANT_OPTIONS})
+    return cfg.plant.with_changes(**command.plant_changes(args))
 
 
 def cmd_modes(args) -> int:
@@ -188,7 +175,7 @@ def cmd_table2(args) -> int:
     runs = [run for run in default_runs(cfg) if run[0] in PAPER_TABLE2_RUNS]
     results = [simulate(c, name, est, plant=plant, seed=args.seed) for _, c, name, est in runs]
     labels = [label for label, *_ in runs]
-    print(f'Table 2 (simulated, plant EI x {args.plant_ei_scale:g}, seed {args.seed}; '
+    print(f'Table 2 (simulated, plant {plant.describe_changes(cfg.plant)}, seed {args.seed}; '
           f'allowable {cfg.controller.allowable_root_moment_n_m:.5f} N m = '
           f'{cfg.controller.allowable_root_moment_n_m * cfg.sensors.gauge_gain_v_per_n_m:.2f} V)')
     rows = _print_runs(results, cfg, labels, bb=results[0])
@@ -239,9 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p, plant=True):
         p.add_argument('--config', help='parameter YAML (default: config/table1.yaml)')
         if plant:
-            for name, (default, text) in PLANT_OPTIONS.items():
-                p.add_argument('--plant-' + name.replace('_', '-'), type=float,
-                               default=default, help=text)
+            command.add_plant_options(p)
             p.add_argument('--seed', type=int, default=0, help='sensor noise seed')
 
     p = sub.add_parser('modes', help='modal frequencies and their ratio')
