@@ -7,7 +7,8 @@ worst case over seeds of: max root moment / allowable, residual / allowable, man
 bang-bang, and the p95 of |omega_1 error|; then the speed of one simulated maneuver as a
 multiple of real time (median of ``--speed-runs`` maneuvers, seeds 0.., wall and CPU time,
 bang-bang and ADL in the same run, with the load average), against the same maneuver run
-sample by sample (the node graph's loop) measured in the same run.
+sample by sample (the node graph's loop) measured in the same run, and the estimator's
+share of ADL's time (its windows' wall time, summed) beside what 1000x real time allows.
 
     python scripts/bench_core.py [--seeds N] [--speed-only] [--speed-runs 20]
 """
@@ -111,14 +112,16 @@ def speed(cfg, reps: int) -> None:
           + '/'.join(f'{x:.2f}' for x in os.getloadavg()))
     for name in ('bang_bang', 'adl'):
         simulate(cfg, name, seed=0)
-        walls, cpus, sims = [], [], []
+        walls, cpus, sims, estimating = [], [], [], []
         for i in range(reps):
             t0, c0 = time.perf_counter(), time.process_time()
             result = simulate(cfg, name, seed=i)
             walls.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - c0)
             sims.append(result.t_s[-1] + cfg.maneuver.dt_s)
-        chunked, cpu, sim_s = (statistics.median(v) for v in (walls, cpus, sims))
+            estimating.append(result.extra['estimator_time_s'])
+        chunked, cpu, sim_s, est_s = (statistics.median(v)
+                                      for v in (walls, cpus, sims, estimating))
         t0 = time.perf_counter()
         simulate(cfg, name, seed=0, max_chunk_samples=1)
         per_sample = time.perf_counter() - t0
@@ -126,6 +129,10 @@ def speed(cfg, reps: int) -> None:
               f'({cpu * 1e3:.1f} ms CPU) = {sim_s / chunked:.0f}x real time (sample by sample: '
               f'{per_sample * 1e3:.0f} ms, {sim_s / per_sample:.0f}x; chunking gains '
               f'{per_sample / chunked:.0f}x)')
+        if est_s > 0.0:
+            # The estimator's windows alone, against what 1000x real time would allow.
+            print(f'speed {name:9s}: of which the estimator {est_s * 1e3:.1f} ms (wall, its '
+                  f'windows summed); 1000x real time would leave {sim_s:.1f} ms for all of it')
     print('load average at the end ' + '/'.join(f'{x:.2f}' for x in os.getloadavg()))
 
 

@@ -8,6 +8,7 @@ from there. Every object is chunk-invariant, so the result equals a sample-by-sa
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -160,7 +161,9 @@ def simulate(cfg: TestbedConfig, controller: str = 'adl', estimator: str | None 
         status=session.status(), estimate=found[0] if found else None, metrics=metrics,
         refined_estimate=found[-1] if len(found) > 1 else None,
         omega_1_true_rad_s=float(modal_model(plant_params).flexible_omega_rad_s[0]),
-        plant=plant_params, extra={'estimator_errors': [r.error for r in results if r.error]})
+        plant=plant_params, extra={'estimator_errors': [r.error for r in results if r.error],
+                                   'estimator_time_s': math.fsum(r.compute_time_s
+                                                                 for r in results)})
 
 
 #: t* of the extra warm-up windows, relative to the model's own: where t* falls on plants
