@@ -46,13 +46,23 @@ PLANT_OPTIONS = {
 }
 
 
-def add_plant_options(parser: argparse.ArgumentParser) -> None:
-    """Add the :data:`PLANT_OPTIONS` to ``parser`` as ``--plant-<name>`` (floats)."""
+def add_plant_options(parser: argparse.ArgumentParser, skip: tuple = ()) -> None:
+    """Add the :data:`PLANT_OPTIONS` but ``skip`` to ``parser`` as ``--plant-<name>``."""
     for name, (default, text) in PLANT_OPTIONS.items():
-        parser.add_argument('--plant-' + name.replace('_', '-'), type=float, default=default,
-                            help=text)
+        if name not in skip:
+            parser.add_argument('--plant-' + name.replace('_', '-'), type=float,
+                                default=default, help=text)
 
 
-def plant_changes(args) -> dict:
+def plant_changes(args, skip: tuple = ()) -> dict:
     """The ``PlantParams.with_changes`` keywords of parsed :func:`add_plant_options`."""
-    return {name: getattr(args, 'plant_' + name) for name in PLANT_OPTIONS}
+    return {name: getattr(args, 'plant_' + name) for name in PLANT_OPTIONS if name not in skip}
+
+
+def plant_argv(changes: dict) -> list:
+    """The ``--plant-*`` options that give ``changes`` (those that change something)."""
+    out = []
+    for name, value in changes.items():
+        if value is not None and value != PLANT_OPTIONS[name][0]:
+            out += ['--plant-' + name.replace('_', '-'), repr(float(value))]
+    return out

@@ -204,12 +204,42 @@ def test_runs_options_and_refusals(tmp_path):
     assert document['/**/plant_sim']['ros__parameters']['fault_drop_ratio'] == bench.LOSS_RATIO
 
 
+def test_the_plant_options_reach_every_bringup(monkeypatch):
+    """``--plant-*`` (but EI, which ``--scales`` sets) go to every run's bringup, and only
+    the ones that change something."""
+    from adl_slew import command
+    from adl_slew.graph import bringup
+
+    args = bench.build_parser().parse_args(['--plant-hub-inertia-scale', '0.9',
+                                            '--plant-damping-ratio', '0.01',
+                                            '--plant-beam-mass-scale', '1'])
+    plant = bench.plant_options(args)
+    assert plant == {'hub_inertia_scale': 0.9, 'damping_ratio': 0.01}
+    assert command.plant_argv(plant) == ['--plant-hub-inertia-scale', '0.9',
+                                         '--plant-damping-ratio', '0.01']
+    assert bench.plant_options(bench.build_parser().parse_args([])) == {}
+    seen = []
+
+    def fake(parsed, **_):
+        seen.append(parsed)
+        raise ValueError('stopped here')
+    monkeypatch.setattr(bringup, 'run_bringup', fake)
+    row = bench.run_once('lockstep', 1.2, 0, plant=plant)
+    assert row['error'] == 'ValueError: stopped here' and row['plant'] == plant
+    assert (seen[0].plant_ei_scale, seen[0].plant_hub_inertia_scale,
+            seen[0].plant_damping_ratio, seen[0].plant_beam_mass_scale) == (1.2, 0.9, 0.01, 1.0)
+
+
 @pytest.mark.parametrize('argv, text', [(['--scales', '0'], "--scales = '0'"),
                                         (['--scales', '1,x'], "--scales = '1,x'"),
                                         (['--seeds', '0'], '--seeds = 0'),
                                         (['--conditions', 'idle,hot'], '--conditions'),
                                         (['--timeout-s', '0'], '--timeout-s = 0.0'),
-                                        (['--listen-s', '0.2'], '--listen-s = 0.2')])
+                                        (['--listen-s', '0.2'], '--listen-s = 0.2'),
+                                        (['--plant-hub-inertia-scale', '0'],
+                                         'plant_hub_inertia_scale = 0.0 is out of range'),
+                                        (['--plant-damping-ratio', '0.7'],
+                                         'plant.damping_ratio = 0.7 is out of range')])
 def test_bad_input_exits_2_naming_the_option(argv, text, capsys):
     assert bench.main(argv) == 2
     err = capsys.readouterr().err

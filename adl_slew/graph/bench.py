@@ -27,6 +27,9 @@ Figures (the computations are the pure functions of this module, over plain data
     then the nodes' part from their release at the start gate), beside the transport floor
     measured in the same run (:mod:`adl_slew.graph.bench_floor`).
 
+``--plant-*`` (all of ``adl-slew bringup``'s but EI, which ``--scales`` sets) give the
+simulated plant the other mismatches, the same in every run, the model unchanged.
+
 ``os.getloadavg()`` is printed with every run: this 2-core machine is shared, and its load
 changes every real-time figure.
 """
@@ -479,10 +482,12 @@ def _recording_figures(path: Path, rate: float) -> dict:
 
 def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
              controller: str = 'adl', timeout_s: float = RUN_TIMEOUT_S,
-             realtime_priority: int = 0, listen_s: float | None = None) -> dict:
+             realtime_priority: int = 0, listen_s: float | None = None,
+             plant: dict | None = None) -> dict:
     """One bringup run; its figures (see the module docstring); ``realtime_priority``: the
     chain's nodes' parameter of that name (0: not given); ``listen_s``: the bringup's
-    ``--listen-s`` (None: its default).
+    ``--listen-s`` (None: its default); ``plant``: the other mismatches of the simulated
+    plant (``PlantParams.with_changes`` keywords but ``ei_scale``; None: none).
 
     A run whose graph fails or times out has ``error`` set and the figures the recording and
     the timing files still give.
@@ -498,10 +503,14 @@ def run_once(mode: str, ei_scale: float, seed: int, condition: str = 'idle',
     row = {'mode': mode, 'condition': condition, 'controller': controller,
            'ei_scale': ei_scale, 'seed': seed, 'error': None,
            'loadavg_before': list(load_before)}
+    extra = command.plant_argv(plant or {})
+    if extra:
+        row['plant'] = dict(plant)
     with tempfile.TemporaryDirectory(prefix='adl_slew_bench_') as folder:
         record = Path(folder) / 'run.mcap'
         argv = ['--controller', controller, '--mode', mode, '--seed', str(seed),
-                '--plant-ei-scale', repr(ei_scale), '--record', str(record), '--json']
+                '--plant-ei-scale', repr(ei_scale), '--record', str(record), '--json',
+                *extra]
         if condition == 'loss':
             argv += ['--params-file', str(loss_params(Path(folder)))]
         if realtime_priority:
@@ -762,7 +771,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--listen-s', type=float, default=None,
                         help='the bringups\' --listen-s (default: theirs, 3.5 s)')
     parser.add_argument('--json', action='store_true', help='print the runs as JSON')
+    # The simulated plant's other mismatches, the same in every run (--scales sets EI).
+    command.add_plant_options(parser, skip=('ei_scale',))
     return parser
+
+
+def plant_options(args) -> dict:
+    """The ``--plant-*`` mismatches given (``PlantParams.with_changes`` keywords but
+    ``ei_scale``), checked by the plant itself.
+
+    Raises
+    ------
+    ValueError
+        Naming the option, its value and the allowed range.
+    """
+    from adl_slew.core.params import load_config
+
+    changes = command.plant_changes(args, skip=('ei_scale',))
+    load_config().plant.with_changes(**changes)
+    return {name: value for name, value in changes.items()
+            if value is not None and value != command.PLANT_OPTIONS[name][0]}
 
 
 def options(args) -> tuple:
@@ -798,6 +826,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         scales, seeds, conditions = options(args)
+        plant = plant_options(args)
     except ValueError as exc:
         print(f'adl-slew bench: error: {command.one_line(exc)}', file=sys.stderr)
         return 2
@@ -813,7 +842,7 @@ def main(argv=None) -> int:
                              f'{os.getloadavg()[0]:.2f}\n')
             rows.append(run_once(mode, scale, seed, condition, timeout_s=args.timeout_s,
                                  realtime_priority=args.realtime_priority,
-                                 listen_s=args.listen_s))
+                                 listen_s=args.listen_s, plant=plant))
             if rows[-1]['error']:
                 sys.stderr.write(f'adl-slew bench:   {rows[-1]["error"]}\n')
         floor = [] if args.no_floor else measure_floor()
@@ -828,6 +857,9 @@ def main(argv=None) -> int:
     else:
         print(f'adl-slew bench: {len(rows)} run(s) in {elapsed:.0f} s on {os.cpu_count()} '
               f'cores; load avg now {", ".join(f"{v:.2f}" for v in os.getloadavg())}')
+        if plant:
+            print('simulated plant, every run (the model unchanged): EI from --scales, '
+                  + ', '.join(f'{name} {value:g}' for name, value in plant.items()))
         report(rows, floor)
     return 1 if any(r['error'] for r in rows) else 0
 
