@@ -70,10 +70,14 @@ class LaunchArguments:
         Whether plant_sim runs (False: a DAQ driver replaces it).
     namespace : str
         Absolute namespace (``/a/b``) or empty.
-    plant_tip_inertia_kg_m2, plant_hub_inertia_scale, plant_beam_mass_scale, \
-plant_damping_ratio : float or None
-        The other mismatches of the simulated plant (``PlantParams.with_changes``; None:
-        unchanged), checked by the plant itself (:meth:`plant_changes`).
+    plant_tip_inertia_kg_m2 : float or None
+        Rotary inertia of the simulated plant's tip payload [kg m^2] (None: unchanged).
+    plant_hub_inertia_scale, plant_beam_mass_scale : float or None
+        Scales of the simulated plant's hub inertia and beam mass [-] (None: unchanged).
+    plant_damping_ratio : float or None
+        Modal damping ratio of the simulated plant [-] (None: unchanged). These four, like
+        the two above, are ``PlantParams.with_changes`` keywords (:meth:`plant_changes`),
+        checked by the plant itself.
     """
 
     controller: str
