@@ -59,10 +59,15 @@ def plant_changes(args, skip: tuple = ()) -> dict:
     return {name: getattr(args, 'plant_' + name) for name in PLANT_OPTIONS if name not in skip}
 
 
+def given_changes(changes: dict) -> dict:
+    """The entries of ``changes`` that change something (not None, not the default)."""
+    return {name: value for name, value in changes.items()
+            if value is not None and value != PLANT_OPTIONS[name][0]}
+
+
 def plant_argv(changes: dict) -> list:
     """The ``--plant-*`` options that give ``changes`` (those that change something)."""
     out = []
-    for name, value in changes.items():
-        if value is not None and value != PLANT_OPTIONS[name][0]:
-            out += ['--plant-' + name.replace('_', '-'), repr(float(value))]
+    for name, value in given_changes(changes).items():
+        out += ['--plant-' + name.replace('_', '-'), repr(float(value))]
     return out

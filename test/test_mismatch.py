@@ -48,6 +48,16 @@ def test_with_changes_changes_only_its_field(changes, field, value):
     assert dataclasses.replace(changed, **{field: getattr(TABLE1, field)}) == TABLE1
 
 
+def test_the_mismatch_fields_are_what_with_changes_changes():
+    """``PlantParams.MISMATCH_FIELDS`` (what the bringup gives plant_sim) is exactly what
+    :meth:`with_changes` can change."""
+    every = TABLE1.with_changes(ei_scale=1.1, tip_mass_kg=0.001, tip_inertia_kg_m2=1e-6,
+                                hub_inertia_scale=0.9, beam_mass_scale=1.05, damping_ratio=0.01)
+    changed = {f.name for f in dataclasses.fields(PlantParams)
+               if getattr(every, f.name) != getattr(TABLE1, f.name)}
+    assert changed == set(PlantParams.MISMATCH_FIELDS)
+
+
 @pytest.mark.parametrize('changes, words', [
     ({}, 'as the model'),
     ({'ei_scale': 1.2}, 'EI x1.200'),

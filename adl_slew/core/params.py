@@ -251,6 +251,10 @@ class PlantParams:
                 changes[name] = value
         return dataclasses.replace(self, **changes)
 
+    #: The fields :meth:`with_changes` can change (what a simulated plant may differ in).
+    MISMATCH_FIELDS = ('flexural_rigidity_n_m2', 'tip_mass_kg', 'tip_inertia_kg_m2',
+                       'hub_inertia_kg_m2', 'mass_per_length_kg_m', 'damping_ratio')
+
     def changes_from(self, model: 'PlantParams') -> dict:
         """How this plant differs from ``model``, as :meth:`with_changes` keywords (the scales
         as ratios, the rest as values): what a recording tells of its simulated plant."""

@@ -789,8 +789,7 @@ def plant_options(args) -> dict:
 
     changes = command.plant_changes(args, skip=('ei_scale',))
     load_config().plant.with_changes(**changes)
-    return {name: value for name, value in changes.items()
-            if value is not None and value != command.PLANT_OPTIONS[name][0]}
+    return command.given_changes(changes)
 
 
 def options(args) -> tuple:

@@ -37,7 +37,8 @@ import yaml
 from adl_slew import command
 from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.controllers import CONTROLLERS
-from adl_slew.core.params import check_estimator_used, default_config_path, load_config
+from adl_slew.core.params import (PlantParams, check_estimator_used, default_config_path,
+                                  load_config)
 from adl_slew.graph.launch_args import check_namespace, clock_topic
 from adl_slew.graph.workdir import make_work_dir, remove_work_dir
 from adl_slew.nodes.gate import START_GATE_ENV
@@ -362,12 +363,6 @@ def build_parser() -> argparse.ArgumentParser:
         prog='adl-slew bringup', description=__doc__.splitlines()[0]))
 
 
-#: The ``plant`` parameters of plant_sim that ``PlantParams.with_changes`` (the ``--plant-*``
-#: options) can change: plant_sim simulates them, every other node keeps the model's.
-SIMULATED_PLANT = ('flexural_rigidity_n_m2', 'tip_mass_kg', 'tip_inertia_kg_m2',
-                   'hub_inertia_kg_m2', 'mass_per_length_kg_m', 'damping_ratio')
-
-
 def node_overrides(args, plant, record: Path, run_info: str = '') -> dict:
     """Per-node parameters of this run, as a ROS 2 parameter file's document.
 
@@ -384,7 +379,10 @@ def node_overrides(args, plant, record: Path, run_info: str = '') -> dict:
         return {'estimator': {'name': args.estimator}} if args.estimator else {}
     nodes = {
         'plant_sim': {'use_sim_time': False, 'mode': args.mode, 'seed': args.seed,
-                      'plant': {name: getattr(plant, name) for name in SIMULATED_PLANT}},
+                      # What the --plant-* options change: plant_sim simulates it, every
+                      # other node keeps the model's.
+                      'plant': {name: getattr(plant, name)
+                                for name in PlantParams.MISMATCH_FIELDS}},
         'sensor_publisher': {},
         'etfe_estimator': estimator(),
         'adl_controller': dict(estimator(), controller_name=args.controller, mode=args.mode),

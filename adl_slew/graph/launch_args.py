@@ -22,6 +22,11 @@ from adl_slew.core.estimators import ESTIMATORS
 from adl_slew.core.params import check_estimator_used, load_config
 
 MODES = ('lockstep', 'realtime')
+#: The --plant-* options of adl-slew bringup that are launch arguments of their own kind
+#: (EI a scale with a default, the tip mass the config's when empty); the rest are empty for
+#: unchanged.
+_PLANT_OWN = ('ei_scale', 'tip_mass_kg')
+_PLANT_OTHERS = tuple(name for name in PLANT_OPTIONS if name not in _PLANT_OWN)
 #: name: (default, description), in the launch file's order.
 ARGUMENTS = {
     'controller': ('adl', 'command generator: ' + ', '.join(CONTROLLERS)),
@@ -32,8 +37,8 @@ ARGUMENTS = {
     'plant_ei_scale': ('1.0', 'EI of the simulated plant / EI of the model (> 0)'),
     'plant_tip_mass_kg': ('', 'tip mass of the simulated plant [kg] (empty: the config)'),
     # The other --plant-* options of adl-slew bringup, empty for unchanged.
-    **{f'plant_{name}': ('', f'{text} (empty: unchanged)')
-       for name, (_, text) in PLANT_OPTIONS.items() if name not in ('ei_scale', 'tip_mass_kg')},
+    **{f'plant_{name}': ('', f'{PLANT_OPTIONS[name][1]} (empty: unchanged)')
+       for name in _PLANT_OTHERS},
     'record': ('', 'MCAP file to record to, new, in a writable folder (empty: no recorder)'),
     'config': ('', 'scenario parameter file (empty: the installed table1.yaml)'),
     'use_plant_sim': ('true', 'true, or false in a lab, where a DAQ driver replaces '
@@ -204,7 +209,7 @@ def check_launch_arguments(values: dict) -> LaunchArguments:
         namespace=namespace,
         **{f'plant_{name}': _number(f'plant_{name}', text[f'plant_{name}'])
            if text[f'plant_{name}'] else None
-           for name in PLANT_OPTIONS if name not in ('ei_scale', 'tip_mass_kg')})
+           for name in _PLANT_OTHERS})
     # A file that does not load, or a plant it refuses, is named with the bad value.
     cfg = load_config(checked.config or None)
     cfg.plant.with_changes(**checked.plant_changes())
